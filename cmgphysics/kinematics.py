@@ -1,0 +1,149 @@
+"""Kinematics of a single-gimbal CMG array and of its planar-arm analog.
+
+Both systems are sums of rotating vectors, each turning about its own fixed axis:
+
+    f(sigma) = sum_i w_i (a_i cos sigma_i + b_i sin sigma_i)
+
+For a CMG array (thesis eqs. 2.1-2.5b) f is the array momentum h, w_i the wheel
+momentum h_i, a_i the momentum axis at sigma_i = 0 and b_i = g_i x a_i, where g_i
+is the gimbal axis.  For the planar n-link arm (eqs. 2.7-2.11b) f is the
+end-effector position, w_i the link length L_i, a_i = x and b_i = y (the link
+angles theta_i are absolute, as in eq. 2.7).
+
+Column i of the Jacobian depends on sigma_i only and its derivative with
+respect to sigma_i is minus the i-th element vector.  The gradient-based steering
+laws and the singularity analysis rely on this and work for both systems.
+
+Units: SI, radians.  Momentum in N.m.s, torque in N.m.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Skew angle of the standard pyramid, deg (thesis: 54.74 deg, i.e. acos(1/sqrt(3))).
+PYRAMID_SKEW_DEG = 54.74
+
+
+@dataclass(frozen=True)
+class RotorArray:
+    """A sum of rotating vectors f(sigma) = sum_i w_i (a_i cos sigma_i + b_i sin sigma_i).
+
+    Attributes
+    ----------
+    a, b : ndarray, shape (m, n)
+        Element directions at sigma_i = 0 and at sigma_i = 90 deg (unit columns).
+    w : ndarray, shape (n,)
+        Element magnitudes (wheel momentum h_i in N.m.s, or link length L_i in m).
+    axes : ndarray, shape (m, n) or None
+        Rotation axes (gimbal axes g_i for a CMG array; None for the planar arm).
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    w: np.ndarray
+    axes: np.ndarray | None = None
+    name: str = field(default="array", compare=False)
+
+    def __post_init__(self):
+        a, b, w = (np.asarray(x, dtype=float) for x in (self.a, self.b, self.w))
+        if a.ndim != 2 or a.shape != b.shape:
+            raise ValueError(f"a and b must be (m, n) arrays of equal shape, got {a.shape} and {b.shape}")
+        if w.shape != (a.shape[1],):
+            raise ValueError(f"w must have one entry per element ({a.shape[1]}), got shape {w.shape}")
+        if not np.all(np.isfinite(w)) or np.any(w <= 0):
+            bad = int(np.flatnonzero(~(np.isfinite(w) & (w > 0)))[0])
+            raise ValueError(f"element magnitude w[{bad + 1}] = {w[bad]!r} must be finite and positive")
+        object.__setattr__(self, "a", a)
+        object.__setattr__(self, "b", b)
+        object.__setattr__(self, "w", w)
+        if self.axes is not None:
+            object.__setattr__(self, "axes", np.asarray(self.axes, dtype=float))
+
+    @property
+    def n(self) -> int:
+        """Number of elements (gimbals or links)."""
+        return self.a.shape[1]
+
+    @property
+    def m(self) -> int:
+        """Dimension of the operational space (3 for momentum, 2 for the planar arm)."""
+        return self.a.shape[0]
+
+    def element_directions(self, sigma) -> np.ndarray:
+        """Unit vectors hhat_i(sigma_i), shape (m, n) (momentum axes of eq. 2.2)."""
+        s = np.asarray(sigma, dtype=float)
+        return self.a * np.cos(s) + self.b * np.sin(s)
+
+    def torque_axes(self, sigma) -> np.ndarray:
+        """Unit vectors t_i = d hhat_i / d sigma_i = g_i x hhat_i, shape (m, n) (eq. 2.3)."""
+        s = np.asarray(sigma, dtype=float)
+        return self.b * np.cos(s) - self.a * np.sin(s)
+
+    def momentum(self, sigma) -> np.ndarray:
+        """f(sigma): array momentum h (eq. 2.4) or end-effector position (eq. 2.10)."""
+        return self.element_directions(sigma) @ self.w
+
+    def jacobian(self, sigma) -> np.ndarray:
+        """J = df/dsigma, shape (m, n) (eq. 2.5b / 2.11b); column i is w_i t_i."""
+        return self.torque_axes(sigma) * self.w
+
+    def output(self, sigma, sigma_dot) -> np.ndarray:
+        """Output rate J(sigma) sigma_dot: the CMG output torque h_dot (N.m), eq. 2.5b."""
+        return self.jacobian(sigma) @ np.asarray(sigma_dot, dtype=float)
+
+    def with_magnitudes(self, w) -> "RotorArray":
+        """The same geometry with other element magnitudes."""
+        return RotorArray(self.a, self.b, w, self.axes, self.name)
+
+
+def gimbal_frame(phi: float, theta: float, sigma: float) -> np.ndarray:
+    """Direction cosine matrix C_VG of eq. 2.1 (3-2-3 Euler angles phi, theta, sigma).
+
+    Columns are (-tau_hat, h_hat, sigma_hat) of the gimbal frame in the body frame.
+    """
+    cf, sf = np.cos(phi), np.sin(phi)
+    ct, st = np.cos(theta), np.sin(theta)
+    cs, ss = np.cos(sigma), np.sin(sigma)
+    return np.array([
+        [cf * ct * cs - sf * ss, -cf * ct * ss - sf * cs, cf * st],
+        [sf * ct * cs + cf * ss, -sf * ct * ss + cf * cs, sf * st],
+        [-st * cs, st * ss, ct],
+    ])
+
+
+def cmg_array(phi, theta, h_wheel) -> RotorArray:
+    """A CMG array with gimbal i placed by the Euler angles (phi_i, theta_i) of eq. 2.1.
+
+    Parameters
+    ----------
+    phi, theta : array_like, shape (n,)
+        Placement angles, rad.
+    h_wheel : float or array_like, shape (n,)
+        Wheel momentum of each unit, N.m.s.
+    """
+    phi = np.atleast_1d(np.asarray(phi, dtype=float))
+    theta = np.broadcast_to(np.asarray(theta, dtype=float), phi.shape)
+    h = np.broadcast_to(np.asarray(h_wheel, dtype=float), phi.shape).copy()
+    frames = [gimbal_frame(p, t, 0.0) for p, t in zip(phi, theta)]
+    a = np.column_stack([c[:, 1] for c in frames])      # momentum axis at sigma = 0
+    g = np.column_stack([c[:, 2] for c in frames])      # gimbal axis
+    b = np.cross(g.T, a.T).T                             # torque axis at sigma = 0
+    return RotorArray(a, b, h, g, name=f"{len(phi)}-CMG array")
+
+
+def pyramid(h_wheel=1.0, skew_deg: float = PYRAMID_SKEW_DEG) -> RotorArray:
+    """The standard 4-CMG pyramid: phi_i = (i-1) 90 deg, theta_i = skew (thesis Fig. 2)."""
+    phi = np.deg2rad([0.0, 90.0, 180.0, 270.0])
+    arr = cmg_array(phi, np.deg2rad(skew_deg), h_wheel)
+    return RotorArray(arr.a, arr.b, arr.w, arr.axes, name="4-CMG pyramid")
+
+
+def planar_arm(lengths) -> RotorArray:
+    """Planar n-link arm with absolute link angles (eqs. 2.7-2.11b): x = sum L_i (cos t_i, sin t_i)."""
+    L = np.atleast_1d(np.asarray(lengths, dtype=float))
+    n = L.size
+    a = np.tile([[1.0], [0.0]], (1, n))
+    b = np.tile([[0.0], [1.0]], (1, n))
+    return RotorArray(a, b, L, None, name=f"planar {n}-link arm")

@@ -1,0 +1,130 @@
+"""Singularity measures of a Jacobian (thesis chapter IV.1 and V).
+
+All functions take J of shape (m, n) with m <= n.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .kinematics import RotorArray
+
+
+def gram(J: np.ndarray) -> np.ndarray:
+    """J J^T, shape (m, m)."""
+    return J @ J.T
+
+
+def manipulability(J: np.ndarray) -> float:
+    """m = sqrt(det(J J^T)), eq. 4.3 (units of J to the power m)."""
+    return float(np.sqrt(max(np.linalg.det(gram(J)), 0.0)))
+
+
+def smallest_singular_value(J: np.ndarray) -> float:
+    """Smallest singular value of J."""
+    return float(np.linalg.svd(J, compute_uv=False)[-1])
+
+
+def singular_direction(J: np.ndarray, f: np.ndarray | None = None) -> np.ndarray:
+    """Unit left singular vector u of the smallest singular value of J.
+
+    At a singularity u . t_i = 0 for every element: no output is possible along u.
+    The sign of u is chosen so that u . f >= 0 when the momentum f is given and
+    not orthogonal to u, and otherwise so that its largest component is positive.
+    """
+    U, _, _ = np.linalg.svd(J)
+    u = U[:, -1]
+    ref = float(u @ f) if f is not None else 0.0
+    if abs(ref) <= 1e-12 * max(1.0, float(np.linalg.norm(f)) if f is not None else 1.0):
+        ref = u[np.argmax(np.abs(u))]
+    return -u if ref < 0 else u
+
+
+def null_vector(J: np.ndarray) -> np.ndarray:
+    """Generalized cross product null vector of an (m, m+1) Jacobian (theory.md).
+
+    N_i = (-1)^(i+1) det(J with column i removed) (1-based i).  J N = 0, |N| = m
+    (Cauchy-Binet), and N is a smooth function of sigma, unlike an SVD basis.
+    Accepts a batch of Jacobians (..., m, m+1).
+    """
+    m, n = J.shape[-2:]
+    if n != m + 1:
+        raise ValueError(
+            f"the generalized cross product needs n = m + 1 columns (one degree of redundancy); "
+            f"got a {m}x{n} Jacobian")
+    keep = np.array([[j for j in range(n) if j != i] for i in range(n)])   # (n, m)
+    minors = np.linalg.det(np.swapaxes(J[..., keep], -3, -2))             # (..., n)
+    signs = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    return signs * minors
+
+
+def null_space(J: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
+    """Orthonormal basis of the null space of J, shape (n, n - rank), from the SVD."""
+    _, s, Vt = np.linalg.svd(J)
+    tol = rtol * max(s[0], 1e-300)
+    rank = int(np.sum(s > tol))
+    return Vt[rank:].T
+
+
+def rank(J: np.ndarray, rtol: float = 1e-9) -> int:
+    """Numerical rank of J relative to its largest singular value."""
+    s = np.linalg.svd(J, compute_uv=False)
+    return int(np.sum(s > rtol * max(s[0], 1e-300)))
+
+
+def extended_jacobian(J: np.ndarray) -> np.ndarray:
+    """J_e = [J; N^T] of the proposed law (eq. 5.3b) with N the unit null vector."""
+    N = null_vector(J)
+    norm = np.linalg.norm(N)
+    Nhat = N / norm if norm > 0 else N
+    return np.vstack([J, Nhat])
+
+
+def det_extended_jacobian(J: np.ndarray) -> float:
+    """det(J_e) of eq. 5.3b with the unit null vector: |det(J_e)| = m (the corollary of ch. V).
+
+    The sign is (-1)^(n+1) for the generalized cross product orientation (negative
+    for the 4-CMG array).  Returns 0 at a singularity.
+    """
+    N = null_vector(J)
+    norm = np.linalg.norm(N)
+    if norm == 0.0:
+        return 0.0
+    # Expansion along the last row: det([J; N^T]) = (-1)^(n+1) |N|^2, so with N/|N|:
+    n = J.shape[1]
+    return float((-1.0) ** (n + 1) * norm)
+
+
+def manipulability_gradient(array: RotorArray, sigma, J: np.ndarray | None = None) -> np.ndarray:
+    """Gradient of det(J J^T) and of m with respect to sigma.
+
+    Uses d det(M)/d sigma_i = 2 c_i^T adj(M) j_i with M = J J^T, j_i the i-th
+    column of J and c_i = d j_i / d sigma_i = -w_i hhat_i.  The adjugate keeps the
+    formula finite at a singularity (where grad m itself is undefined; it is
+    returned as grad det / (2 m) with m floored at 1e-12).
+
+    Returns
+    -------
+    grad_det, grad_m : ndarray, shape (n,)
+    """
+    if J is None:
+        J = array.jacobian(sigma)
+    C = -array.element_directions(sigma) * array.w
+    M = gram(J)
+    adj = adjugate(M)
+    grad_det = 2.0 * np.einsum("in,ij,jn->n", C, adj, J)
+    mval = np.sqrt(max(np.linalg.det(M), 0.0))
+    return grad_det, grad_det / (2.0 * max(mval, 1e-12))
+
+
+def adjugate(M: np.ndarray) -> np.ndarray:
+    """Adjugate (transposed cofactor matrix) of 1x1, 2x2 or 3x3 matrices, batched over leading axes."""
+    k = M.shape[-1]
+    if k == 1:
+        return np.ones_like(M)
+    if k == 2:
+        a, b, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
+        return np.stack([np.stack([d, -b], -1), np.stack([-c, a], -1)], -2)
+    if k == 3:
+        c0, c1, c2 = M[..., :, 0], M[..., :, 1], M[..., :, 2]
+        return np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], -2)
+    raise ValueError(f"adjugate implemented for up to 3x3 matrices, got {k}x{k}")

@@ -1,0 +1,147 @@
+"""Monolithic reference simulations of the thesis's four cases.
+
+The steering law is evaluated inside the right-hand side and the whole state is
+advanced by classical RK4 with a fixed step.  A fixed step is deliberate: near a
+singularity the rate-limited pseudoinverse is non-smooth and stiff, and an
+adaptive solver shrinks its step to nothing there; RK4 at 1 ms takes about a
+second per 4 s case and halving the step changes the gimbal angles by less than
+1e-6 rad away from the trap (see tests/test_reference.py).
+
+These runs are the truth against which the co-simulation is measured.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from . import spacecraft as sc
+from .kinematics import RotorArray
+from .steering import SteeringParams, resolve_law, steer
+
+
+@dataclass
+class Trajectory:
+    """Time histories, one row per output time."""
+
+    t: np.ndarray
+    sigma: np.ndarray          #: gimbal angles (k, n), rad
+    sigma_dot: np.ndarray      #: gimbal rates (k, n), rad/s
+    torque_cmd: np.ndarray     #: requested h_dot (k, m), N.m
+    torque_out: np.ndarray     #: delivered J sigma_dot (k, m), N.m
+    h: np.ndarray              #: array momentum (k, m), N.m.s
+    m: np.ndarray              #: manipulability (k,)
+    det_je: np.ndarray         #: det of the law's extended Jacobian (k,)
+    extra: dict = field(default_factory=dict)   #: spacecraft histories for closed loop
+
+    def first_below(self, threshold: float) -> float | None:
+        """First time m < threshold, or None."""
+        idx = np.flatnonzero(self.m < threshold)
+        return float(self.t[idx[0]]) if idx.size else None
+
+
+def constant_torque(tau) -> Callable[[float], np.ndarray]:
+    tau = np.asarray(tau, dtype=float)
+    return lambda t: tau
+
+
+def switching_torque(tau_before, tau_after, t_switch: float) -> Callable[[float], np.ndarray]:
+    a, b = np.asarray(tau_before, dtype=float), np.asarray(tau_after, dtype=float)
+    return lambda t: a if t < t_switch else b
+
+
+def simulate_open_loop(array: RotorArray, law, torque: Callable[[float], np.ndarray],
+                       t_end: float, dt: float = 1e-3, sigma0=None,
+                       params: SteeringParams = SteeringParams(), record_every: int = 1) -> Trajectory:
+    """Steering law plus array only (thesis simulations I and II): sigma_dot = law(tau(t))."""
+    law = resolve_law(law)
+    sigma = np.zeros(array.n) if sigma0 is None else np.asarray(sigma0, dtype=float).copy()
+    nsteps = int(round(t_end / dt))
+
+    def f(t, s):
+        return steer(law, array, s, torque(t), t, params).rate
+
+    rows = []
+
+    def record(t, s):
+        tau = torque(t)
+        res = steer(law, array, s, tau, t, params)
+        J = array.jacobian(s)
+        rows.append((t, s.copy(), res.rate, tau, J @ res.rate, array.momentum(s), res.m, res.det_je))
+
+    for k in range(nsteps):
+        t = k * dt
+        if k % record_every == 0:
+            record(t, sigma)
+        sigma = sc.rk4_step(f, t, sigma, dt)
+    record(nsteps * dt, sigma)
+    return _trajectory(rows)
+
+
+@dataclass(frozen=True)
+class SpacecraftModel:
+    """Rigid body and Lyapunov-law gains (eqs. 6.2-6.5)."""
+
+    inertia: np.ndarray
+    k: float
+    K: np.ndarray          #: rate gain, diagonal (3,) or full (3, 3)
+    q_target: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+
+    def __post_init__(self):
+        object.__setattr__(self, "inertia", sc.validate_inertia(self.inertia))
+        object.__setattr__(self, "q_target", sc.normalize_quaternion(self.q_target, "q_target"))
+
+
+def simulate_closed_loop(array: RotorArray, law, body: SpacecraftModel, q0, omega0,
+                         t_end: float, dt: float = 1e-3, sigma0=None,
+                         params: SteeringParams = SteeringParams(), record_every: int = 10) -> Trajectory:
+    """Spacecraft, Lyapunov law, steering and array in one ODE (rest-to-rest, motion-to-rest)."""
+    law = resolve_law(law)
+    n = array.n
+    I = body.inertia
+    I_inv = np.linalg.inv(I)
+    sigma = np.zeros(n) if sigma0 is None else np.asarray(sigma0, dtype=float)
+    y = np.concatenate((sigma, sc.normalize_quaternion(q0, "q0"), np.asarray(omega0, dtype=float)))
+
+    def parts(t, y):
+        s, beta, w = y[:n], y[n:n + 4], y[n + 4:]
+        qe = sc.error_quaternion(beta, body.q_target)
+        tau = sc.control_torque(qe, w, body.k, body.K)
+        res = steer(law, array, s, tau, t, params)
+        hdot = array.jacobian(s) @ res.rate
+        return s, beta, w, qe, tau, res, hdot
+
+    def f(t, y):
+        s, beta, w, _, _, res, hdot = parts(t, y)
+        bd, wd = sc.rigid_body_rhs(I, I_inv, beta, w, array.momentum(s), hdot)
+        return np.concatenate((res.rate, bd, wd))
+
+    rows, extra = [], {"q": [], "omega": [], "V": [], "att_error": [], "H_inertial": []}
+
+    def record(t, y):
+        s, beta, w, qe, tau, res, hdot = parts(t, y)
+        h = array.momentum(s)
+        rows.append((t, s.copy(), res.rate, tau, hdot, h, res.m, res.det_je))
+        extra["q"].append(beta.copy())
+        extra["omega"].append(w.copy())
+        extra["V"].append(sc.lyapunov(qe, w, I, body.k))
+        extra["att_error"].append(sc.principal_angle(qe))
+        extra["H_inertial"].append(sc.rotation_matrix(beta) @ sc.body_momentum(I, w, h))
+
+    nsteps = int(round(t_end / dt))
+    for k in range(nsteps):
+        t = k * dt
+        if k % record_every == 0:
+            record(t, y)
+        y = sc.rk4_step(f, t, y, dt)
+        y[n:n + 4] /= np.linalg.norm(y[n:n + 4])
+    record(nsteps * dt, y)
+    traj = _trajectory(rows)
+    traj.extra = {k: np.array(v) for k, v in extra.items()}
+    return traj
+
+
+def _trajectory(rows) -> Trajectory:
+    cols = list(zip(*rows))
+    return Trajectory(*(np.array(c) for c in cols))

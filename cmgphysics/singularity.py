@@ -1,0 +1,144 @@
+"""Singularity identification and classification (thesis chapter III).
+
+For a unit direction u, element i is singular when its torque axis is normal to
+u, i.e. hhat_i = eps_i (g_i x u) x g_i / |g_i x u| with eps_i = +1 or -1
+(eqs. 3.5-3.6).  The 2^n sign patterns give 2^n singular configurations per
+direction; sweeping u over the sphere draws the singular surfaces.  The pattern
+with all signs equal lies on the saturation envelope; mixed signs are internal.
+
+Classification (eq. 3.7, Bedrossian): with P = diag(u . h_i), N a basis of the
+null space of J and Q = N^T P N, Q definite means elliptic (no null motion leaves
+the singularity with the momentum kept), indefinite means hyperbolic.
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import measures
+from .kinematics import RotorArray
+
+
+def sign_patterns(n: int) -> np.ndarray:
+    """All 2^n sign patterns eps, shape (2^n, n); row 0 is all +1, the last all -1."""
+    return np.array(list(itertools.product((1.0, -1.0), repeat=n)))
+
+
+def _axes(array: RotorArray) -> np.ndarray:
+    if array.axes is not None:
+        return array.axes
+    if array.m == 2:  # planar arm: every link turns about z
+        return np.zeros((2, array.n))
+    raise ValueError(f"{array.name} has no rotation axes; singular surfaces need them")
+
+
+def singular_directions(array: RotorArray, u) -> np.ndarray:
+    """Unit vectors (g_i x u) x g_i / |g_i x u|, shape (m, n): hhat_i for eps_i = +1.
+
+    For the planar arm (all axes along z, out of the plane) this is u itself.
+    Raises ValueError when u is parallel to a gimbal axis (eq. 3.5 excludes it).
+    """
+    u = np.asarray(u, dtype=float)
+    u = u / np.linalg.norm(u)
+    if array.m == 2 and array.axes is None:
+        return np.tile(u[:, None], (1, array.n))
+    G = _axes(array)
+    gxu = np.cross(G.T, u)                         # (n, 3)
+    norms = np.linalg.norm(gxu, axis=1)
+    if np.any(norms < 1e-12):
+        i = int(np.argmin(norms))
+        raise ValueError(f"u = {u} is parallel to gimbal axis {i + 1}; eq. 3.5 needs u != +-g_i")
+    d = np.cross(gxu, G.T) / norms[:, None]
+    return d.T
+
+
+def singular_angles(array: RotorArray, u, eps) -> np.ndarray:
+    """Gimbal angles of the singular configuration for direction u and signs eps (eq. 3.6)."""
+    hhat = singular_directions(array, u) * np.asarray(eps, dtype=float)
+    return np.arctan2(np.sum(array.b * hhat, axis=0), np.sum(array.a * hhat, axis=0))
+
+
+def singular_momenta(array: RotorArray, u) -> tuple[np.ndarray, np.ndarray]:
+    """Momenta of all 2^n singular configurations for direction u.
+
+    Returns (patterns (2^n, n), momenta (2^n, m)): momenta[k] = sum_i w_i eps_ki d_i.
+    """
+    pats = sign_patterns(array.n)
+    D = singular_directions(array, u) * array.w
+    return pats, pats @ D.T
+
+
+def envelope_extent(array: RotorArray, u) -> float:
+    """Saturation envelope extent along u: sum_i w_i |g_i x u| (u . h of the all-plus pattern)."""
+    u = np.asarray(u, dtype=float) / np.linalg.norm(u)
+    return float(u @ (singular_directions(array, u) @ array.w))
+
+
+def surfaces(array: RotorArray, directions: np.ndarray) -> dict[tuple, np.ndarray]:
+    """Singular surface points for many directions: {pattern: momenta (k, m)}.
+
+    Directions parallel to a gimbal axis are skipped.
+    """
+    pats = sign_patterns(array.n)
+    out = {tuple(p): [] for p in pats}
+    for u in directions:
+        try:
+            _, H = singular_momenta(array, u)
+        except ValueError:
+            continue
+        for p, h in zip(pats, H):
+            out[tuple(p)].append(h)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+@dataclass(frozen=True)
+class Classification:
+    """Result of :func:`classify`."""
+
+    rank: int
+    m: float                 #: manipulability sqrt(det(J J^T))
+    u: np.ndarray            #: singular direction (smallest left singular vector)
+    h: np.ndarray            #: array momentum
+    kind: str                #: nonsingular | saturation | elliptic | hyperbolic | degenerate
+    Q_eigenvalues: np.ndarray
+
+    def describe(self, deg: bool = False) -> str:
+        u = ", ".join(f"{x:+.4f}" for x in self.u)
+        h = ", ".join(f"{x:+.4f}" for x in self.h)
+        return (f"rank {self.rank}\nm    {self.m:.6g}\nu    ({u})\n|h|  {np.linalg.norm(self.h):.6g}  h = ({h})\n"
+                f"type {self.kind}")
+
+
+def classify(array: RotorArray, sigma, rtol: float = 1e-8) -> Classification:
+    """Rank, m, singular direction and type of the configuration sigma (eq. 3.7).
+
+    A configuration is singular when the smallest singular value of J is below
+    ``rtol`` times the largest.  Saturation: every u . h_i > 0 (all signs equal);
+    elliptic: Q = N^T P N definite; hyperbolic: Q indefinite; degenerate: Q singular
+    (a higher-order test is needed).
+    """
+    sigma = np.asarray(sigma, dtype=float)
+    J = array.jacobian(sigma)
+    h = array.momentum(sigma)
+    r = measures.rank(J, rtol)
+    m = measures.manipulability(J)
+    u = measures.singular_direction(J, h)
+    if r == array.m:
+        return Classification(r, m, u, h, "nonsingular", np.array([]))
+    proj = u @ (array.element_directions(sigma) * array.w)       # u . h_i
+    N = measures.null_space(J, rtol)
+    Q = N.T @ np.diag(proj) @ N
+    ev = np.linalg.eigvalsh(0.5 * (Q + Q.T))
+    tol = 1e-9 * max(np.max(np.abs(ev)), 1e-300)
+    ptol = 1e-12 * float(np.max(array.w))
+    if np.all(proj > ptol) or np.all(proj < -ptol):
+        kind = "saturation"
+    elif np.any(np.abs(ev) <= tol):
+        kind = "degenerate"
+    elif np.all(ev > 0) or np.all(ev < 0):
+        kind = "elliptic"
+    else:
+        kind = "hyperbolic"
+    return Classification(r, m, u, h, kind, ev)

@@ -1,0 +1,154 @@
+"""Rigid spacecraft with a CMG array and the Lyapunov feedback law (thesis chapter VI).
+
+Euler parameters beta = (b0, b1, b2, b3), b0 the scalar part, map body to
+inertial axes; their rate is beta_dot = 1/2 G(beta) omega (eq. 6.1), which is
+the Hamilton product beta_dot = 1/2 beta (x) (0, omega).
+
+Units: inertia kg.m2, rates rad/s, momentum N.m.s, torque N.m.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+# --------------------------------------------------------------------------- quaternions
+
+def quat_multiply(p, q) -> np.ndarray:
+    """Hamilton product p (x) q, scalar first."""
+    p0, pv = p[0], np.asarray(p[1:])
+    q0, qv = q[0], np.asarray(q[1:])
+    return np.concatenate(([p0 * q0 - pv @ qv], p0 * qv + q0 * pv + np.cross(pv, qv)))
+
+
+def quat_conjugate(q) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def kinematics_matrix(beta) -> np.ndarray:
+    """G(beta) of eq. 6.1, shape (4, 3)."""
+    b0, b1, b2, b3 = beta
+    return np.array([[-b1, -b2, -b3],
+                     [b0, -b3, b2],
+                     [b3, b0, -b1],
+                     [-b2, b1, b0]])
+
+
+def quat_rate(beta, omega) -> np.ndarray:
+    """beta_dot = 1/2 G(beta) omega, eq. 6.1."""
+    return 0.5 * kinematics_matrix(beta) @ omega
+
+
+def rotation_matrix(beta) -> np.ndarray:
+    """Direction cosine matrix body -> inertial of the unit quaternion beta."""
+    b0, b1, b2, b3 = beta
+    return np.array([
+        [b0*b0 + b1*b1 - b2*b2 - b3*b3, 2*(b1*b2 - b0*b3), 2*(b1*b3 + b0*b2)],
+        [2*(b1*b2 + b0*b3), b0*b0 - b1*b1 + b2*b2 - b3*b3, 2*(b2*b3 - b0*b1)],
+        [2*(b1*b3 - b0*b2), 2*(b2*b3 + b0*b1), b0*b0 - b1*b1 - b2*b2 + b3*b3],
+    ])
+
+
+def normalize_quaternion(q, name: str = "q") -> np.ndarray:
+    """q / |q|; ValueError naming ``name`` if q is not finite or has (near) zero norm."""
+    q = np.asarray(q, dtype=float)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise ValueError(f"{name} = {q.tolist()} must be 4 finite numbers")
+    norm = float(np.linalg.norm(q))
+    if norm < 1e-9:
+        raise ValueError(f"{name} = {q.tolist()} has norm {norm:.3g} and cannot be normalized")
+    return q / norm
+
+
+def error_quaternion(beta, beta_target) -> np.ndarray:
+    """Attitude of the body relative to the target: beta_target^* (x) beta.
+
+    For an inertially fixed target its rate obeys eq. 6.1 with the body rate, so
+    the Lyapunov law of eq. 6.5 applies to it unchanged.  No sign flip is made
+    (V stays smooth); with b0 < 0 the law takes the long way round.
+    """
+    return quat_multiply(quat_conjugate(beta_target), beta)
+
+
+def principal_angle(beta_err) -> float:
+    """Principal rotation angle of an error quaternion, rad, in [0, pi]."""
+    return float(2.0 * np.arccos(min(1.0, abs(float(beta_err[0])) / float(np.linalg.norm(beta_err)))))
+
+
+# --------------------------------------------------------------------------- dynamics
+
+def validate_inertia(I, name: str = "I") -> np.ndarray:
+    """The inertia as a 3x3 array; ValueError if it is not symmetric positive definite."""
+    I = np.asarray(I, dtype=float)
+    if I.shape != (3, 3) or not np.all(np.isfinite(I)):
+        raise ValueError(f"inertia {name} must be a finite 3x3 matrix, got {I.tolist()}")
+    if not np.allclose(I, I.T, rtol=1e-9, atol=1e-12 * max(1.0, np.abs(I).max())):
+        raise ValueError(f"inertia {name} = {I.tolist()} is not symmetric")
+    ev = np.linalg.eigvalsh(I)
+    if ev[0] <= 1e-12 * max(1.0, ev[-1]):
+        raise ValueError(f"inertia {name} = {I.tolist()} is not positive definite (eigenvalues {ev.tolist()})")
+    return I
+
+
+def omega_dot(I, I_inv, omega, h_cmg, h_dot_cmg, torque_ext=None) -> np.ndarray:
+    """Eq. 6.3b: I omega_dot = -omega x (I omega + h_cmg) - h_dot_cmg (+ external torque)."""
+    rhs = -np.cross(omega, I @ omega + h_cmg) - h_dot_cmg
+    if torque_ext is not None:
+        rhs = rhs + torque_ext
+    return I_inv @ rhs
+
+
+def body_momentum(I, omega, h_cmg) -> np.ndarray:
+    """Total angular momentum H = I omega + h_cmg in body axes, eq. 6.2."""
+    return I @ omega + h_cmg
+
+
+def lyapunov(beta_err, omega, I, k: float = 1.0) -> float:
+    """V = k[(b0 - 1)^2 + bv . bv] + 1/2 omega^T I omega, eq. 6.4 (the thesis has k = 1)."""
+    b0, bv = beta_err[0], beta_err[1:]
+    return float(k * ((b0 - 1.0) ** 2 + bv @ bv) + 0.5 * omega @ I @ omega)
+
+
+def control_torque(beta_err, omega, k: float, K) -> np.ndarray:
+    """Requested CMG output torque h_dot = k bv + K omega, eq. 6.5 (V_dot = -omega^T K omega)."""
+    K = np.asarray(K, dtype=float)
+    Kw = K @ omega if K.ndim == 2 else K * omega
+    return k * np.asarray(beta_err[1:]) + Kw
+
+
+def rigid_body_rhs(I, I_inv, beta, omega, h_cmg, h_dot_cmg):
+    """(beta_dot, omega_dot) of eqs. 6.1 and 6.3b."""
+    return quat_rate(beta, omega), omega_dot(I, I_inv, omega, h_cmg, h_dot_cmg)
+
+
+def propagate(I, I_inv, beta, omega, h_cmg0, h_dot_cmg, dt: float, substeps: int):
+    """Advance attitude and rate over dt with CMG momentum h(t) = h_cmg0 + h_dot_cmg t.
+
+    The CMG torque is held over the interval and the momentum ramps with it, so the
+    pair used in eq. 6.3b is consistent (dh/dt = h_dot exactly) and |I omega + h|
+    is conserved to the integrator's accuracy.  Classical RK4 with ``substeps``
+    equal steps; the quaternion is renormalized at the end of the interval.
+    """
+    hstep = dt / substeps
+    y = np.concatenate((beta, omega))
+
+    def f(t, y):
+        h = h_cmg0 + h_dot_cmg * t
+        bd, wd = rigid_body_rhs(I, I_inv, y[:4], y[4:], h, h_dot_cmg)
+        return np.concatenate((bd, wd))
+
+    t = 0.0
+    for _ in range(substeps):
+        y = rk4_step(f, t, y, hstep)
+        t += hstep
+    beta = y[:4] / np.linalg.norm(y[:4])
+    return beta, y[4:]
+
+
+def rk4_step(f, t: float, y: np.ndarray, h: float) -> np.ndarray:
+    """One classical Runge-Kutta step of y' = f(t, y)."""
+    k1 = f(t, y)
+    k2 = f(t + 0.5 * h, y + 0.5 * h * k1)
+    k3 = f(t + 0.5 * h, y + 0.5 * h * k2)
+    k4 = f(t + h, y + h * k3)
+    return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)

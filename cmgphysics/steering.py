@@ -1,0 +1,305 @@
+"""Steering laws: gimbal rates sigma_dot from a torque request tau (thesis chapters IV-V).
+
+Every law is a function ``law(J, tau, state) -> sigma_dot`` where ``state`` is a
+:class:`SteeringState` (the array geometry, the gimbal angles, the time and the
+law parameters).  :func:`steer` evaluates a law by its code or name and applies
+the common gimbal-rate limit: when |sigma_dot|_2 > rate_norm_max the whole vector
+is scaled down, its direction kept (thesis: 4 rad/s).
+
+Codes (the public contract of the SteeringLaw FMU's ``law`` parameter):
+
+==== ===================== ==========================================
+code name                  source
+==== ===================== ==========================================
+0    pseudoinverse         Moore-Penrose J^T (J J^T)^-1, eq. 2.6
+1    sr_inverse            Nakamura-Hanafusa, eq. 4.5
+2    gsr_inverse           Wie's generalized SR inverse (theory.md)
+3    extended_jacobian     Baillieul, eqs. 4.9-4.13
+4    scaled_null_motion    the thesis's proposal, eqs. 5.3-5.5
+5    local_gradient        J+ tau + k (I - J+ J) grad m
+==== ===================== ==========================================
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import numpy as np
+
+from . import measures
+from .kinematics import RotorArray
+
+
+@dataclass(frozen=True)
+class SteeringParams:
+    """Parameters shared by the laws (SI units; defaults from theory.md).
+
+    rate_norm_max : bound on |sigma_dot|_2, rad/s (thesis: 4).
+    C, p : scaled-null-motion constants of eq. 5.5.
+    alpha0, mu : SR weight alpha = alpha0 exp(-mu det(J J^T)) (eq. 4.5); the GSR
+        inverse uses the same pair for lambda0 and mu.
+    gsr_eps0, gsr_omega, gsr_phase : GSR dither e_i = eps0 sin(omega t + phase_i).
+    gradient_gain : k of the local-gradient law, rad/s per unit of grad m.
+    ej_gain : k of the extended Jacobian's drift correction -k G, 1/s.
+    """
+
+    rate_norm_max: float = 4.0
+    C: float = 1.0
+    p: float = 1.0
+    alpha0: float = 0.01
+    mu: float = 10.0
+    gsr_eps0: float = 0.01
+    gsr_omega: float = np.pi / 2
+    gsr_phase: tuple = (0.0, np.pi / 2, np.pi)
+    gradient_gain: float = 1.0
+    ej_gain: float = 1.0
+
+    def replace(self, **changes) -> "SteeringParams":
+        return replace(self, **changes)
+
+
+@dataclass
+class SteeringState:
+    """What a law may need besides J and tau."""
+
+    array: RotorArray
+    sigma: np.ndarray
+    t: float = 0.0
+    params: SteeringParams = field(default_factory=SteeringParams)
+    #: set by the extended Jacobian when J_e is singular while J is not
+    je_singular: bool = False
+    #: det(J_e) of the law's own extended Jacobian (eq. 4.12 or 5.3b)
+    det_je: float = float("nan")
+
+
+@dataclass(frozen=True)
+class SteeringResult:
+    """Output of :func:`steer`."""
+
+    rate: np.ndarray        #: gimbal rates after the limit, rad/s
+    rate_unlimited: np.ndarray
+    limited: bool           #: the rate limit scaled the vector down
+    m: float                #: manipulability sqrt(det(J J^T))
+    det_je: float           #: det of the law's extended Jacobian (eq. 4.12 or 5.3b)
+    je_singular: bool       #: extended Jacobian singular while J is not (law 3 only)
+
+
+# --------------------------------------------------------------------------- helpers
+
+def pseudoinverse_solution(J: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """J+ tau = J^T (J J^T)^-1 tau (eq. 2.6); minimum-norm least squares if J J^T is singular."""
+    try:
+        return J.T @ np.linalg.solve(J @ J.T, tau)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(J, tau, rcond=None)[0]
+
+
+def null_projector(J: np.ndarray) -> np.ndarray:
+    """I - J+ J (projection onto the null space of J)."""
+    n = J.shape[1]
+    try:
+        Jp = J.T @ np.linalg.inv(J @ J.T)
+    except np.linalg.LinAlgError:
+        Jp = np.linalg.pinv(J)
+    return np.eye(n) - Jp @ J
+
+
+def limit_rate(rate: np.ndarray, rate_norm_max: float) -> tuple[np.ndarray, bool]:
+    """Scale rate down so that |rate|_2 <= rate_norm_max, keeping its direction."""
+    norm = float(np.linalg.norm(rate))
+    if not np.isfinite(norm):
+        raise FloatingPointError(f"steering produced a non-finite gimbal rate {rate!r}")
+    if norm > rate_norm_max:
+        return rate * (rate_norm_max / norm), True
+    return rate, False
+
+
+# --------------------------------------------------------------------------- laws
+
+def pseudoinverse(J, tau, state: SteeringState):
+    """Moore-Penrose pseudoinverse, eq. 2.6: sigma_dot = J^T (J J^T)^-1 tau."""
+    return pseudoinverse_solution(J, tau)
+
+
+def sr_weight(J, params: SteeringParams) -> float:
+    """alpha = alpha0 exp(-mu det(J J^T)), eq. 4.5 (also lambda of the GSR inverse)."""
+    return params.alpha0 * np.exp(-params.mu * np.linalg.det(J @ J.T))
+
+
+def sr_inverse(J, tau, state: SteeringState):
+    """Singularity-robust inverse, eq. 4.5: J^T (J J^T + alpha I)^-1 tau.
+
+    Torque error bound: tau - J sigma_dot = alpha (J J^T + alpha I)^-1 tau, so
+    |J sigma_dot - tau| <= alpha / (lambda_min(J J^T) + alpha) |tau|.
+    """
+    alpha = sr_weight(J, state.params)
+    m = J.shape[0]
+    return J.T @ np.linalg.solve(J @ J.T + alpha * np.eye(m), tau)
+
+
+def gsr_dither(t: float, params: SteeringParams, m: int = 3) -> np.ndarray:
+    """Wie's dither matrix E = [[1, e3, e2], [e3, 1, e1], [e2, e1, 1]] (top-left m x m block)."""
+    e1, e2, e3 = (params.gsr_eps0 * np.sin(params.gsr_omega * t + ph) for ph in params.gsr_phase)
+    E = np.array([[1.0, e3, e2], [e3, 1.0, e1], [e2, e1, 1.0]])
+    return E[:m, :m]
+
+
+def gsr_inverse(J, tau, state: SteeringState):
+    """Generalized SR inverse (Wie): J^T (J J^T + lambda E(t))^-1 tau.
+
+    Torque error bound (Gershgorin on E): with |E| <= 1 + 2 eps0 and
+    |E - I| <= 2 eps0, |J sigma_dot - tau| <= lambda (1 + 2 eps0) /
+    (lambda_min(J J^T) + lambda (1 - 2 eps0)) |tau|.
+    """
+    lam = sr_weight(J, state.params)
+    E = gsr_dither(state.t, state.params, J.shape[0])
+    return J.T @ np.linalg.solve(J @ J.T + lam * E, tau)
+
+
+def optimality_condition(array: RotorArray, sigma) -> np.ndarray:
+    """Baillieul's G(sigma) = grad m . N (eq. 4.9), N the generalized cross product.
+
+    ``sigma`` may be one configuration (n,) or a batch (B, n); G has shape () or (B,).
+    """
+    S = np.atleast_2d(np.asarray(sigma, dtype=float))
+    D = array.a[None] * np.cos(S)[:, None, :] + array.b[None] * np.sin(S)[:, None, :]   # hhat (B, m, n)
+    T = array.b[None] * np.cos(S)[:, None, :] - array.a[None] * np.sin(S)[:, None, :]   # t (B, m, n)
+    J = T * array.w
+    C = -D * array.w
+    M = J @ np.swapaxes(J, 1, 2)
+    adj = measures.adjugate(M)
+    grad_det = 2.0 * np.einsum("bin,bij,bjn->bn", C, adj, J)
+    m = np.sqrt(np.clip(np.linalg.det(M), 0.0, None))
+    grad_m = grad_det / (2.0 * np.maximum(m, 1e-12))[:, None]
+    N = measures.null_vector(J)
+    G = np.sum(grad_m * N, axis=-1)
+    return G if np.ndim(sigma) == 2 else G[0]
+
+
+def optimality_gradient(array: RotorArray, sigma, step: float = 1e-6) -> np.ndarray:
+    """dG/dsigma by central differences (the last row of J_e, eq. 4.12), one batched call."""
+    sigma = np.asarray(sigma, dtype=float)
+    d = step * np.eye(sigma.size)
+    G = optimality_condition(array, np.vstack([sigma + d, sigma - d]))
+    return (G[: sigma.size] - G[sigma.size:]) / (2 * step)
+
+
+#: cond(J_e) above which the extended Jacobian counts as singular
+JE_COND_MAX = 1e8
+#: m / prod(w) below which J itself counts as singular
+M_SINGULAR_REL = 1e-6
+
+
+def extended_jacobian(J, tau, state: SteeringState):
+    """Baillieul's extended Jacobian (eqs. 4.9-4.13) maximizing the manipulability m.
+
+    Solves [J; dG/dsigma] sigma_dot = [tau; -k G]: the last row keeps the gimbals on
+    the manifold G = grad m . N = 0 (a local maximum or other critical point of m
+    along the null motion), with a drift correction of gain ``ej_gain``.  Where J_e
+    is singular but J is not -- the extra singularities the thesis criticises --
+    ``state.je_singular`` is set and the minimum-norm least-squares solution is used.
+    """
+    array, sigma, params = state.array, state.sigma, state.params
+    G = optimality_condition(array, sigma)
+    Je = np.vstack([J, optimality_gradient(array, sigma)])
+    rhs = np.append(tau, -params.ej_gain * G)
+    state.det_je = float(np.linalg.det(Je))
+    m_rel = measures.manipulability(J) / float(np.prod(array.w[: J.shape[0]]))
+    if np.linalg.cond(Je) > JE_COND_MAX:
+        state.je_singular = m_rel > M_SINGULAR_REL
+        return np.linalg.lstsq(Je, rhs, rcond=None)[0]
+    return np.linalg.solve(Je, rhs)
+
+
+def scaled_null_motion(J, tau, state: SteeringState):
+    """The thesis's proposed law (eqs. 5.3-5.5): sigma_dot = J+ tau + psi N.
+
+    psi = C det(J_e) |sigma_dot_MP|^p with J_e = [J; N^T] and sigma_dot_MP = J+ tau.
+
+    Normalisation: N is the *unit* null vector (the generalized cross product
+    divided by its norm).  This is the reading the thesis's own proof of eq. 5.4
+    needs (J_e J_e^T = diag(J J^T, 1) holds only for N^T N = 1).  Then
+    |det(J_e)| = m and |psi N| = C m |sigma_dot_MP|^p; the product det(J_e) N does
+    not depend on the sign of N.  Needs one degree of redundancy (n = m + 1).
+    """
+    params = state.params
+    N = measures.null_vector(J)
+    norm = np.linalg.norm(N)
+    rate_mp = pseudoinverse_solution(J, tau)
+    if norm == 0.0:
+        state.det_je = 0.0
+        return rate_mp
+    Nhat = N / norm
+    det_je = float(np.linalg.det(np.vstack([J, Nhat])))
+    state.det_je = det_je
+    psi = params.C * det_je * np.linalg.norm(rate_mp) ** params.p
+    return rate_mp + psi * Nhat
+
+
+def local_gradient(J, tau, state: SteeringState):
+    """Pseudoinverse plus null motion up the gradient of m: J+ tau + k (I - J+ J) grad m."""
+    _, grad_m = measures.manipulability_gradient(state.array, state.sigma, J)
+    return pseudoinverse_solution(J, tau) + state.params.gradient_gain * (null_projector(J) @ grad_m)
+
+
+@dataclass(frozen=True)
+class Law:
+    code: int
+    name: str
+    fn: Callable
+    exact: bool   #: delivers J sigma_dot = tau exactly away from singularities
+
+
+LAWS: dict[int, Law] = {
+    law.code: law for law in (
+        Law(0, "pseudoinverse", pseudoinverse, True),
+        Law(1, "sr_inverse", sr_inverse, False),
+        Law(2, "gsr_inverse", gsr_inverse, False),
+        Law(3, "extended_jacobian", extended_jacobian, True),
+        Law(4, "scaled_null_motion", scaled_null_motion, True),
+        Law(5, "local_gradient", local_gradient, True),
+    )
+}
+LAW_NAMES: dict[str, int] = {law.name: code for code, law in LAWS.items()}
+
+
+def resolve_law(law) -> Law:
+    """A :class:`Law` from its code (int) or name (str); ValueError naming the choices otherwise."""
+    if isinstance(law, Law):
+        return law
+    if isinstance(law, str) and law in LAW_NAMES:
+        return LAWS[LAW_NAMES[law]]
+    if isinstance(law, (int, np.integer)) and not isinstance(law, bool) and int(law) in LAWS:
+        return LAWS[int(law)]
+    choices = ", ".join(f"{c} {l.name}" for c, l in LAWS.items())
+    raise ValueError(f"unknown steering law {law!r}; choose one of: {choices}")
+
+
+def steer(law, array: RotorArray, sigma, tau, t: float = 0.0,
+          params: SteeringParams = SteeringParams(), J: np.ndarray | None = None) -> SteeringResult:
+    """Evaluate a steering law and apply the common rate limit.
+
+    Parameters
+    ----------
+    law : int or str
+        Law code or name (see :data:`LAWS`).
+    array : RotorArray
+        The array geometry (the flight software's model of the hardware).
+    sigma : array_like, shape (n,)
+        Gimbal angles, rad.
+    tau : array_like, shape (m,)
+        Requested output torque h_dot, N.m.
+    t : float
+        Time, s (used by the GSR dither).
+    """
+    spec = resolve_law(law)
+    sigma = np.asarray(sigma, dtype=float)
+    tau = np.asarray(tau, dtype=float)
+    if J is None:
+        J = array.jacobian(sigma)
+    state = SteeringState(array, sigma, t, params)
+    raw = np.asarray(spec.fn(J, tau, state), dtype=float)
+    rate, limited = limit_rate(raw, params.rate_norm_max)
+    if np.isnan(state.det_je) and J.shape[1] == J.shape[0] + 1:
+        state.det_je = measures.det_extended_jacobian(J)
+    return SteeringResult(rate, raw, limited, measures.manipulability(J), state.det_je, state.je_singular)

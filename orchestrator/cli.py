@@ -1,0 +1,104 @@
+"""cmgsim command line: a thin layer that maps arguments to one library call each.
+
+Heavy imports happen inside the branch that needs them so that --help is instant.
+User mistakes end in a one-line message and exit status 2 (1 for a failed
+simulation); --debug shows the traceback instead.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+class UsageError(Exception):
+    """A mistake in what the user asked for (exit status 2)."""
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def cmd_singularity_envelope(args) -> int:
+    from cmgphysics import pyramid
+    from .plots import envelope_figure
+    out = envelope_figure(pyramid(1.0, args.skew), Path(args.out))
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_singularity_classify(args) -> int:
+    import numpy as np
+    from cmgphysics import pyramid
+    from cmgphysics.singularity import classify
+    sigma = np.asarray(args.sigma, dtype=float)
+    if sigma.size != 4:
+        raise UsageError(f"--sigma needs 4 gimbal angles for the pyramid, got {sigma.size}")
+    if args.deg:
+        sigma = np.deg2rad(sigma)
+    print(classify(pyramid(args.h_wheel, args.skew), sigma).describe())
+    return 0
+
+
+def cmd_reference(args) -> int:
+    import numpy as np
+    from cmgphysics.cases import OPEN_LOOP_CASES, run_open_loop_case
+    from cmgphysics.steering import resolve_law
+    from .plots import open_loop_figure
+    law = resolve_law(int(args.law) if args.law.isdigit() else args.law)
+    traj = run_open_loop_case(args.case, law.code, args.dt)
+    out = Path(args.out)
+    hn = np.linalg.norm(traj.h, axis=1)
+    fig = open_loop_figure(traj, out / f"{args.case}_{law.name}.png",
+                           f"{OPEN_LOOP_CASES[args.case][0]} - {law.name} (monolithic reference)")
+    t_sing = traj.first_below(0.05)
+    print(f"{args.case} with {law.name}: min m = {traj.m.min():.4g} at t = {traj.t[traj.m.argmin()]:.3f} s; "
+          f"first m < 0.05 at {'never' if t_sing is None else f't = {t_sing:.3f} s'}; "
+          f"final |h| = {hn[-1]:.4f} N.m.s\nwrote {fig}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cmgsim", description=__doc__.splitlines()[0])
+    p.add_argument("--debug", action="store_true", help="show Python tracebacks")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    sg = sub.add_parser("singularity", help="singularity analysis of the 4-CMG pyramid (thesis ch. III)")
+    sgs = sg.add_subparsers(dest="what", required=True)
+    env = sgs.add_parser("envelope", help="draw the singular surfaces in the h1-h3 plane (thesis Fig. 6)")
+    env.add_argument("--out", default="out/envelope.png", help="PNG file to write")
+    env.add_argument("--skew", type=float, default=54.74, help="pyramid skew angle, deg")
+    env.set_defaults(func=cmd_singularity_envelope)
+    cl = sgs.add_parser("classify", help="rank, manipulability, singular direction and type of a configuration")
+    cl.add_argument("--sigma", type=_floats, required=True, help="gimbal angles, comma-separated (rad unless --deg)")
+    cl.add_argument("--deg", action="store_true", help="--sigma is in degrees")
+    cl.add_argument("--h-wheel", type=float, default=1.0, help="wheel momentum, N.m.s")
+    cl.add_argument("--skew", type=float, default=54.74, help="pyramid skew angle, deg")
+    cl.set_defaults(func=cmd_singularity_classify)
+
+    ref = sub.add_parser("reference", help="run a thesis open-loop case monolithically and plot it")
+    ref.add_argument("case", choices=["sim1", "sim2"])
+    ref.add_argument("--law", default="scaled_null_motion", help="steering law code or name")
+    ref.add_argument("--dt", type=float, default=1e-3, help="RK4 step, s")
+    ref.add_argument("--out", default="out", help="folder for the figure")
+    ref.set_defaults(func=cmd_reference)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (UsageError, ValueError) as exc:
+        if args.debug:
+            raise
+        print(f"cmgsim: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

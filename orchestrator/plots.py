@@ -1,0 +1,73 @@
+"""Figures laid out like the thesis's (Figs. 6-10).  matplotlib is imported here only."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def envelope_figure(array, out: Path, n_dir: int = 3601) -> Path:
+    """Singular surfaces of the array cut by the h1-h3 plane (thesis Fig. 6).
+
+    Directions u sweep the h1-h3 plane; for each of the 2^n sign patterns the
+    singular momentum is plotted (saturation pattern in black, internal in colour).
+    """
+    from cmgphysics import singularity as sg
+    plt = _plt()
+    ang = np.linspace(0, 2 * np.pi, n_dir)
+    dirs = np.column_stack([np.cos(ang), np.zeros_like(ang), np.sin(ang)])
+    surf = sg.surfaces(array, dirs)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    # internal surfaces first, the saturation envelope (all signs equal) on top
+    for pat, H in sorted(surf.items(), key=lambda item: len(set(item[0])) == 1):
+        if H.size == 0:
+            continue
+        sat = len(set(pat)) == 1
+        ax.plot(H[:, 0], H[:, 2], ".", ms=1.5 if not sat else 2.5,
+                color="k" if sat else None, alpha=1.0 if sat else 0.6)
+    ax.set_xlabel("h1 / h_w")
+    ax.set_ylabel("h3 / h_w")
+    ax.set_title(f"Singular momenta of the {array.name}, projected on the h1-h3 plane\n"
+                 "(u swept in that plane; black: saturation, all signs equal; colours: internal)", fontsize=9)
+    ax.set_aspect("equal")
+    ax.grid(True, alpha=0.3)
+    return _save(fig, out)
+
+
+def open_loop_figure(traj, out: Path, title: str) -> Path:
+    """Gimbal angles, rates, torque and momentum (thesis Figs. 7-8)."""
+    plt = _plt()
+    fig, axs = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    t = traj.t
+    axs[0, 0].plot(t, traj.sigma); axs[0, 0].set_ylabel("gimbal angle (rad)")
+    axs[0, 1].plot(t, traj.sigma_dot); axs[0, 1].set_ylabel("gimbal rate (rad/s)")
+    for i in range(traj.torque_out.shape[1]):
+        line, = axs[1, 0].plot(t, traj.torque_out[:, i], label=f"out {i + 1}")
+        axs[1, 0].plot(t, traj.torque_cmd[:, i], "--", color=line.get_color(), lw=0.8)
+    axs[1, 0].set_ylabel("torque (N.m), dashed: requested"); axs[1, 0].legend(fontsize=7)
+    axs[1, 1].plot(t, traj.h, lw=1); axs[1, 1].plot(t, np.linalg.norm(traj.h, axis=1), "k", label="|h|")
+    ax2 = axs[1, 1].twinx(); ax2.plot(t, traj.m, "r:", label="m"); ax2.set_ylabel("m (red)")
+    axs[1, 1].set_ylabel("array momentum (N.m.s)"); axs[1, 1].legend(fontsize=7)
+    for ax in axs[1]:
+        ax.set_xlabel("time (s)")
+    for ax in axs.flat:
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(title)
+    return _save(fig, out)
+
+
+def _save(fig, out: Path) -> Path:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    return out
