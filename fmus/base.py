@@ -1,0 +1,306 @@
+"""The shared FMI 2.0 base of the cmgsim slaves (pythonfmu 0.7).
+
+Each FMU declares its interface once, as data (:class:`Var` rows in
+``INTERFACE``), and implements three hooks:
+
+``configure()``
+    validate the parameters and (re)build the model; called before the first
+    output is read or step is taken, and again whenever a parameter changes
+    before initialization ends.
+``compute_outputs()``
+    fill the outputs from the state and the current inputs.
+``advance(t, dt)``
+    integrate the state from t to t + dt.
+
+What this base adds to pythonfmu, once for every slave:
+
+* vector variables as FMI structured names (``x[1]``, ``I[2,3]``) backed by numpy
+  arrays, with getters and setters generated from the table;
+* units (``unit`` attributes and ``UnitDefinitions``), ``initial`` attributes,
+  ``variability="fixed"`` parameters, and a complete ``ModelStructure``
+  (Outputs with their direct dependencies, InitialUnknowns), which pythonfmu
+  does not write and ``fmpy validate`` requires;
+* lazy output evaluation: outputs are recomputed from the current inputs when
+  they are read, so a direct-feedthrough output is right just after an input
+  was set (what a Gauss-Seidel master needs);
+* full state save and restore, internal integrator state included, and its
+  JSON serialization (floats round-trip exactly);
+* input checks: a NaN or infinite input, or a parameter ``configure`` rejects,
+  is logged through the FMI logger naming the variable and value, and the call
+  fails.
+
+Status codes: pythonfmu 0.7's C++ wrapper turns a Python exception into
+fmi2Fatal and a ``False`` from do_step into fmi2Discard; it has no path to
+fmi2Error.  A rejected input therefore ends the call with fmi2Fatal, with the
+message (variable name and value) in the log.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any, ClassVar
+from xml.etree.ElementTree import Element, SubElement
+
+import numpy as np
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, Boolean
+from pythonfmu.enums import Fmi2Status
+
+#: Units used by the slaves, as exponents of the SI base units (FMI 2.0 BaseUnit).
+UNITS: dict[str, dict[str, int]] = {
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "s": {"s": 1},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "N.m.s": {"kg": 1, "m": 2, "s": -1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "1": {},
+}
+
+CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
+             "output": Fmi2Causality.output}
+
+
+class ModelError(ValueError):
+    """A value the model cannot accept; the message names the variable and the value."""
+
+
+@dataclass(frozen=True)
+class Var:
+    """One row of an FMU's interface table.
+
+    name : base name (``gimbal_angle``); ``shape`` () for a scalar, (k,) for
+        ``name[1]..name[k]``, (r, c) for ``name[1,1]..name[r,c]``.
+    causality : "parameter", "input" or "output".
+    start : default value (scalar or nested list matching shape).
+    unit : one of :data:`UNITS`.
+    kind : "Real", "Integer" or "Boolean".
+    depends : for outputs, the inputs (base names) it depends on directly.
+    """
+
+    name: str
+    causality: str
+    start: Any
+    unit: str
+    description: str
+    shape: tuple = ()
+    kind: str = "Real"
+    depends: tuple = ()
+
+    def elements(self):
+        """(structured name, numpy index) of each scalar element, row-major."""
+        if self.shape == ():
+            yield self.name, ()
+            return
+        for idx in np.ndindex(*self.shape):
+            yield f"{self.name}[{','.join(str(i + 1) for i in idx)}]", idx
+
+
+def interface_table(interface) -> list[dict]:
+    """The interface as rows (for documentation and README tables)."""
+    return [dict(name=v.name + ("" if not v.shape else "[" + ",".join(str(s) for s in v.shape) + "]"),
+                 causality=v.causality, type=v.kind, unit=v.unit, start=v.start, description=v.description)
+            for v in interface]
+
+
+class CmgSlave(Fmi2Slave):
+    """Base of the cmgsim slaves; see the module docstring."""
+
+    INTERFACE: ClassVar[tuple[Var, ...]] = ()
+    author = "cmgsim"
+    license = "MIT"
+    version = "0.1.0"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.v: dict[str, np.ndarray] = {}
+        self._vars_by_name: dict[str, Var] = {}
+        self._time = 0.0
+        self._initialized = False
+        self._stale_params = True
+        self._stale_outputs = True
+        for var in self.INTERFACE:
+            dtype = {"Real": float, "Integer": np.int64, "Boolean": bool}[var.kind]
+            self.v[var.name] = np.array(var.start, dtype=dtype).reshape(var.shape)
+            self._vars_by_name[var.name] = var
+            for name, idx in var.elements():
+                self._register(var, name, idx)
+
+    # ------------------------------------------------------------------ registration
+    def _register(self, var: Var, name: str, idx: tuple):
+        arr = self.v[var.name]
+        cls = {"Real": Real, "Integer": Integer, "Boolean": Boolean}[var.kind]
+        convert = {"Real": float, "Integer": int, "Boolean": bool}[var.kind]
+        variability = (Fmi2Variability.fixed if var.causality == "parameter" else
+                       Fmi2Variability.continuous if var.kind == "Real" else Fmi2Variability.discrete)
+
+        if var.causality == "output":
+            def getter(arr=arr, idx=idx):
+                self._sync()
+                return convert(arr[idx])
+        else:
+            def getter(arr=arr, idx=idx):
+                return convert(arr[idx])
+
+        def setter(value, arr=arr, idx=idx, param=var.causality == "parameter"):
+            arr[idx] = value
+            self._stale_outputs = True
+            if param:
+                self._stale_params = True
+
+        self.register_variable(cls(name, causality=CAUSALITY[var.causality], variability=variability,
+                                   description=var.description, getter=getter,
+                                   setter=None if var.causality == "output" else setter))
+
+    # ------------------------------------------------------------------ hooks
+    def configure(self):
+        """Validate parameters and build the model (subclass hook)."""
+
+    def compute_outputs(self):
+        """Fill the outputs from state and inputs (subclass hook)."""
+
+    def advance(self, t: float, dt: float):
+        """Integrate the state over [t, t + dt] (subclass hook)."""
+        raise NotImplementedError
+
+    def internal_state(self) -> dict:
+        """Integrator state beyond the registered variables, JSON-able (subclass hook)."""
+        return {}
+
+    def restore_internal_state(self, state: dict):
+        """Inverse of :meth:`internal_state` (subclass hook)."""
+
+    # ------------------------------------------------------------------ helpers for subclasses
+    def finite(self, name: str) -> np.ndarray:
+        """The value of variable ``name``; ModelError naming the first non-finite element."""
+        arr = self.v[name]
+        if not np.all(np.isfinite(arr)):
+            for elem, idx in self._vars_by_name[name].elements():
+                if not np.isfinite(arr[idx]):
+                    raise ModelError(f"{elem} = {float(arr[idx])!r} is not finite")
+        return arr
+
+    def positive(self, name: str, allow_zero: bool = False, why: str = "") -> np.ndarray:
+        """The value of ``name``; ModelError naming the first element that is not finite and > 0 (>= 0)."""
+        arr = self.finite(name)
+        bad = arr < 0 if allow_zero else arr <= 0
+        if np.any(bad):
+            for elem, idx in self._vars_by_name[name].elements():
+                if bad[idx]:
+                    raise ModelError(f"{elem} = {float(arr[idx])!r} must be {'>= 0' if allow_zero else 'positive'}{why}")
+        return arr
+
+    def check_inputs(self):
+        for var in self.INTERFACE:
+            if var.causality == "input" and var.kind == "Real":
+                self.finite(var.name)
+
+    # ------------------------------------------------------------------ FMI entry points
+    def _guarded(self, what: str, fn, *args):
+        try:
+            return fn(*args)
+        except (ModelError, ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            msg = f"{self.instance_name} ({type(self).__name__}), {what} at t = {self._time:g}: {exc}"
+            self.log(msg, Fmi2Status.error)
+            raise ModelError(msg) from None
+
+    def _sync(self):
+        def run():
+            if self._stale_params:
+                if self._initialized:
+                    raise ModelError("parameters are fixed after initialization")
+                self.configure()
+                self._stale_params = False
+            if self._stale_outputs:
+                self.check_inputs()
+                self.compute_outputs()
+                self._stale_outputs = False
+        self._guarded("evaluating outputs", run)
+
+    def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
+        self._time = float(start_time)
+
+    def exit_initialization_mode(self):
+        self._sync()
+        self._initialized = True
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        self._sync()
+        self._guarded("do_step", self._step, current_time, step_size)
+        return True
+
+    def _step(self, t: float, dt: float):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ModelError(f"communication step size {dt!r} must be positive")
+        self.advance(t, dt)
+        self._time = t + dt
+        self._stale_outputs = True
+
+    # ------------------------------------------------------------------ state
+    def _get_fmu_state(self) -> dict:
+        return {"v": {k: a.tolist() for k, a in self.v.items()},
+                "time": self._time, "initialized": self._initialized,
+                "stale_params": self._stale_params, "internal": self.internal_state()}
+
+    def _set_fmu_state(self, state: dict):
+        for k, value in state["v"].items():
+            self.v[k][...] = np.asarray(value, dtype=self.v[k].dtype).reshape(self.v[k].shape)
+        self._time = state["time"]
+        self._initialized = state["initialized"]
+        self._stale_params = state["stale_params"]
+        if not self._stale_params:
+            self.configure()
+        self.restore_internal_state(state["internal"])
+        self._stale_outputs = True
+
+    @staticmethod
+    def _fmu_state_to_bytes(state: dict) -> bytes:
+        return json.dumps(state).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes) -> dict:
+        return json.loads(data.decode("utf-8"))
+
+    # ------------------------------------------------------------------ modelDescription
+    def to_xml(self, model_options: dict | None = None) -> Element:
+        root = super().to_xml(model_options or {})
+        cosim = root.find("CoSimulation")
+        units = Element("UnitDefinitions")
+        for name, exps in UNITS.items():
+            u = SubElement(units, "Unit", name=name)
+            SubElement(u, "BaseUnit", {k: str(v) for k, v in exps.items()})
+        root.insert(list(root).index(cosim) + 1, units)
+
+        index_of, kind_of, base_of = {}, {}, {}
+        for i, sv in enumerate(root.find("ModelVariables"), start=1):
+            name = sv.get("name")
+            base = name.split("[")[0]
+            var = self._vars_by_name[base]
+            index_of[name], base_of[name] = i, base
+            typ = sv[0]
+            if var.kind == "Real":
+                typ.set("unit", var.unit)
+            if var.causality == "parameter":
+                sv.set("initial", "exact")
+            elif var.causality == "output":
+                sv.set("initial", "calculated")
+                typ.attrib.pop("start", None)
+            kind_of[name] = var.causality
+
+        structure = root.find("ModelStructure")
+        for child in list(structure):
+            structure.remove(child)
+        outputs = [n for n, c in kind_of.items() if c == "output"]
+        inputs_of = {}
+        for n in outputs:
+            deps = self._vars_by_name[base_of[n]].depends
+            inputs_of[n] = [index_of[m] for m, b in base_of.items() if b in deps]
+        if outputs:
+            out_el = SubElement(structure, "Outputs")
+            init_el = SubElement(structure, "InitialUnknowns")
+            for n in outputs:
+                deps = " ".join(str(i) for i in inputs_of[n])
+                kinds = " ".join("dependent" for _ in inputs_of[n])
+                SubElement(out_el, "Unknown", index=str(index_of[n]), dependencies=deps, dependenciesKind=kinds)
+                # Initial values depend on parameters as well as inputs: no dependency list (= all knowns).
+                SubElement(init_el, "Unknown", index=str(index_of[n]))
+        return root

@@ -1,0 +1,76 @@
+"""CmgArray: a 4-CMG pyramid (thesis Fig. 2) driven by gimbal rate commands.
+
+Equations (thesis eqs. 2.1-2.5b, cmgphysics.kinematics):
+    h(sigma)   = sum_i h_i (a_i cos sigma_i + b_i sin sigma_i)       array momentum, body frame
+    torque     = J(sigma) sigma_dot,  J = dh/dsigma                   CMG output torque = dh/dt
+Gimbal i sits at phi_i = (i-1) 90 deg, theta_i = skew_angle.
+
+Gimbal rate loop: each commanded rate is first clipped to +-gimbal_rate_max
+(the hardware limit).  With gimbal_bandwidth = 0 the gimbal follows the clipped
+command at once (ideal rate tracking: gimbal_rate and torque then depend directly
+on gimbal_rate_cmd); with gimbal_bandwidth = b > 0 the rate obeys the first-order
+loop d(rate)/dt = b (clipped command - rate).  Both are integrated exactly over a
+communication step with the command held.
+
+Sign convention: `torque` is the torque the array produces (dh/dt, the thesis's
+CMG output torque); the torque it exerts on the spacecraft is -torque.
+"""
+import numpy as np
+from pythonfmu.default_experiment import DefaultExperiment
+
+from cmgphysics.kinematics import PYRAMID_SKEW_DEG, pyramid
+from fmus.base import CmgSlave, Var
+
+N = 4
+
+
+class CmgArray(CmgSlave):
+    description = "4-CMG pyramid array: gimbal angles, momentum and output torque from gimbal rate commands"
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=0.01)
+    INTERFACE = (
+        Var("gimbal_rate_cmd", "input", [0.0] * N, "rad/s", "commanded gimbal rates", (N,)),
+        Var("gimbal_angle", "output", [0.0] * N, "rad", "gimbal angles sigma_i", (N,)),
+        Var("gimbal_rate", "output", [0.0] * N, "rad/s", "actual gimbal rates (after limit and rate loop)", (N,),
+            depends=("gimbal_rate_cmd",)),
+        Var("h", "output", [0.0] * 3, "N.m.s", "array angular momentum, body frame (eq. 2.4)", (3,)),
+        Var("torque", "output", [0.0] * 3, "N.m",
+            "CMG output torque dh/dt = J sigma_dot (eq. 2.5b); the torque on the spacecraft is its negative", (3,),
+            depends=("gimbal_rate_cmd",)),
+        Var("h_wheel", "parameter", [1.0] * N, "N.m.s", "wheel angular momentum of each unit", (N,)),
+        Var("skew_angle", "parameter", float(np.deg2rad(PYRAMID_SKEW_DEG)), "rad", "pyramid skew angle theta"),
+        Var("gimbal_angle0", "parameter", [0.0] * N, "rad", "initial gimbal angles", (N,)),
+        Var("gimbal_rate_max", "parameter", 4.0, "rad/s", "per-gimbal rate limit (hardware)"),
+        Var("gimbal_bandwidth", "parameter", 0.0, "rad/s", "bandwidth of the gimbal rate loop; 0 = ideal tracking"),
+    )
+
+    def configure(self):
+        hw = self.positive("h_wheel")
+        self.positive("gimbal_rate_max")
+        self.positive("gimbal_bandwidth", allow_zero=True, why=" (0 = ideal rate tracking)")
+        self.array = pyramid(hw.copy(), float(np.rad2deg(self.finite("skew_angle"))))
+        if not self._initialized:
+            self.v["gimbal_angle"][:] = self.finite("gimbal_angle0")
+            self.v["gimbal_rate"][:] = 0.0
+
+    def _commanded(self):
+        lim = float(self.v["gimbal_rate_max"])
+        return np.clip(self.v["gimbal_rate_cmd"], -lim, lim)
+
+    def compute_outputs(self):
+        sigma = self.v["gimbal_angle"]
+        if self.v["gimbal_bandwidth"] == 0:
+            self.v["gimbal_rate"][:] = self._commanded()
+        self.v["h"][:] = self.array.momentum(sigma)
+        self.v["torque"][:] = self.array.jacobian(sigma) @ self.v["gimbal_rate"]
+
+    def advance(self, t, dt):
+        c = self._commanded()
+        b = float(self.v["gimbal_bandwidth"])
+        if b == 0:
+            self.v["gimbal_angle"] += c * dt
+            self.v["gimbal_rate"][:] = c
+        else:
+            r0 = self.v["gimbal_rate"].copy()
+            decay = np.exp(-b * dt)
+            self.v["gimbal_angle"] += c * dt + (r0 - c) * (1.0 - decay) / b
+            self.v["gimbal_rate"][:] = c + (r0 - c) * decay

@@ -1,0 +1,94 @@
+"""Build the three FMUs with pythonfmu, bundling the physics core and the shared base.
+
+Each FMU's resources hold its slave script (a distinct module name), the
+``cmgphysics`` package and ``fmus/base.py``: the target needs only a Python with
+numpy and scipy.  ``documentation/index.html`` is generated from the slave's
+docstring (equations, sign conventions) and its interface table.
+"""
+from __future__ import annotations
+
+import html
+import importlib
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """Where an FMU's slave lives; the single list of the project's FMUs."""
+
+    folder: str       #: folder under fmus/
+    module: str       #: script module name (distinct per FMU)
+    model: str        #: class name = modelIdentifier = FMU file stem
+    instance: str     #: default instance name in scenarios
+
+    @property
+    def script(self) -> Path:
+        return ROOT / "fmus" / self.folder / f"{self.module}.py"
+
+    def slave_class(self):
+        return getattr(importlib.import_module(f"fmus.{self.folder}.{self.module}"), self.model)
+
+
+FMUS = (
+    FmuSpec("cmg_array", "cmg_array_fmu", "CmgArray", "cmg"),
+    FmuSpec("steering", "steering_fmu", "SteeringLaw", "steering"),
+    FmuSpec("spacecraft", "spacecraft_fmu", "Spacecraft", "spacecraft"),
+)
+
+
+def _copy_package(src: Path, dest: Path, only: tuple[str, ...] | None = None):
+    dest.mkdir(parents=True)
+    for f in src.glob("*.py"):
+        if only is None or f.name in only:
+            shutil.copy2(f, dest / f.name)
+
+
+def documentation_html(spec: FmuSpec) -> str:
+    """index.html of an FMU: its docstring and its variable table."""
+    from fmus.base import interface_table
+    cls = spec.slave_class()
+    module = importlib.import_module(f"fmus.{spec.folder}.{spec.module}")
+    rows = "\n".join(
+        "<tr>" + "".join(f"<td>{html.escape(str(r[k]))}</td>" for k in
+                         ("name", "causality", "type", "unit", "start", "description")) + "</tr>"
+        for r in interface_table(cls.INTERFACE))
+    return f"""<!DOCTYPE html>
+<html><head><meta charset="utf-8"><title>{spec.model}</title>
+<style>body{{font-family:sans-serif;max-width:60em;margin:2em auto}} pre{{background:#f4f4f4;padding:1em}}
+table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:.2em .5em;font-size:90%}}</style></head>
+<body><h1>{spec.model}</h1><p>{html.escape(cls.description)}</p>
+<h2>Equations and conventions</h2><pre>{html.escape(module.__doc__ or '')}</pre>
+<h2>Variables</h2><p>Vectors use FMI structured names, 1-based: <code>x[1]</code>, <code>I[2,3]</code>.</p>
+<table><tr><th>name</th><th>causality</th><th>type</th><th>unit</th><th>start</th><th>description</th></tr>
+{rows}</table>
+<p>Built by cmgsim with pythonfmu. Source equations: B. S. Budiman, Singularity avoidance algorithms for
+spacecraft attitude control using single gimbal control moment gyroscopes, Texas A&amp;M, 1991.</p>
+</body></html>
+"""
+
+
+def build_fmus(out_dir: Path | str = "build/fmus") -> dict[str, Path]:
+    """Build every FMU into out_dir; returns {model name: path}."""
+    from pythonfmu.builder import FmuBuilder
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    built = {}
+    with tempfile.TemporaryDirectory(prefix="cmgsim_build_") as tmp:
+        stage = Path(tmp) / "stage"
+        _copy_package(ROOT / "cmgphysics", stage / "cmgphysics")
+        _copy_package(ROOT / "fmus", stage / "fmus", ("__init__.py", "base.py"))
+        for spec in FMUS:
+            doc = Path(tmp) / f"doc_{spec.model}"
+            doc.mkdir()
+            (doc / "index.html").write_text(documentation_html(spec), encoding="utf-8")
+            path = FmuBuilder.build_FMU(
+                spec.script, dest=out_dir / f"{spec.model}.fmu",
+                project_files=[stage / "cmgphysics", stage / "fmus"], documentation_folder=doc,
+                canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+            built[spec.model] = Path(path)
+    return built

@@ -1,0 +1,239 @@
+"""Each FMU as a black box through fmpy: validation, standalone behaviour, state, bad input."""
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+from fmpy.validation import validate_fmu
+
+from cmgphysics import LAWS, pyramid
+from cmgphysics.measures import manipulability
+
+MODELS = ("CmgArray", "SteeringLaw", "Spacecraft")
+
+
+def inputs(**columns):
+    """A constant input signal table for simulate_fmu from {name: value}."""
+    names = list(columns)
+    dtype = [("time", float)] + [(n, float) for n in names]
+    row = tuple(columns[n] for n in names)
+    return np.array([(0.0,) + row, (1e6,) + row], dtype=dtype)
+
+
+def vec(name, values):
+    return {f"{name}[{i + 1}]": float(v) for i, v in enumerate(values)}
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_fmpy_validate_reports_no_problems(fmu_paths, model):
+    assert validate_fmu(str(fmu_paths[model])) == []
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_every_variable_has_description_and_declared_unit(fmu_paths, model):
+    md = read_model_description(str(fmu_paths[model]))
+    units = {u.name for u in md.unitDefinitions}
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    assert md.defaultExperiment is not None and md.defaultExperiment.stopTime is not None
+    for v in md.modelVariables:
+        assert v.description, v.name
+        if v.type == "Real":
+            assert v.unit in units, v.name
+    outputs = {v.name for v in md.modelVariables if v.causality == "output"}
+    assert {u.variable.name for u in md.initialUnknowns} == outputs
+
+
+def test_steering_declares_direct_feedthrough(fmu_paths):
+    md = read_model_description(str(fmu_paths["SteeringLaw"]))
+    deps = {u.variable.name: {d.name for d in u.dependencies} for u in md.outputs}
+    assert deps["gimbal_rate_cmd[1]"] == {"torque_cmd[1]", "torque_cmd[2]", "torque_cmd[3]",
+                                          "gimbal_angle[1]", "gimbal_angle[2]", "gimbal_angle[3]",
+                                          "gimbal_angle[4]"}
+    assert deps["m"] == {f"gimbal_angle[{i}]" for i in range(1, 5)}
+
+
+def test_documentation_is_bundled(fmu_paths, tmp_path):
+    import zipfile
+    for model in MODELS:
+        with zipfile.ZipFile(fmu_paths[model]) as z:
+            doc = z.read("documentation/index.html").decode()
+        assert "Sign convention" in doc and "<table>" in doc
+
+
+# ------------------------------------------------------------------ standalone behaviour
+
+def test_cmg_array_integrates_a_constant_rate_exactly(fmu_paths):
+    rate = np.array([0.3, -0.2, 0.1, 0.25])
+    sigma0 = np.array([0.1, 0.0, -0.3, 0.2])
+    res = simulate_fmu(str(fmu_paths["CmgArray"]), stop_time=2.0, step_size=0.01,
+                       start_values=vec("gimbal_angle0", sigma0), input=inputs(**vec("gimbal_rate_cmd", rate)),
+                       output=[f"gimbal_angle[{i}]" for i in range(1, 5)] + [f"h[{i}]" for i in range(1, 4)]
+                       + [f"torque[{i}]" for i in range(1, 4)])
+    sigma = np.column_stack([res[f"gimbal_angle[{i}]"] for i in range(1, 5)])
+    expected = sigma0 + np.outer(res["time"], rate)
+    assert np.max(np.abs(sigma - expected)) < 1e-12
+    arr = pyramid(1.0)
+    h = np.column_stack([res[f"h[{i}]"] for i in range(1, 4)])
+    tq = np.column_stack([res[f"torque[{i}]"] for i in range(1, 4)])
+    assert np.allclose(h, [arr.momentum(s) for s in sigma], atol=1e-12)
+    assert np.allclose(tq, [arr.jacobian(s) @ rate for s in sigma], atol=1e-12)
+    # torque is dh/dt: compare with the finite difference of the recorded momentum
+    dh = np.diff(h, axis=0) / 0.01
+    assert np.max(np.abs(dh - 0.5 * (tq[1:] + tq[:-1]))) < 1e-4
+
+
+def test_cmg_array_rate_limit_and_first_order_loop(fmu_paths):
+    res = simulate_fmu(str(fmu_paths["CmgArray"]), stop_time=1.0, step_size=0.01,
+                       start_values={"gimbal_rate_max": 0.5, "gimbal_bandwidth": 20.0},
+                       input=inputs(**vec("gimbal_rate_cmd", [2.0, -0.2, 0.0, 0.0])),
+                       output=["gimbal_rate[1]", "gimbal_rate[2]", "gimbal_angle[1]"])
+    t = res["time"]
+    # gimbal 1 is commanded 2 rad/s, saturates at 0.5; both follow 1 - exp(-20 t)
+    assert np.allclose(res["gimbal_rate[1]"], 0.5 * (1 - np.exp(-20 * t)), atol=1e-12)
+    assert np.allclose(res["gimbal_rate[2]"], -0.2 * (1 - np.exp(-20 * t)), atol=1e-12)
+    assert np.allclose(res["gimbal_angle[1]"], 0.5 * (t - (1 - np.exp(-20 * t)) / 20), atol=1e-12)
+
+
+@pytest.mark.parametrize("code", sorted(LAWS))
+def test_steering_delivers_the_requested_torque_away_from_singularities(fmu_paths, code):
+    sigma = np.array([0.4, -0.9, 1.3, 0.2])
+    assert manipulability(pyramid(1.0).jacobian(sigma)) > 0.5
+    tau = np.array([0.3, -0.2, 0.25])
+    res = simulate_fmu(str(fmu_paths["SteeringLaw"]), stop_time=0.5, step_size=0.1,
+                       start_values={"law": code},
+                       input=inputs(**vec("torque_cmd", tau), **vec("gimbal_angle", sigma)),
+                       output=[f"torque_out[{i}]" for i in range(1, 4)] + ["m"])
+    out = np.column_stack([res[f"torque_out[{i}]"] for i in range(1, 4)])
+    err = np.linalg.norm(out - tau, axis=1).max()
+    if LAWS[code].exact:
+        assert err < 1e-9
+    else:
+        # SR/GSR: within the regularization's bound (steering.sr_inverse / gsr_inverse docstrings)
+        J = pyramid(1.0).jacobian(sigma)
+        lam_min = np.linalg.eigvalsh(J @ J.T)[0]
+        alpha = 0.01 * np.exp(-10.0 * np.linalg.det(J @ J.T))
+        eps = 0.01 if code == 2 else 0.0
+        bound = alpha * (1 + 2 * eps) / (lam_min + alpha * (1 - 2 * eps)) * np.linalg.norm(tau)
+        assert 0 < err <= bound
+
+
+def test_spacecraft_coasting_conserves_momentum_and_energy(fmu_paths):
+    I = np.array([[15.0, 0.4, -0.3], [0.4, 12.0, 0.2], [-0.3, 0.2, 10.0]])
+    w0 = np.array([0.1, -0.05, 0.2])
+    sv = {f"I[{i + 1},{j + 1}]": I[i, j] for i in range(3) for j in range(3)}
+    sv.update(vec("omega0", w0))
+    res = simulate_fmu(str(fmu_paths["Spacecraft"]), stop_time=60.0, step_size=0.1, start_values=sv,
+                       output=[f"q[{i}]" for i in range(1, 5)] + [f"omega[{i}]" for i in range(1, 4)])
+    w = np.column_stack([res[f"omega[{i}]"] for i in range(1, 4)])
+    Iw = w @ I.T
+    H = np.linalg.norm(Iw, axis=1)
+    E = 0.5 * np.einsum("ki,ki->k", w, Iw)
+    assert np.max(np.abs(H - H[0])) / H[0] < 1e-9
+    assert np.max(np.abs(E - E[0])) / E[0] < 1e-9
+    assert np.ptp(w[:, 0]) > 1e-3  # the body really tumbles (not a trivial constant)
+
+
+# ------------------------------------------------------------------ state save and restore
+
+class Slave:
+    """A bare FMU2Slave with logging collected, for the state and error tests."""
+
+    def __init__(self, path, start_values=None):
+        self.md = read_model_description(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.messages = []
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(str(path)),
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="x")
+        self.fmu.instantiate(loggingOn=True, callbacks=None)
+        self.fmu.setupExperiment(startTime=0.0)
+        self.set(start_values or {})
+
+    def set(self, values):
+        for name, value in values.items():
+            if name in self.vr and self.md.modelVariables[self.vr[name]].type == "Integer":
+                self.fmu.setInteger([self.vr[name]], [int(value)])
+            else:
+                self.fmu.setReal([self.vr[name]], [float(value)])
+
+    def get(self, names):
+        return np.array(self.fmu.getReal([self.vr[n] for n in names]))
+
+    def outputs(self):
+        return self.get([v.name for v in self.md.modelVariables if v.causality == "output"])
+
+
+@pytest.mark.parametrize("model,start,inp", [
+    ("CmgArray", {"gimbal_bandwidth": 5.0}, vec("gimbal_rate_cmd", [0.3, -0.1, 0.2, 0.05])),
+    ("SteeringLaw", {"law": 2}, {**vec("torque_cmd", [0.2, 0.1, -0.1]), **vec("gimbal_angle", [0.3, 0.1, -0.2, 0.4])}),
+    ("Spacecraft", {**vec("q0", [0.7071, 0.7071, 0, 0]), **vec("omega0", [0.01, -0.02, 0.03])},
+     {**vec("h_cmg", [0.1, 0.2, -0.1]), **vec("torque_cmg", [0.05, -0.02, 0.01])}),
+])
+def test_state_save_restore_and_serialize_are_bit_identical(fmu_paths, model, start, inp):
+    s = Slave(fmu_paths[model], start)
+    s.fmu.enterInitializationMode()
+    s.set(inp)
+    s.fmu.exitInitializationMode()
+    t, h = 0.0, 0.05
+    for _ in range(7):
+        s.fmu.doStep(t, h); t += h
+    state = s.fmu.getFMUstate()
+    blob = s.fmu.serializeFMUstate(state)
+    t_saved = t
+    first = []
+    for _ in range(9):
+        s.fmu.doStep(t, h); t += h
+        first.append(s.outputs())
+    # restore in place
+    s.fmu.setFMUstate(state)
+    t = t_saved
+    again = []
+    for _ in range(9):
+        s.fmu.doStep(t, h); t += h
+        again.append(s.outputs())
+    assert np.array_equal(np.array(first), np.array(again))
+    # and into a fresh instance from the serialized bytes
+    other = Slave(fmu_paths[model])
+    other.fmu.enterInitializationMode(); other.fmu.exitInitializationMode()
+    other.fmu.setFMUstate(other.fmu.deSerializeFMUstate(blob))
+    t = t_saved
+    fresh = []
+    for _ in range(9):
+        other.fmu.doStep(t, h); t += h
+        fresh.append(other.outputs())
+    assert np.array_equal(np.array(first), np.array(fresh))
+    # the state really moved (the comparison is not between constants); SteeringLaw's GSR dither moves with t
+    assert not np.array_equal(first[0], first[-1])
+    s.fmu.freeFMUstate(state)
+    for x in (s, other):
+        x.fmu.terminate(); x.fmu.freeInstance()
+
+
+# ------------------------------------------------------------------ bad input
+
+def _fails_with_message(path, start, inp, expect, steps=1):
+    logged = []
+
+    def logger(component, instance, status, category, message):
+        logged.append(message.decode())
+
+    with pytest.raises(FMICallException) as info:
+        simulate_fmu(str(path), stop_time=0.1 * steps, step_size=0.1, start_values=start,
+                     input=inputs(**inp) if inp else None, logger=logger, debug_logging=True)
+    assert info.value.status >= 3  # not OK, not a warning: pythonfmu 0.7 maps a Python exception to fmi2Fatal
+    assert any(all(e in m for e in expect) for m in logged), logged
+
+
+@pytest.mark.parametrize("model,start,inp,expect", [
+    ("CmgArray", {}, vec("gimbal_rate_cmd", [0, np.nan, 0, 0]), ["gimbal_rate_cmd[2]", "nan", "not finite"]),
+    ("CmgArray", {"h_wheel[3]": 0.0}, None, ["h_wheel[3] = 0.0", "positive"]),
+    ("SteeringLaw", {}, vec("torque_cmd", [np.inf, 0, 0]), ["torque_cmd[1] = inf"]),
+    ("SteeringLaw", {"law": 7}, None, ["law = 7", "unknown steering law"]),
+    ("SteeringLaw", {"h_wheel[1]": -1.0}, None, ["h_wheel[1] = -1.0"]),
+    ("Spacecraft", {"q0[1]": 0.0}, None, ["q0", "cannot be normalized"]),
+    ("Spacecraft", {"q_target[1]": np.nan}, None, ["q_target[1] = nan"]),
+    ("Spacecraft", {"I[1,2]": 2.0}, None, ["inertia I", "not symmetric"]),
+    ("Spacecraft", {"I[3,3]": -1.0}, None, ["inertia I", "not positive definite"]),
+    ("Spacecraft", {}, vec("h_cmg", [0, 0, np.nan]), ["h_cmg[3] = nan"]),
+])
+def test_bad_input_fails_with_a_message_naming_the_variable(fmu_paths, model, start, inp, expect):
+    _fails_with_message(fmu_paths[model], start, inp, expect)

@@ -1,0 +1,154 @@
+"""Singular configurations and their classification (thesis chapter III) against theory.md."""
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings, strategies as st
+from hypothesis.extra.numpy import arrays
+
+from cmgphysics import measures
+from cmgphysics.kinematics import PYRAMID_SKEW_DEG, pyramid
+from cmgphysics.singularity import (classify, envelope_extent, sign_patterns, singular_angles,
+                                    singular_directions, singular_momenta)
+
+PROPS = settings(max_examples=50, deadline=None)
+ARR = pyramid(1.0)
+BETA = np.deg2rad(PYRAMID_SKEW_DEG)
+#: theory.md's reference numbers are those of the exact skew acos(1/sqrt(3)) = 54.7356 deg
+MAGIC_DEG = np.rad2deg(np.arccos(1.0 / np.sqrt(3.0)))
+
+
+def unit(v):
+    return np.asarray(v, dtype=float) / np.linalg.norm(v)
+
+
+def test_elliptic_internal_singularity():
+    sigma = np.deg2rad([-90.0, 0.0, 90.0, 0.0])
+    J = ARR.jacobian(sigma)
+    assert measures.rank(J) == 2
+    c = classify(ARR, sigma)
+    assert c.rank == 2
+    np.testing.assert_allclose(c.u, [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(c.h, [2 * np.cos(BETA), 0.0, 0.0], atol=1e-12)
+    assert np.linalg.norm(c.h) == pytest.approx(2 * np.cos(BETA), abs=1e-12)
+    assert c.kind == "elliptic"
+    # By hand (u = x): P = diag(c, -1, c, 1), null space {(1,0,-1,0), (c,1,c,-1)}:
+    # Q = diag(2c, 2c^3) in that (orthogonal) basis -- both positive.
+    assert np.all(c.Q_eigenvalues > 0)
+    assert c.m < 1e-12
+
+
+def test_hyperbolic_singularity_at_zero_momentum():
+    sigma = np.deg2rad([90.0, -90.0, 90.0, -90.0])
+    c = classify(ARR, sigma)
+    np.testing.assert_allclose(c.h, 0.0, atol=1e-12)
+    assert c.rank == 2
+    np.testing.assert_allclose(np.abs(c.u), [0.0, 0.0, 1.0], atol=1e-12)
+    assert c.kind == "hyperbolic"
+    # By hand: P = s diag(1, -1, 1, -1), null space {(1,0,1,0), (0,1,0,1)}/sqrt 2: Q = s diag(1, -1)
+    np.testing.assert_allclose(np.sort(np.abs(c.Q_eigenvalues)), [np.sin(BETA)] * 2, rtol=1e-9)
+    assert np.prod(c.Q_eigenvalues) < 0
+
+
+def test_envelope_extent_closed_forms():
+    c, s = np.cos(BETA), np.sin(BETA)
+    x, z = [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]
+    assert envelope_extent(ARR, x) == pytest.approx(2 + 2 * c, abs=1e-12)
+    assert envelope_extent(ARR, [0.0, 1.0, 0.0]) == pytest.approx(2 + 2 * c, abs=1e-12)
+    assert envelope_extent(ARR, z) == pytest.approx(4 * s, abs=1e-12)
+    pats, H = singular_momenta(ARR, x)
+    np.testing.assert_array_equal(pats[0], np.ones(4))
+    assert np.linalg.norm(H[0]) == pytest.approx(2 + 2 * c, abs=1e-12)
+    np.testing.assert_allclose(H[0], [2 + 2 * c, 0.0, 0.0], atol=1e-12)
+    _, Hz = singular_momenta(ARR, z)
+    np.testing.assert_allclose(Hz[0], [0.0, 0.0, 4 * s], atol=1e-12)
+    # scales with the wheel momentum
+    assert envelope_extent(pyramid(2.1), x) == pytest.approx(2.1 * (2 + 2 * c), abs=1e-12)
+
+
+def test_reference_numbers_of_theory_md():
+    # theory.md quotes 3.1547, 3.2660 and 1.1547 (4 decimals); they are
+    # 2 + 2/sqrt 3, 4 sqrt(2/3) and 2/sqrt 3, i.e. the exact skew acos(1/sqrt 3).
+    arr = pyramid(1.0, skew_deg=MAGIC_DEG)
+    assert envelope_extent(arr, [1, 0, 0]) == pytest.approx(3.1547, abs=5e-5)
+    assert envelope_extent(arr, [0, 1, 0]) == pytest.approx(3.1547, abs=5e-5)
+    assert envelope_extent(arr, [0, 0, 1]) == pytest.approx(3.2660, abs=5e-5)
+    assert np.linalg.norm(arr.momentum(np.deg2rad([-90.0, 0.0, 90.0, 0.0]))) == pytest.approx(1.1547, abs=5e-5)
+    # The package's default is the thesis's rounded 54.74 deg (theory.md: "skew beta =
+    # 54.74 deg"); with it 2 + 2c = 3.15458, checked in test_envelope_extent_closed_forms.
+    assert PYRAMID_SKEW_DEG == 54.74
+
+
+def test_sign_patterns():
+    pats = sign_patterns(4)
+    assert pats.shape == (16, 4)
+    assert len({tuple(p) for p in pats}) == 16
+    np.testing.assert_array_equal(pats[0], np.ones(4))
+    np.testing.assert_array_equal(pats[-1], -np.ones(4))
+
+
+@st.composite
+def directions(draw):
+    u = draw(arrays(float, 3, elements=st.floats(-1, 1)))
+    assume(np.linalg.norm(u) > 0.1)
+    u = unit(u)
+    # eq. 3.5 excludes u = +-g_i; keep well away so the angles are well conditioned
+    assume(np.min(np.linalg.norm(np.cross(ARR.axes.T, u), axis=1)) > 0.05)
+    return u
+
+
+@PROPS
+@given(u=directions(), h_w=st.floats(0.1, 5.0))
+def test_every_sign_pattern_is_singular_about_u(u, h_w):
+    arr = pyramid(h_w)
+    pats, H = singular_momenta(arr, u)
+    assert pats.shape == (16, 4)
+    for eps, h_expected in zip(pats, H):
+        sigma = singular_angles(arr, u, eps)
+        J = arr.jacobian(sigma)
+        # no torque along u: u . t_i = 0 for all i
+        np.testing.assert_allclose(u @ arr.torque_axes(sigma), 0.0, atol=1e-12)
+        assert measures.rank(J) == 2
+        assert measures.smallest_singular_value(J) < 1e-12 * h_w
+        c = classify(arr, sigma)
+        assert abs(c.u @ u) == pytest.approx(1.0, abs=1e-9)
+        np.testing.assert_allclose(arr.momentum(sigma), h_expected, atol=1e-12 * h_w)
+        # each momentum axis is eps_i (g_i x u) x g_i / |g_i x u| (eq. 3.6)
+        for i in range(4):
+            g = arr.axes[:, i]
+            d = np.cross(np.cross(g, u), g)
+            np.testing.assert_allclose(arr.element_directions(sigma)[:, i], eps[i] * unit(d), atol=1e-12)
+    # the all-plus pattern reaches the envelope: u . h = sum h_w |g_i x u|
+    assert u @ H[0] == pytest.approx(h_w * np.sum(np.linalg.norm(np.cross(arr.axes.T, u), axis=1)), rel=1e-12)
+    assert u @ H[0] == pytest.approx(envelope_extent(arr, u), rel=1e-12)
+
+
+@PROPS
+@given(u=directions())
+def test_saturation_configuration_classifies_as_saturation(u):
+    for eps in (np.ones(4), -np.ones(4)):
+        c = classify(ARR, singular_angles(ARR, u, eps))
+        assert c.rank == 2
+        assert c.kind == "saturation"
+        # u is oriented along h, and h reaches the envelope
+        assert c.u @ c.h == pytest.approx(envelope_extent(ARR, u), rel=1e-9)
+
+
+def test_saturation_along_x():
+    sigma = singular_angles(ARR, [1.0, 0.0, 0.0], np.ones(4))
+    c = classify(ARR, sigma)
+    assert c.kind == "saturation"
+    np.testing.assert_allclose(c.u, [1.0, 0.0, 0.0], atol=1e-12)
+    assert np.linalg.norm(c.h) == pytest.approx(2 + 2 * np.cos(BETA), abs=1e-12)
+
+
+def test_nonsingular_configuration():
+    c = classify(ARR, np.zeros(4))
+    assert c.rank == 3 and c.kind == "nonsingular"
+    J = ARR.jacobian(np.zeros(4))
+    assert c.m == pytest.approx(np.sqrt(np.linalg.det(J @ J.T)), rel=1e-12)
+    # m(0) = sqrt(2c^2 * 2c^2 * 4s^2) = 4 c^2 s
+    assert c.m == pytest.approx(4 * np.cos(BETA) ** 2 * np.sin(BETA), rel=1e-12)
+
+
+def test_direction_parallel_to_gimbal_axis_is_rejected():
+    with pytest.raises(ValueError, match="gimbal axis 2"):
+        singular_directions(ARR, ARR.axes[:, 1])

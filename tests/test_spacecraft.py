@@ -1,0 +1,229 @@
+"""Rigid spacecraft, Euler parameters and the Lyapunov law (thesis chapter VI)."""
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings, strategies as st
+from hypothesis.extra.numpy import arrays
+
+from cmgphysics import spacecraft as sc
+
+PROPS = settings(max_examples=50, deadline=None)
+seeds = st.integers(0, 2**32 - 1)
+
+
+def hamilton(p, q):
+    """Independent Hamilton product (scalar first) via the left-multiplication matrix."""
+    p0, p1, p2, p3 = p
+    L = np.array([[p0, -p1, -p2, -p3],
+                  [p1, p0, -p3, p2],
+                  [p2, p3, p0, -p1],
+                  [p3, -p2, p1, p0]])
+    return L @ np.asarray(q, dtype=float)
+
+
+def random_quaternion(rng):
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+def random_inertia(rng):
+    """Symmetric positive definite, principal moments 5..20 kg m2 in random axes."""
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return Q @ np.diag(rng.uniform(5.0, 20.0, 3)) @ Q.T
+
+
+def rotate(q, v):
+    """q (x) (0, v) (x) q^*: body vector to inertial."""
+    qc = np.array([q[0], -q[1], -q[2], -q[3]])
+    return hamilton(hamilton(q, np.concatenate(([0.0], v))), qc)[1:]
+
+
+# --------------------------------------------------------------------------- quaternions
+
+@PROPS
+@given(seed=seeds)
+def test_quat_multiply_is_hamilton(seed):
+    rng = np.random.default_rng(seed)
+    p, q = rng.normal(size=4), rng.normal(size=4)
+    np.testing.assert_allclose(sc.quat_multiply(p, q), hamilton(p, q), atol=1e-14)
+
+
+@PROPS
+@given(seed=seeds)
+def test_quat_rate_is_half_q_times_omega(seed):
+    rng = np.random.default_rng(seed)
+    q, w = random_quaternion(rng), rng.normal(size=3)
+    expected = 0.5 * hamilton(q, np.concatenate(([0.0], w)))
+    np.testing.assert_allclose(sc.quat_rate(q, w), expected, atol=1e-15)
+    # theory.md's expanded form: b0_dot = -1/2 bv . w, bv_dot = 1/2 (b0 w + bv x w)
+    np.testing.assert_allclose(sc.quat_rate(q, w)[0], -0.5 * q[1:] @ w, atol=1e-15)
+    np.testing.assert_allclose(sc.quat_rate(q, w)[1:], 0.5 * (q[0] * w + np.cross(q[1:], w)), atol=1e-15)
+
+
+@PROPS
+@given(seed=seeds)
+def test_rotation_matrix(seed):
+    rng = np.random.default_rng(seed)
+    q, v = random_quaternion(rng), rng.normal(size=3)
+    R = sc.rotation_matrix(q)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
+    assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-14)
+    np.testing.assert_allclose(R @ v, rotate(q, v), atol=1e-14)
+    # q and -q are the same attitude
+    np.testing.assert_allclose(sc.rotation_matrix(-q), R, atol=1e-15)
+
+
+def test_rotation_matrix_quarter_turn_about_x():
+    # beta0 of the rest-to-rest maneuver: 90 deg about x; body y maps to inertial z
+    R = sc.rotation_matrix(np.array([1.0, 1.0, 0.0, 0.0]) / np.sqrt(2))
+    np.testing.assert_allclose(R, [[1, 0, 0], [0, 0, -1], [0, 1, 0]], atol=1e-15)
+
+
+@PROPS
+@given(seed=seeds)
+def test_error_quaternion(seed):
+    rng = np.random.default_rng(seed)
+    q, qt = random_quaternion(rng), random_quaternion(rng)
+    np.testing.assert_allclose(sc.error_quaternion(qt, qt), [1.0, 0.0, 0.0, 0.0], atol=1e-15)
+    qe = sc.error_quaternion(q, qt)
+    # the error rotation carries the target frame into the body frame: R(q) = R(qt) R(qe)
+    np.testing.assert_allclose(sc.rotation_matrix(qt) @ sc.rotation_matrix(qe), sc.rotation_matrix(q), atol=1e-14)
+    # principal angle = the angle of R(qe)
+    angle = np.arccos(np.clip((np.trace(sc.rotation_matrix(qe)) - 1) / 2, -1, 1))
+    assert sc.principal_angle(qe) == pytest.approx(angle, abs=1e-6)
+
+
+# --------------------------------------------------------------------------- input checks
+
+@pytest.mark.parametrize("I, what", [
+    (np.array([[10.0, 1.0, 0.0], [0.0, 10.0, 0.0], [0.0, 0.0, 10.0]]), "symmetric"),
+    (np.diag([10.0, 10.0, 0.0]), "positive definite"),
+    (np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), "positive definite"),   # eigenvalues 3, -1, 1
+    (np.diag([10.0, -5.0, 3.0]), "positive definite"),
+    (np.diag([10.0, np.nan, 3.0]), "finite"),
+    (np.eye(2), "3x3"),
+])
+def test_validate_inertia_rejects(I, what):
+    with pytest.raises(ValueError) as info:
+        sc.validate_inertia(I, name="I_spacecraft")
+    assert "I_spacecraft" in str(info.value)
+    assert what in str(info.value)
+
+
+def test_validate_inertia_accepts_spd():
+    I = random_inertia(np.random.default_rng(1))
+    np.testing.assert_array_equal(sc.validate_inertia(I), I)
+
+
+@pytest.mark.parametrize("q", [np.zeros(4), [np.nan, 0, 0, 1], [1, np.inf, 0, 0], [1, 0, 0]])
+def test_normalize_quaternion_rejects(q):
+    with pytest.raises(ValueError, match="q_initial"):
+        sc.normalize_quaternion(q, "q_initial")
+
+
+def test_normalize_quaternion():
+    np.testing.assert_allclose(sc.normalize_quaternion([2.0, 0, 0, 0]), [1, 0, 0, 0])
+    np.testing.assert_allclose(sc.normalize_quaternion([1.0, 1.0, 0, 0]), [2**-0.5, 2**-0.5, 0, 0])
+
+
+# --------------------------------------------------------------------------- Lyapunov law
+
+@PROPS
+@given(seed=seeds, full_K=st.booleans(), k=st.floats(0.1, 5.0))
+def test_lyapunov_derivative(seed, full_K, k):
+    """Along eqs. 6.1 and 6.3b with h_dot = k bv + K omega (eq. 6.5): V_dot = -omega^T K omega."""
+    rng = np.random.default_rng(seed)
+    I = random_inertia(rng)
+    I_inv = np.linalg.inv(I)
+    q, qt = random_quaternion(rng), random_quaternion(rng)
+    omega = rng.normal(size=3) * rng.uniform(0.05, 1.0)
+    h = rng.normal(size=3) * 2.0            # any CMG momentum: it drops out of V_dot
+    if full_K:
+        A = rng.normal(size=(3, 3))
+        K = A @ A.T + np.eye(3)
+    else:
+        K = rng.uniform(1.0, 10.0, 3)
+    Kmat = K if full_K else np.diag(K)
+
+    def flow(q, w):
+        h_dot = sc.control_torque(sc.error_quaternion(q, qt), w, k, K)
+        return sc.quat_rate(q, w), sc.omega_dot(I, I_inv, w, h, h_dot)
+
+    def V(q, w):
+        return sc.lyapunov(sc.error_quaternion(q, qt), w, I, k)
+
+    qd, wd = flow(q, omega)
+    eps = 1e-5
+    V_dot = (V(q + eps * qd, omega + eps * wd) - V(q - eps * qd, omega - eps * wd)) / (2 * eps)
+    expected = -omega @ Kmat @ omega
+    assert V_dot == pytest.approx(expected, rel=1e-6)
+    assert expected < 0
+
+
+def test_lyapunov_function_values():
+    I = np.diag([15.0, 12.0, 10.0])
+    assert sc.lyapunov(np.array([1.0, 0, 0, 0]), np.zeros(3), I, k=2.0) == 0.0
+    # 90 deg about x: (b0 - 1)^2 + |bv|^2 = 2 - 2 cos 45 deg
+    qe = np.array([1.0, 1.0, 0, 0]) / np.sqrt(2)
+    w = np.array([0.1, 0.2, -0.3])
+    expected = 2.0 * (2 - np.sqrt(2)) + 0.5 * (15 * 0.01 + 12 * 0.04 + 10 * 0.09)
+    assert sc.lyapunov(qe, w, I, k=2.0) == pytest.approx(expected, rel=1e-14)
+
+
+# --------------------------------------------------------------------------- propagation
+
+def inertial_momentum(q, I, w, h):
+    return sc.rotation_matrix(q) @ (I @ w + h)
+
+
+@PROPS
+@given(seed=seeds, ramp=st.booleans())
+def test_propagate_conserves_inertial_momentum(seed, ramp):
+    rng = np.random.default_rng(seed)
+    I = random_inertia(rng)
+    I_inv = np.linalg.inv(I)
+    q, w = random_quaternion(rng), rng.normal(size=3) * 0.3
+    h0 = rng.normal(size=3)
+    h_dot = rng.normal(size=3) * 0.5 if ramp else np.zeros(3)
+    H0 = inertial_momentum(q, I, w, h0)
+    dt, substeps = 0.1, 10
+    q1, w1 = sc.propagate(I, I_inv, q, w, h0, h_dot, dt, substeps)
+    H1 = inertial_momentum(q1, I, w1, h0 + h_dot * dt)
+    # measured: worst |H1 - H0| / |H0| ~ 1e-13 over seeds (RK4, step 10 ms)
+    assert np.linalg.norm(H1 - H0) <= 1e-9 * np.linalg.norm(H0)
+    assert np.linalg.norm(q1) == pytest.approx(1.0, abs=1e-15)
+    # and the step did something
+    assert np.linalg.norm(w1 - w) > 0 or np.linalg.norm(h_dot) == 0
+
+
+def test_propagate_long_run_invariants():
+    """100 intervals of 0.1 s: H inertial constant with a ramping h, energy with h = 0."""
+    rng = np.random.default_rng(7)
+    I = random_inertia(rng)
+    I_inv = np.linalg.inv(I)
+    q0, w0 = random_quaternion(rng), np.array([0.3, -0.5, 0.2])
+    h, h_dot = np.array([0.5, -0.2, 0.1]), np.array([0.05, 0.02, -0.03])
+    q, w = q0, w0
+    H0 = inertial_momentum(q0, I, w0, h)
+    for _ in range(100):
+        q, w = sc.propagate(I, I_inv, q, w, h, h_dot, 0.1, 10)
+        h = h + 0.1 * h_dot
+    assert np.linalg.norm(inertial_momentum(q, I, w, h) - H0) <= 1e-9 * np.linalg.norm(H0)
+
+    # torque-free, no CMG momentum: kinetic energy and |I w| conserved
+    q, w = q0, w0
+    E0, L0 = 0.5 * w0 @ I @ w0, np.linalg.norm(I @ w0)
+    for _ in range(100):
+        q, w = sc.propagate(I, I_inv, q, w, np.zeros(3), np.zeros(3), 0.1, 10)
+    assert 0.5 * w @ I @ w == pytest.approx(E0, rel=1e-9)
+    assert np.linalg.norm(I @ w) == pytest.approx(L0, rel=1e-9)
+    assert np.linalg.norm(w - w0) > 1e-3      # it tumbled (w0 is not along a principal axis)
+
+
+def test_omega_dot_eq_6_3b():
+    I = np.diag([15.0, 12.0, 10.0])
+    w, h, hd = np.array([0.1, -0.2, 0.3]), np.array([1.0, 0.5, -0.5]), np.array([0.2, 0.1, 0.0])
+    expected = np.linalg.solve(I, -np.cross(w, I @ w + h) - hd)
+    np.testing.assert_allclose(sc.omega_dot(I, np.linalg.inv(I), w, h, hd), expected, rtol=1e-13)
+    ext = np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(sc.omega_dot(I, np.linalg.inv(I), w, h, hd, ext),
+                               expected + np.linalg.solve(I, ext), rtol=1e-13)
