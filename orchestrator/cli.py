@@ -61,6 +61,29 @@ def cmd_reference(args) -> int:
     return 0
 
 
+def cmd_build(args) -> int:
+    from .build import build_fmus
+    for model, path in build_fmus(args.out).items():
+        print(f"built {path}")
+    return 0
+
+
+def cmd_validate(args) -> int:
+    from .build import FMUS, build_fmus
+    from .validate import format_table, validate_all
+    if args.fmus:
+        folder = Path(args.fmus)
+        paths = {spec.model: folder / f"{spec.model}.fmu" for spec in FMUS}
+        missing = [str(p) for p in paths.values() if not p.is_file()]
+        if missing:
+            raise UsageError(f"no FMU at {', '.join(missing)} (build them with `cmgsim build --out {folder}`)")
+    else:
+        paths = build_fmus(args.out)
+    checks = validate_all(paths)
+    print(format_table(checks))
+    return 0 if all(c.ok for c in checks) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cmgsim", description=__doc__.splitlines()[0])
     p.add_argument("--debug", action="store_true", help="show Python tracebacks")
@@ -78,6 +101,14 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("--h-wheel", type=float, default=1.0, help="wheel momentum, N.m.s")
     cl.add_argument("--skew", type=float, default=54.74, help="pyramid skew angle, deg")
     cl.set_defaults(func=cmd_singularity_classify)
+
+    b = sub.add_parser("build", help="build the three FMUs with pythonfmu")
+    b.add_argument("--out", default="build/fmus", help="folder for the .fmu files")
+    b.set_defaults(func=cmd_build)
+    v = sub.add_parser("validate", help="fmpy validation and a short standalone run of each FMU")
+    v.add_argument("--fmus", help="folder with built FMUs (default: build them into --out first)")
+    v.add_argument("--out", default="build/fmus", help="where to build when --fmus is not given")
+    v.set_defaults(func=cmd_validate)
 
     ref = sub.add_parser("reference", help="run a thesis open-loop case monolithically and plot it")
     ref.add_argument("case", choices=["sim1", "sim2"])
