@@ -121,28 +121,39 @@ def rigid_body_rhs(I, I_inv, beta, omega, h_cmg, h_dot_cmg):
     return quat_rate(beta, omega), omega_dot(I, I_inv, omega, h_cmg, h_dot_cmg)
 
 
-def propagate(I, I_inv, beta, omega, h_cmg0, h_dot_cmg, dt: float, substeps: int):
-    """Advance attitude and rate over dt with CMG momentum h(t) = h_cmg0 + h_dot_cmg t.
+def propagate_momentum(I_inv, beta, H_body, h_cmg0, h_dot_cmg, dt: float, substeps: int):
+    """Advance attitude and total momentum over dt, CMG momentum h(t) = h_cmg0 + h_dot_cmg t.
 
-    The CMG torque is held over the interval and the momentum ramps with it, so the
-    pair used in eq. 6.3b is consistent (dh/dt = h_dot exactly) and |I omega + h|
-    is conserved to the integrator's accuracy.  Classical RK4 with ``substeps``
-    equal steps; the quaternion is renormalized at the end of the interval.
+    Momentum form of eqs. 6.1-6.3b with no external torque: the state is the body
+    components of H = I omega + h_cmg, which obey dH/dt = -omega x H, and the rate
+    follows from the momentum split, omega = I^-1 (H - h_cmg).  |H| is then
+    conserved to the integrator's accuracy whatever h_cmg does, and the rate is
+    exact for the CMG momentum it is given.  Classical RK4 with ``substeps`` equal
+    steps; the quaternion is renormalized at the end.
     """
     hstep = dt / substeps
-    y = np.concatenate((beta, omega))
+    y = np.concatenate((beta, H_body))
 
     def f(t, y):
-        h = h_cmg0 + h_dot_cmg * t
-        bd, wd = rigid_body_rhs(I, I_inv, y[:4], y[4:], h, h_dot_cmg)
-        return np.concatenate((bd, wd))
+        H = y[4:]
+        w = I_inv @ (H - (h_cmg0 + h_dot_cmg * t))
+        return np.concatenate((quat_rate(y[:4], w), -np.cross(w, H)))
 
     t = 0.0
     for _ in range(substeps):
         y = rk4_step(f, t, y, hstep)
         t += hstep
-    beta = y[:4] / np.linalg.norm(y[:4])
-    return beta, y[4:]
+    return y[:4] / np.linalg.norm(y[:4]), y[4:]
+
+
+def propagate(I, I_inv, beta, omega, h_cmg0, h_dot_cmg, dt: float, substeps: int):
+    """Advance (beta, omega) over dt with the CMG torque held and h(t) = h_cmg0 + h_dot_cmg t.
+
+    Uses :func:`propagate_momentum`; the rate returned is the one at the end of the
+    interval, for h = h_cmg0 + h_dot_cmg dt.
+    """
+    beta, H = propagate_momentum(I_inv, beta, I @ omega + h_cmg0, h_cmg0, h_dot_cmg, dt, substeps)
+    return beta, I_inv @ (H - (h_cmg0 + h_dot_cmg * dt))
 
 
 def rk4_step(f, t: float, y: np.ndarray, h: float) -> np.ndarray:

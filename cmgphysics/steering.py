@@ -184,8 +184,12 @@ def optimality_gradient(array: RotorArray, sigma, step: float = 1e-6) -> np.ndar
     return (G[: sigma.size] - G[sigma.size:]) / (2 * step)
 
 
-#: cond(J_e) above which the extended Jacobian counts as singular
-JE_COND_MAX = 1e8
+#: transversality |N . dG/dsigma| / |dG/dsigma| = |det J_e| / (m |dG/dsigma|) below which J_e counts
+#: as singular: the last row of J_e is then within 0.6 deg of the row space of J.  Along simulation II
+#: the law stalls at the rate limit with values near 1e-3; where it tracks the request they exceed 0.05.
+JE_TRANSVERSALITY_MIN = 1e-2
+#: cond(J_e) above which J_e is solved in the least-squares sense
+JE_COND_MAX = 1e12
 #: m / prod(w) below which J itself counts as singular
 M_SINGULAR_REL = 1e-6
 
@@ -197,16 +201,20 @@ def extended_jacobian(J, tau, state: SteeringState):
     the manifold G = grad m . N = 0 (a local maximum or other critical point of m
     along the null motion), with a drift correction of gain ``ej_gain``.  Where J_e
     is singular but J is not -- the extra singularities the thesis criticises --
-    ``state.je_singular`` is set and the minimum-norm least-squares solution is used.
+    ``state.je_singular`` is set (see JE_TRANSVERSALITY_MIN); where J_e is numerically
+    singular the minimum-norm least-squares solution is used.
     """
     array, sigma, params = state.array, state.sigma, state.params
     G = optimality_condition(array, sigma)
     Je = np.vstack([J, optimality_gradient(array, sigma)])
     rhs = np.append(tau, -params.ej_gain * G)
     state.det_je = float(np.linalg.det(Je))
-    m_rel = measures.manipulability(J) / float(np.prod(array.w[: J.shape[0]]))
+    m = measures.manipulability(J)
+    row = np.linalg.norm(Je[-1])
+    transversality = abs(state.det_je) / (m * row) if m * row > 0 else 0.0
+    state.je_singular = transversality < JE_TRANSVERSALITY_MIN and \
+        m / float(np.prod(array.w[: J.shape[0]])) > M_SINGULAR_REL
     if np.linalg.cond(Je) > JE_COND_MAX:
-        state.je_singular = m_rel > M_SINGULAR_REL
         return np.linalg.lstsq(Je, rhs, rcond=None)[0]
     return np.linalg.solve(Je, rhs)
 

@@ -12,6 +12,9 @@ Each FMU declares its interface once, as data (:class:`Var` rows in
 ``advance(t, dt)``
     integrate the state from t to t + dt.
 
+and, where needed, ``start()`` (initialization ends) and ``internal_state()`` /
+``restore_internal_state()`` for state that is not a registered variable.
+
 What this base adds to pythonfmu, once for every slave:
 
 * vector variables as FMI structured names (``x[1]``, ``I[2,3]``) backed by numpy
@@ -158,6 +161,9 @@ class CmgSlave(Fmi2Slave):
     def compute_outputs(self):
         """Fill the outputs from state and inputs (subclass hook)."""
 
+    def start(self):
+        """Called once when initialization ends, inputs and parameters set (subclass hook)."""
+
     def advance(self, t: float, dt: float):
         """Integrate the state over [t, t + dt] (subclass hook)."""
         raise NotImplementedError
@@ -221,7 +227,9 @@ class CmgSlave(Fmi2Slave):
 
     def exit_initialization_mode(self):
         self._sync()
+        self._guarded("exitInitializationMode", self.start)
         self._initialized = True
+        self._stale_outputs = True
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         self._sync()

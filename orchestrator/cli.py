@@ -84,6 +84,45 @@ def cmd_validate(args) -> int:
     return 0 if all(c.ok for c in checks) else 1
 
 
+def cmd_run(args) -> int:
+    from .master import SimulationError
+    from .run import run_scenario
+    from .scenario import ScenarioError, parse_set
+    try:
+        overrides = [parse_set(x) for x in args.set]
+        res = run_scenario(args.scenario, overrides, args.out, args.step, args.master, args.fmus)
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+    except SimulationError as exc:
+        print(f"cmgsim: simulation failed: {exc}", file=sys.stderr)
+        return 1
+    print(format_summary(res.summary, res.out_dir))
+    return 0
+
+
+def format_summary(s: dict, out_dir) -> str:
+    def num(x, fmt=".4g", unit=""):
+        return "-" if x is None else f"{x:{fmt}}{unit}"
+    lines = [f"{s['scenario']}: {s['steps']} steps of {s['step']} s ({s['master']}) in {s['wall_time_s']:.2f} s wall",
+             f"  min m {num(s['min_m'])} at t = {num(s['min_m_time'], '.3f', ' s')}; first m < 0.05: "
+             + ("never" if s["first_singular_time"] is None else
+                f"t = {s['first_singular_time']:.3f} s with |h| = {s['first_singular_h']:.4f} N.m.s")]
+    if s.get("final_att_error") is not None:
+        lines.append(f"  final attitude error {s['final_att_error']:.3e} rad; momentum drift "
+                     f"{s['momentum_drift']:.2e} N.m.s")
+    ref = s.get("reference")
+    if ref:
+        if ref["available"]:
+            txt = f"  against the monolithic reference: gimbal angles within {ref['gimbal_angle_max_rad']:.2e} rad"
+            if "final_attitude_rad" in ref:
+                txt += f", final attitude within {ref['final_attitude_rad']:.2e} rad"
+            lines.append(txt)
+        else:
+            lines.append(f"  no monolithic reference: {ref['why']}")
+    lines.append(f"  wrote {out_dir}/result.csv, summary.json" + "".join(f", {p}" for p in s.get("figures", [])))
+    return "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cmgsim", description=__doc__.splitlines()[0])
     p.add_argument("--debug", action="store_true", help="show Python tracebacks")
@@ -109,6 +148,16 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--fmus", help="folder with built FMUs (default: build them into --out first)")
     v.add_argument("--out", default="build/fmus", help="where to build when --fmus is not given")
     v.set_defaults(func=cmd_validate)
+
+    r = sub.add_parser("run", help="co-simulate a scenario through the FMUs")
+    r.add_argument("scenario", help="scenario TOML file (see scenarios/)")
+    r.add_argument("--set", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
+                   help="override a parameter (repeatable; vectors as 1,2,3)")
+    r.add_argument("--out", help="output folder (default out/<scenario name>)")
+    r.add_argument("--step", type=float, help="communication step, s")
+    r.add_argument("--master", choices=["gauss-seidel", "jacobi"], help="master algorithm")
+    r.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built there if missing)")
+    r.set_defaults(func=cmd_run)
 
     ref = sub.add_parser("reference", help="run a thesis open-loop case monolithically and plot it")
     ref.add_argument("case", choices=["sim1", "sim2"])

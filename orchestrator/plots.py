@@ -71,3 +71,63 @@ def _save(fig, out: Path) -> Path:
     import matplotlib.pyplot as plt
     plt.close(fig)
     return out
+
+
+def closed_loop_figure(traj, out: Path, title: str) -> Path:
+    """Euler parameters, rates, gimbal angles and rates, torque per axis, momentum (thesis Figs. 9-10)."""
+    plt = _plt()
+    fig, axs = plt.subplots(4, 2, figsize=(11, 12), sharex=True)
+    t = traj.t
+    q = traj.extra["q"]
+    for i in range(4):
+        axs[0, 0].plot(t, q[:, i], label=f"beta{i}")
+    axs[0, 0].set_ylabel("Euler parameters"); axs[0, 0].legend(fontsize=7)
+    axs[0, 1].plot(t, traj.extra["omega"]); axs[0, 1].set_ylabel("body rate (rad/s)")
+    axs[1, 0].plot(t, traj.sigma); axs[1, 0].set_ylabel("gimbal angle (rad)")
+    axs[1, 1].plot(t, traj.sigma_dot); axs[1, 1].set_ylabel("gimbal rate (rad/s)")
+    for i, ax in enumerate([axs[2, 0], axs[2, 1], axs[3, 0]]):
+        ax.plot(t, traj.torque_cmd[:, i], "k--", lw=1, label="requested")
+        ax.plot(t, traj.torque_out[:, i], "C1", lw=1, label="output")
+        ax.set_ylabel(f"torque, axis {i + 1} (N.m)"); ax.legend(fontsize=7)
+    ax = axs[3, 1]
+    ax.plot(t, traj.h, lw=1); ax.plot(t, np.linalg.norm(traj.h, axis=1), "k", label="|h|")
+    ax.set_ylabel("array momentum (N.m.s)"); ax.legend(fontsize=7)
+    ax2 = ax.twinx(); ax2.plot(t, traj.m, "r:"); ax2.set_ylabel("m (red)")
+    for ax in axs[3]:
+        ax.set_xlabel("time (s)")
+    for ax in axs.flat:
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(title)
+    return _save(fig, out)
+
+
+def trajectory_from_result(result):
+    """The co-simulation result as a cmgphysics Trajectory (for the same figures as the reference)."""
+    from cmgphysics.reference import Trajectory
+    from .reference import roles
+    from .run import column
+    r = roles(result.summary["fmus"])
+    c, st = r.get("cmg"), r.get("steering")
+    if c is None or st is None:
+        return None
+    get = lambda name: column(result.columns, result.data, name)  # noqa: E731
+    tr = Trajectory(result.data[:, 0], get(f"{c}.gimbal_angle"), get(f"{c}.gimbal_rate"),
+                    get(f"{st}.torque_cmd"), get(f"{c}.torque"), get(f"{c}.h"), get(f"{st}.m"),
+                    get(f"{st}.det_Je"))
+    sc = r.get("spacecraft")
+    if sc is not None:
+        tr.extra = {"q": get(f"{sc}.q"), "omega": get(f"{sc}.omega"), "V": get(f"{sc}.V"),
+                    "att_error": get(f"{sc}.att_error")}
+    return tr
+
+
+def scenario_figures(result, stem: str) -> list[Path]:
+    """The thesis-style figure of a co-simulation result (Figs. 7-8 open loop, 9-10 closed loop)."""
+    tr = trajectory_from_result(result)
+    if tr is None:
+        return []
+    title = f"{stem} (co-simulation, {result.summary.get('master')}, step {result.summary.get('step')} s)"
+    out = result.out_dir / f"{stem}.png"
+    if tr.extra:
+        return [closed_loop_figure(tr, out, title)]
+    return [open_loop_figure(tr, out, title)]

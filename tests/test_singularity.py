@@ -116,9 +116,48 @@ def test_every_sign_pattern_is_singular_about_u(u, h_w):
             g = arr.axes[:, i]
             d = np.cross(np.cross(g, u), g)
             np.testing.assert_allclose(arr.element_directions(sigma)[:, i], eps[i] * unit(d), atol=1e-12)
+        # eq. 3.7 by hand, with the given u (whatever sign classify picks)
+        P = np.diag(u @ (arr.element_directions(sigma) * h_w))
+        N = np.linalg.svd(J)[2][2:].T                   # null space basis (rank 2)
+        ev = np.linalg.eigvalsh(N.T @ P @ N)
+        if np.all(eps == eps[0]):
+            assert c.kind == "saturation"
+        elif np.min(np.abs(ev)) > 1e-6 * h_w:
+            assert c.kind == ("elliptic" if ev[0] * ev[1] > 0 else "hyperbolic")
     # the all-plus pattern reaches the envelope: u . h = sum h_w |g_i x u|
     assert u @ H[0] == pytest.approx(h_w * np.sum(np.linalg.norm(np.cross(arr.axes.T, u), axis=1)), rel=1e-12)
     assert u @ H[0] == pytest.approx(envelope_extent(arr, u), rel=1e-12)
+
+
+@PROPS
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(4, 5))
+def test_classification_matches_eq_3_7_on_random_arrays(seed, n):
+    # Random geometry and unequal wheels: elliptic points then come with Q of either
+    # sign (relative to classify's u . h >= 0 orientation), unlike in the pyramid.
+    from cmgphysics.kinematics import cmg_array
+    rng = np.random.default_rng(seed)
+    arr = cmg_array(rng.uniform(-np.pi, np.pi, n), rng.uniform(0.2, np.pi - 0.2, n), rng.uniform(0.3, 3.0, n))
+    u = unit(rng.normal(size=3))
+    assume(np.min(np.linalg.norm(np.cross(arr.axes.T, u), axis=1)) > 0.05)
+    pats, H = singular_momenta(arr, u)
+    checked = 0
+    for eps, h in zip(pats, H):
+        sigma = singular_angles(arr, u, eps)
+        J = arr.jacobian(sigma)
+        if measures.rank(J) != 2:
+            continue
+        c = classify(arr, sigma)
+        np.testing.assert_allclose(c.h, h, atol=1e-12)
+        assert abs(c.u @ u) == pytest.approx(1.0, abs=1e-9)
+        P = np.diag(u @ (arr.element_directions(sigma) * arr.w))
+        ev = np.linalg.eigvalsh(np.linalg.svd(J)[2][2:] @ P @ np.linalg.svd(J)[2][2:].T)
+        if np.all(eps == eps[0]):
+            assert c.kind == "saturation"
+        elif np.min(np.abs(ev)) > 1e-6:
+            definite = np.all(ev > 0) or np.all(ev < 0)
+            assert c.kind == ("elliptic" if definite else "hyperbolic")
+            checked += 1
+    assert checked > 0
 
 
 @PROPS

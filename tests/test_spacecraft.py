@@ -188,8 +188,8 @@ def test_propagate_conserves_inertial_momentum(seed, ramp):
     dt, substeps = 0.1, 10
     q1, w1 = sc.propagate(I, I_inv, q, w, h0, h_dot, dt, substeps)
     H1 = inertial_momentum(q1, I, w1, h0 + h_dot * dt)
-    # measured: worst |H1 - H0| / |H0| ~ 1e-13 over seeds (RK4, step 10 ms)
-    assert np.linalg.norm(H1 - H0) <= 1e-9 * np.linalg.norm(H0)
+    # measured: worst |H1 - H0| / |H0| = 2.6e-12 over 600 seeds (RK4, 10 ms steps)
+    assert np.linalg.norm(H1 - H0) <= 1e-10 * np.linalg.norm(H0)
     assert np.linalg.norm(q1) == pytest.approx(1.0, abs=1e-15)
     # and the step did something
     assert np.linalg.norm(w1 - w) > 0 or np.linalg.norm(h_dot) == 0
@@ -207,15 +207,17 @@ def test_propagate_long_run_invariants():
     for _ in range(100):
         q, w = sc.propagate(I, I_inv, q, w, h, h_dot, 0.1, 10)
         h = h + 0.1 * h_dot
-    assert np.linalg.norm(inertial_momentum(q, I, w, h) - H0) <= 1e-9 * np.linalg.norm(H0)
+    # measured: 1.0e-12 relative after 10 s
+    assert np.linalg.norm(inertial_momentum(q, I, w, h) - H0) <= 1e-10 * np.linalg.norm(H0)
 
     # torque-free, no CMG momentum: kinetic energy and |I w| conserved
     q, w = q0, w0
     E0, L0 = 0.5 * w0 @ I @ w0, np.linalg.norm(I @ w0)
     for _ in range(100):
         q, w = sc.propagate(I, I_inv, q, w, np.zeros(3), np.zeros(3), 0.1, 10)
-    assert 0.5 * w @ I @ w == pytest.approx(E0, rel=1e-9)
-    assert np.linalg.norm(I @ w) == pytest.approx(L0, rel=1e-9)
+    # measured: 2.9e-15 (energy) and 1.6e-15 (|I w|) relative after 10 s
+    assert 0.5 * w @ I @ w == pytest.approx(E0, rel=1e-12)
+    assert np.linalg.norm(I @ w) == pytest.approx(L0, rel=1e-12)
     assert np.linalg.norm(w - w0) > 1e-3      # it tumbled (w0 is not along a principal axis)
 
 

@@ -8,7 +8,7 @@ from cmgphysics import measures
 from cmgphysics.kinematics import pyramid
 from cmgphysics.reference import simulate_open_loop, switching_torque
 from cmgphysics.singularity import singular_angles
-from cmgphysics.steering import (LAW_NAMES, LAWS, SteeringParams, optimality_condition,
+from cmgphysics.steering import (JE_TRANSVERSALITY_MIN, LAW_NAMES, LAWS, SteeringParams, optimality_condition,
                                  resolve_law, steer)
 
 PROPS = settings(max_examples=50, deadline=None)
@@ -124,13 +124,42 @@ def test_exact_laws_deliver_the_request(code, sigma, tau, t):
     if code != 3:
         # With sum sigma_i(J)^2 = trace(J J^T) = 4 and m > 0.5, sigma_min(J) > 0.254,
         # so |J+ tau| < 1.97 rad/s; the scaled null motion adds an orthogonal
-        # |psi N| = m |J+ tau| < 1.54 * 1.97, the gradient law an orthogonal
-        # |grad m|-sized term: all below 4 rad/s.  The extended Jacobian has its own
-        # singularities (where J is fine), so its rate can be anything.
+        # |psi N| = m |J+ tau| < 1.54 * 1.97 (|sd|^2 = 1.97^2 + 3.03^2 < 16), the
+        # gradient law an orthogonal (I - J+ J) grad m with |grad m| < 1.71 (largest
+        # of 5e4 random configurations with m > 0.5): all below 4 rad/s.  The extended
+        # Jacobian has its own singularities (where J is fine): its rate can be anything.
         assert not res.limited
     if not res.limited:
         np.testing.assert_array_equal(res.rate, res.rate_unlimited)
         assert np.linalg.norm(J @ res.rate - tau) <= 1e-9
+
+
+# --------------------------------------------------------------------------- definitions
+
+@PROPS
+@given(sigma=sigmas, tau=torques(), t=st.floats(0, 10))
+def test_pseudoinverse_is_minimum_norm(sigma, tau, t):
+    J = ARR.jacobian(sigma)
+    assume(measures.manipulability(J) > 1e-2)
+    res = steer(0, ARR, sigma, tau, t, SteeringParams(rate_norm_max=1e9))
+    np.testing.assert_allclose(res.rate_unlimited, pinv_solution(J, tau),
+                               atol=1e-10 * max(1.0, np.linalg.norm(res.rate_unlimited)))
+
+
+@PROPS
+@given(sigma=sigmas, tau=torques(), t=st.floats(0, 10), alpha0=st.floats(1e-3, 0.1), mu=st.floats(0, 20),
+       eps0=st.floats(0, 0.1), omega=st.floats(0.1, 5.0))
+def test_sr_and_gsr_match_their_definitions(sigma, tau, t, alpha0, mu, eps0, omega):
+    J = ARR.jacobian(sigma)
+    M = J @ J.T
+    params = SteeringParams(alpha0=alpha0, mu=mu, gsr_eps0=eps0, gsr_omega=omega, rate_norm_max=1e9)
+    w = alpha0 * np.exp(-mu * np.linalg.det(M))                      # eq. 4.5
+    sr = J.T @ np.linalg.inv(M + w * np.eye(3)) @ tau
+    e1, e2, e3 = (eps0 * np.sin(omega * t + ph) for ph in (0.0, np.pi / 2, np.pi))
+    E = np.array([[1, e3, e2], [e3, 1, e1], [e2, e1, 1]])            # Wie's dither (theory.md)
+    gsr = J.T @ np.linalg.inv(M + w * E) @ tau
+    np.testing.assert_allclose(steer(1, ARR, sigma, tau, t, params).rate_unlimited, sr, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(steer(2, ARR, sigma, tau, t, params).rate_unlimited, gsr, rtol=1e-9, atol=1e-12)
 
 
 # --------------------------------------------------------------------------- SR and GSR bounds
@@ -363,5 +392,19 @@ def test_extended_jacobian_flags_its_own_singularity():
     assert res.je_singular
     assert res.m > 1.0                                   # J itself is far from singular
     assert measures.rank(ARR.jacobian(mid)) == 3
-    assert abs(det_je_independent(mid)) < 1e-4           # vs ~2.9 at sigma = 0
+    # J_e near-singular by the documented measure, computed independently: |det J_e| / (m |dG|)
+    dG = fd_grad(optimality_condition_independent, mid, 1e-3)
+    transversality = abs(det_je_independent(mid)) / (res.m * np.linalg.norm(dG))
+    assert transversality < JE_TRANSVERSALITY_MIN         # vs 1.0 at sigma = 0
     assert np.all(np.isfinite(res.rate))
+
+
+def test_extended_jacobian_reports_the_stall_of_simulation_ii():
+    """Where law 3 sits at its own singularity (rate pinned at the limit, m ~ 1.1), it says so."""
+    torque = switching_torque([0.7071, 0.7071, 0], [-0.7071, 0.7071, 0], 0.83)
+    traj = simulate_open_loop(ARR, 3, torque, 0.8, 1e-3, params=SteeringParams(C=1.0, p=1.0), record_every=50)
+    flagged = [steer(3, ARR, s, torque(t)).je_singular for t, s in zip(traj.t, traj.sigma)]
+    stalled = (traj.t >= 0.45) & (traj.t <= 0.75)
+    assert np.all(np.array(flagged)[stalled])
+    assert np.all(np.linalg.norm(traj.sigma_dot[stalled], axis=1) > 3.99)   # pinned at the 4 rad/s limit
+    assert not flagged[0] and np.all(traj.m > 1.0)

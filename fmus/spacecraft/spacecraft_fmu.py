@@ -9,11 +9,16 @@ where (b0_e, bv_e) is the error quaternion q_target^* (x) q.  With torque_cmg =
 torque_cmd, V_dot = -omega^T K omega.  att_error is the principal angle of the
 error quaternion.
 
-Integration: classical RK4 with equal internal steps of at most 5 ms over each
-communication step.  The CMG inputs are held as a pair: torque_cmg constant and
-the momentum ramping with it, h_cmg(t) = h_cmg + torque_cmg (t - t_k), so that
-dh/dt is consistent inside the step and |I omega + h_cmg| is conserved as far as
-the coupling allows.  No external torque.
+Integration, in momentum form: the state is the total angular momentum in body
+axes, H = I omega + h_cmg (eq. 6.2), with dH/dt = -omega x H (no external
+torque), and the rate follows from the momentum split omega = I^-1 (H - h_cmg).
+Over a communication step the CMG inputs are held as a pair: torque_cmg constant
+and the momentum ramping with it, h_cmg(t) = h_cmg + torque_cmg (t - t_k).
+Classical RK4 with equal internal steps of at most 5 ms.  |H| is conserved to
+the integrator's accuracy however the CMG momentum that arrives at the next
+communication point differs from the ramp (the coupling error goes into omega,
+not into the momentum), and omega, torque_cmd and V follow the h_cmg input
+directly (declared as direct feedthrough).  H0 = I omega0 + h_cmg(t0).
 
 Sign convention: torque_cmg is the CMG output torque dh/dt; the body feels
 -torque_cmg.  torque_cmd is a request for that same quantity.
@@ -24,6 +29,7 @@ import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
 from cmgphysics import spacecraft as sc
+from cmgphysics.reference import SpacecraftModel
 from fmus.base import CmgSlave, Var
 
 #: largest internal RK4 step, s
@@ -37,9 +43,11 @@ class Spacecraft(CmgSlave):
         Var("h_cmg", "input", [0.0] * 3, "N.m.s", "CMG array momentum, body frame", (3,)),
         Var("torque_cmg", "input", [0.0] * 3, "N.m", "CMG output torque dh/dt (the body feels its negative)", (3,)),
         Var("q", "output", [1.0, 0.0, 0.0, 0.0], "1", "Euler parameters body -> inertial, q[1] scalar", (4,)),
-        Var("omega", "output", [0.0] * 3, "rad/s", "body angular velocity", (3,)),
-        Var("torque_cmd", "output", [0.0] * 3, "N.m", "Lyapunov law's CMG torque request (eq. 6.5)", (3,)),
-        Var("V", "output", 0.0, "N.m", "Lyapunov function (eq. 6.4)"),
+        Var("omega", "output", [0.0] * 3, "rad/s", "body angular velocity I^-1 (H - h_cmg)", (3,),
+            depends=("h_cmg",)),
+        Var("torque_cmd", "output", [0.0] * 3, "N.m", "Lyapunov law's CMG torque request (eq. 6.5)", (3,),
+            depends=("h_cmg",)),
+        Var("V", "output", 0.0, "N.m", "Lyapunov function (eq. 6.4)", depends=("h_cmg",)),
         Var("att_error", "output", 0.0, "rad", "principal angle from the target attitude"),
         Var("I", "parameter", [[15.0, 0, 0], [0, 12.0, 0], [0, 0, 10.0]], "kg.m2", "inertia about the centre of mass",
             (3, 3)),
@@ -51,27 +59,38 @@ class Spacecraft(CmgSlave):
     )
 
     def configure(self):
-        self.inertia = sc.validate_inertia(self.finite("I"), "I")
-        q0 = sc.normalize_quaternion(self.finite("q0"), "q0")
-        self.q_target = sc.normalize_quaternion(self.finite("q_target"), "q_target")
-        self.inertia_inv = np.linalg.inv(self.inertia)
         self.positive("k")
         self.positive("K", why=" (K positive definite)")
+        # SpacecraftModel checks that I is symmetric positive definite and normalizes q_target
+        self.body = SpacecraftModel(self.finite("I").copy(), float(self.v["k"]), self.v["K"].copy(),
+                                    self.finite("q_target").copy())
+        self.inertia_inv = np.linalg.inv(self.body.inertia)
+        self.q0 = sc.normalize_quaternion(self.finite("q0"), "q0")
+        self.omega0 = self.finite("omega0").copy()
         if not self._initialized:
-            self.v["q"][:] = q0
-            self.v["omega"][:] = self.finite("omega0")
+            self.v["q"][:] = self.q0
+            self.H = None     # total momentum, body axes: set when initialization ends
+
+    def start(self):
+        self.H = self.body.inertia @ self.omega0 + self.v["h_cmg"]
+
+    def internal_state(self):
+        return {"H": None if self.H is None else self.H.tolist()}
+
+    def restore_internal_state(self, state):
+        self.H = None if state["H"] is None else np.array(state["H"])
 
     def compute_outputs(self):
         q, w = self.v["q"], self.v["omega"]
-        qe = sc.error_quaternion(q, self.q_target)
-        k = float(self.v["k"])
-        self.v["torque_cmd"][:] = sc.control_torque(qe, w, k, self.v["K"])
-        self.v["V"][...] = sc.lyapunov(qe, w, self.inertia, k)
+        w[:] = self.omega0 if self.H is None else self.inertia_inv @ (self.H - self.v["h_cmg"])
+        body = self.body
+        qe = sc.error_quaternion(q, body.q_target)
+        self.v["torque_cmd"][:] = sc.control_torque(qe, w, body.k, body.K)
+        self.v["V"][...] = sc.lyapunov(qe, w, body.inertia, body.k)
         self.v["att_error"][...] = sc.principal_angle(qe)
 
     def advance(self, t, dt):
         substeps = max(1, math.ceil(dt / MAX_SUBSTEP - 1e-9))
-        q, w = sc.propagate(self.inertia, self.inertia_inv, self.v["q"], self.v["omega"],
-                            self.v["h_cmg"], self.v["torque_cmg"], dt, substeps)
+        q, self.H = sc.propagate_momentum(self.inertia_inv, self.v["q"], self.H, self.v["h_cmg"],
+                                          self.v["torque_cmg"], dt, substeps)
         self.v["q"][:] = q
-        self.v["omega"][:] = w

@@ -1,0 +1,361 @@
+"""The co-simulation master: load FMUs with fmpy, wire them, initialize, step, record.
+
+Reads top to bottom like fmpy's own simulate path: resolve the scenario against
+the FMUs' model descriptions (every name checked before anything runs),
+instantiate, set parameters, initialize with consistent outputs, then loop
+(set inputs, doStep, read outputs, record).
+
+Ordering.  Outputs are evaluated in a topological order of the *variables*: an
+output that depends directly on an input (ModelStructure/Outputs dependencies)
+is read only after that input was set from its source.  At every communication
+point this gives consistent outputs, including the initial ones.
+
+Masters.  Jacobi steps every FMU with the inputs of the communication point t.
+Gauss-Seidel steps the FMUs one after another (in the order in which their
+outputs first appear in the evaluation order) and gives each the newest values:
+before an FMU steps, the feedthrough chain that feeds it is re-evaluated with the
+outputs already advanced to t + h.
+"""
+from __future__ import annotations
+
+import ctypes
+import time as _time
+from dataclasses import dataclass, field
+from graphlib import CycleError, TopologicalSorter
+from pathlib import Path
+
+import numpy as np
+
+from .scenario import ELEMENT, Scenario, ScenarioError, check_experiment, input_signal
+
+
+class SimulationError(RuntimeError):
+    """An FMU failed during the run; the message names it, the time and its log."""
+
+
+@dataclass
+class Instance:
+    """One FMU instance and what the master knows of its variables."""
+
+    name: str
+    path: Path
+    md: object
+    variables: dict = field(default_factory=dict)       # scalar name -> ScalarVariable
+    log: list = field(default_factory=list)
+    fmu: object = None
+
+    def names(self, causality: str) -> list[str]:
+        return [n for n, v in self.variables.items() if v.causality == causality]
+
+    def vr(self, name: str) -> int:
+        return self.variables[name].valueReference
+
+    def expand(self, base: str) -> list[str]:
+        """Scalar names of ``base`` (a scalar, an element, or a whole vector/matrix)."""
+        if base in self.variables:
+            return [base]
+        return [n for n in self.variables if n.split("[")[0] == base and "[" in n]
+
+
+def _fmu_path(scen: Scenario, model: str, fmu_dir: Path) -> Path:
+    if model.endswith(".fmu"):
+        p = Path(model)
+        return p if p.is_absolute() else (scen.path.parent / p)
+    return fmu_dir / f"{model}.fmu"
+
+
+class CoSimulation:
+    """A wired set of FMU instances for one scenario."""
+
+    def __init__(self, scen: Scenario, fmu_dir: Path, overrides: list[tuple[str, object]] = ()):
+        from fmpy import read_model_description
+        self.scen = scen
+        check_experiment(scen)
+        self.instances: dict[str, Instance] = {}
+        for inst, model in scen.fmus.items():
+            path = _fmu_path(scen, model, Path(fmu_dir))
+            if not path.is_file():
+                raise scen.error(f"instance {inst}: no FMU at {path}", inst)
+            try:
+                md = read_model_description(str(path))
+            except Exception as exc:
+                raise scen.error(f"instance {inst}: {path} is not a readable FMU ({exc})", inst) from None
+            if md.coSimulation is None:
+                raise scen.error(f"instance {inst}: {path} has no co-simulation interface", inst)
+            self.instances[inst] = Instance(inst, path, md, {v.name: v for v in md.modelVariables})
+        self.links: dict[tuple[str, str], tuple[str, str]] = {}      # destination -> source
+        self._resolve_connections()
+        self.params: dict[tuple[str, str], object] = {}
+        for key, value in scen.parameters.items():
+            self._add_parameter(key, value, f'"{key}"')
+        for key, value in overrides:
+            self._add_parameter(key, value, None, origin=f"--set {key}")
+        self.signals = {}
+        self._resolve_inputs()
+        self._plan()
+        self.columns = ["time"] + [f"{i.name}.{n}" for i in self.instances.values()
+                                   for n in i.names("input") + i.names("output")]
+        self.values: dict[tuple[str, str], float] = {}
+
+    @property
+    def models(self) -> dict[str, str]:
+        """{instance: model name}."""
+        return {name: inst.md.modelName for name, inst in self.instances.items()}
+
+    # ------------------------------------------------------------------ resolution (no simulation yet)
+    def _split(self, ref: str, where: str) -> tuple[Instance, str]:
+        m = ELEMENT.match(ref)
+        inst, base = m.group(1), m.group(2) + (m.group(3) or "").replace(" ", "")
+        if inst not in self.instances:
+            raise self.scen.error(f"{where}: unknown instance {inst!r} (instances: {', '.join(self.instances)})", ref)
+        return self.instances[inst], base
+
+    def _resolve_connections(self):
+        for src, dst in self.scen.connections:
+            where = f"connection {src} -> {dst}"
+            si, sbase = self._split(src, where)
+            di, dbase = self._split(dst, where)
+            snames, dnames = si.expand(sbase), di.expand(dbase)
+            if not snames:
+                raise self.scen.error(f"{where}: {si.name} has no variable {sbase!r}", src)
+            if not dnames:
+                raise self.scen.error(f"{where}: {di.name} has no variable {dbase!r}", dst)
+            for n in snames:
+                if si.variables[n].causality != "output":
+                    raise self.scen.error(f"{where}: {si.name}.{n} is an {si.variables[n].causality}, "
+                                          f"not an output", src)
+            for n in dnames:
+                if di.variables[n].causality != "input":
+                    raise self.scen.error(f"{where}: {di.name}.{n} is an {di.variables[n].causality}, "
+                                          f"not an input", dst)
+            if len(snames) != len(dnames):
+                raise self.scen.error(f"{where}: {len(snames)} source element(s) but {len(dnames)} destination "
+                                      f"element(s)", src)
+            for s, d in zip(snames, dnames):
+                if (di.name, d) in self.links:
+                    raise self.scen.error(f"{where}: {di.name}.{d} is already connected", dst)
+                self.links[(di.name, d)] = (si.name, s)
+
+    def _add_parameter(self, key: str, value, needle, origin: str | None = None):
+        where = origin or f"parameter {key}"
+        if not ELEMENT.match(key):
+            raise self.scen.error(f"{where}: {key!r} is not of the form instance.variable", needle)
+        inst, base = self._split(key, where)
+        names = inst.expand(base)
+        if not names:
+            raise self.scen.error(f"{where}: {inst.name} has no variable {base!r}", needle)
+        for n in names:
+            if inst.variables[n].causality != "parameter":
+                raise self.scen.error(f"{where}: {inst.name}.{n} is an {inst.variables[n].causality}, "
+                                      f"not a parameter", needle)
+        flat = np.ravel(np.asarray(value, dtype=object)) if isinstance(value, list) else [value]
+        if len(flat) != len(names):
+            raise self.scen.error(f"{where}: {len(names)} value(s) needed, got {len(flat)}", needle)
+        for n, x in zip(names, flat):
+            typ = inst.variables[n].type
+            if isinstance(x, bool) and typ != "Boolean" or not isinstance(x, (int, float, bool)):
+                raise self.scen.error(f"{where}: {n} needs a number, got {x!r}", needle)
+            if typ == "Integer" and float(x) != int(x):
+                raise self.scen.error(f"{where}: {n} is an Integer, got {x!r}", needle)
+            if not np.isfinite(float(x)):
+                raise self.scen.error(f"{where}: {n} = {x!r} must be finite", needle)
+            self.params[(inst.name, n)] = x
+
+    def _resolve_inputs(self):
+        for key, value in self.scen.inputs.items():
+            if not ELEMENT.match(key):
+                raise self.scen.error(f"input {key!r} is not of the form instance.variable", key)
+            inst, base = self._split(key, f"input {key}")
+            names = inst.expand(base)
+            if not names or any(inst.variables[n].causality != "input" for n in names):
+                raise self.scen.error(f"input {key}: {inst.name} has no input {base!r}", key)
+            for n, sig in zip(names, input_signal(self.scen, key, value, len(names))):
+                if (inst.name, n) in self.links:
+                    raise self.scen.error(f"input {key}: {inst.name}.{n} is also connected; give one or the "
+                                          f"other", key)
+                self.signals[(inst.name, n)] = sig
+        for inst in self.instances.values():
+            for n in inst.names("input"):
+                if (inst.name, n) not in self.links and (inst.name, n) not in self.signals:
+                    raise self.scen.error(f"input {inst.name}.{n} is neither connected nor given a value in "
+                                          f"[inputs]", f"{inst.name} =")
+
+    def _plan(self):
+        """Evaluation order of outputs (variable level) and the Gauss-Seidel stepping order."""
+        deps = {}
+        for inst in self.instances.values():
+            direct = {u.variable.name: [d.name for d in (u.dependencies or [])] for u in inst.md.outputs}
+            for out in inst.names("output"):
+                sources = set()
+                for inp in direct.get(out, inst.names("input")):
+                    if (inst.name, inp) in self.links:
+                        sources.add(self.links[(inst.name, inp)])
+                deps[(inst.name, out)] = sources
+        try:
+            self.order = list(TopologicalSorter(deps).static_order())
+        except CycleError as exc:
+            raise self.scen.error(f"algebraic loop through direct-feedthrough outputs: {exc.args[1]}") from None
+        self.step_order = list(dict.fromkeys(i for i, _ in self.order))
+        self.step_order += [i for i in self.instances if i not in self.step_order]
+        self.direct = deps
+
+    # ------------------------------------------------------------------ FMI calls
+    def _call(self, inst: Instance, what: str, fn, *args):
+        from fmpy.fmi1 import FMICallException
+        try:
+            return fn(*args)
+        except FMICallException as exc:
+            logged = "; ".join(m for m in inst.log if m) or "no message logged"
+            raise SimulationError(f"FMU {inst.name} ({inst.md.modelName}) failed in {what} at t = "
+                                  f"{self.t:g} s: {logged}") from exc
+
+    def _set(self, inst: Instance, names: list[str], values: list):
+        reals = [(inst.vr(n), float(v)) for n, v in zip(names, values) if inst.variables[n].type == "Real"]
+        ints = [(inst.vr(n), int(v)) for n, v in zip(names, values) if inst.variables[n].type == "Integer"]
+        bools = [(inst.vr(n), bool(v)) for n, v in zip(names, values) if inst.variables[n].type == "Boolean"]
+        for group, setter in ((reals, inst.fmu.setReal), (ints, inst.fmu.setInteger), (bools, inst.fmu.setBoolean)):
+            if group:
+                vrs, vals = zip(*group)
+                self._call(inst, "set", setter, list(vrs), list(vals))
+
+    def _input_value(self, key, t: float) -> float:
+        return self.values[self.links[key]] if key in self.links else self.signals[key].at(t)
+
+    def _set_inputs(self, inst: Instance, t: float, names=None):
+        names = inst.names("input") if names is None else names
+        if names:
+            self._set(inst, names, [self._input_value((inst.name, n), t) for n in names])
+
+    def _read(self, inst: Instance, names: list[str]):
+        vals = self._call(inst, "getReal", inst.fmu.getReal, [inst.vr(n) for n in names])
+        for n, v in zip(names, vals):
+            self.values[(inst.name, n)] = v
+
+    def _evaluate(self, t: float, targets=None):
+        """Read outputs in dependency order, setting the inputs they depend on first.
+
+        ``targets``: only the outputs these keys need (default: all outputs).
+        """
+        needed = None
+        if targets is not None:
+            needed, stack = set(), list(targets)
+            while stack:
+                k = stack.pop()
+                if k not in needed:
+                    needed.add(k)
+                    stack.extend(self.direct[k])
+        for key in self.order:
+            if needed is not None and key not in needed:
+                continue
+            inst_name, out = key
+            inst = self.instances[inst_name]
+            feeds = [inp for inp in inst.names("input")
+                     if (inst_name, inp) in self.links and self.links[(inst_name, inp)] in self.direct[key]]
+            if feeds:
+                self._set_inputs(inst, t, feeds)
+            self._read(inst, [out])
+
+    # ------------------------------------------------------------------ lifecycle
+    def _logger_for(self, inst: Instance):
+        from fmpy.fmi2 import fmi2CallbackLoggerTYPE
+
+        def logger(component, instance_name, status, category, message):
+            text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+            if status >= 2 and not text.startswith("Fatal py exception"):
+                inst.log.append(text)
+        return fmi2CallbackLoggerTYPE(logger)
+
+    def setup(self):
+        """Instantiate, apply parameters, initialize with consistent outputs."""
+        from fmpy import extract
+        from fmpy.fmi2 import FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, \
+            fmi2CallbackFunctions
+        from fmpy import calloc, free
+        self.t = self.scen.start_time
+        self._callbacks = []
+        for inst in self.instances.values():
+            unzip = extract(str(inst.path))
+            inst.fmu = FMU2Slave(guid=inst.md.guid, unzipDirectory=unzip,
+                                 modelIdentifier=inst.md.coSimulation.modelIdentifier, instanceName=inst.name)
+            cb = fmi2CallbackFunctions()
+            cb.logger = self._logger_for(inst)
+            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            try:
+                from fmpy.logging import addLoggerProxy
+                addLoggerProxy(ctypes.byref(cb))
+            except Exception:
+                pass
+            self._callbacks.append(cb)
+            self._call(inst, "instantiate", inst.fmu.instantiate, False, cb, True)
+            self._call(inst, "setupExperiment", inst.fmu.setupExperiment, None, self.scen.start_time,
+                       self.scen.stop_time)
+            mine = [(n, v) for (i, n), v in self.params.items() if i == inst.name]
+            if mine:
+                self._set(inst, [n for n, _ in mine], [v for _, v in mine])
+            self._call(inst, "enterInitializationMode", inst.fmu.enterInitializationMode)
+        self._evaluate(self.t)
+        for inst in self.instances.values():
+            self._set_inputs(inst, self.t)
+            self._call(inst, "exitInitializationMode", inst.fmu.exitInitializationMode)
+        self._evaluate(self.t)
+        self.applied = self._applied_parameters()
+
+    def _applied_parameters(self) -> dict[str, object]:
+        out = {}
+        for inst in self.instances.values():
+            for n in inst.names("parameter"):
+                typ = inst.variables[n].type
+                getter = {"Real": inst.fmu.getReal, "Integer": inst.fmu.getInteger,
+                          "Boolean": inst.fmu.getBoolean}[typ]
+                out[f"{inst.name}.{n}"] = getter([inst.vr(n)])[0]
+        return out
+
+    def step(self, h: float):
+        """One communication step from self.t to self.t + h."""
+        t = self.t
+        if self.scen.master == "jacobi":
+            for inst in self.instances.values():
+                self._set_inputs(inst, t)
+            for inst in self.instances.values():
+                self._call(inst, "doStep", inst.fmu.doStep, t, h)
+        else:
+            for name in self.step_order:
+                inst = self.instances[name]
+                sources = [self.links[(name, n)] for n in inst.names("input") if (name, n) in self.links]
+                if sources:   # newest values: outputs already at t + h, feedthrough chains re-evaluated
+                    self._evaluate(t, sources)
+                self._set_inputs(inst, t)
+                self._call(inst, "doStep", inst.fmu.doStep, t, h)
+                self._read(inst, inst.names("output"))
+        self.t = t + h
+        self._evaluate(self.t)
+
+    def row(self) -> list[float]:
+        vals = [self.t]
+        for inst in self.instances.values():
+            vals += [self._input_value((inst.name, n), self.t) for n in inst.names("input")]
+            vals += [self.values[(inst.name, n)] for n in inst.names("output")]
+        return vals
+
+    def close(self):
+        for inst in self.instances.values():
+            if inst.fmu is not None:
+                try:
+                    inst.fmu.terminate()
+                except Exception:
+                    pass
+                try:
+                    inst.fmu.freeInstance()
+                except Exception:
+                    pass
+                inst.fmu = None
+
+
+def communication_points(start: float, stop: float, h: float) -> np.ndarray:
+    """start, start + h, ..., stop (the last step shortened to land on stop)."""
+    n = int(np.floor((stop - start) / h + 1e-9))
+    pts = start + h * np.arange(n + 1)
+    if stop - pts[-1] > 1e-9 * max(1.0, abs(stop)):
+        pts = np.append(pts, stop)
+    return pts

@@ -1,0 +1,102 @@
+"""The monolithic reference of a scenario, built from the parameters the FMUs actually applied.
+
+The physics objects come from the slave classes themselves (created directly in
+Python, no FMU): the same ``configure`` that the FMUs run maps parameters to
+geometry, law and spacecraft, so the mapping exists once.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from cmgphysics import spacecraft as sc
+from cmgphysics.reference import Trajectory, simulate_closed_loop, simulate_open_loop
+
+#: RK4 step of the reference runs, s: open loop (rates up to 4 rad/s near singularities) and closed loop
+DT_OPEN_LOOP = 1e-3
+DT_CLOSED_LOOP = 5e-3
+
+#: connections the monolithic model assumes (source -> destination, by model role)
+STANDARD_WIRING = {
+    ("steering", "gimbal_rate_cmd"): ("cmg", "gimbal_rate_cmd"),
+    ("cmg", "gimbal_angle"): ("steering", "gimbal_angle"),
+}
+SPACECRAFT_WIRING = {
+    ("spacecraft", "torque_cmd"): ("steering", "torque_cmd"),
+    ("cmg", "h"): ("spacecraft", "h_cmg"),
+    ("cmg", "torque"): ("spacecraft", "torque_cmg"),
+}
+ROLES = {"CmgArray": "cmg", "SteeringLaw": "steering", "Spacecraft": "spacecraft"}
+
+
+def roles(models: dict[str, str]) -> dict[str, str]:
+    """{role: instance name} from {instance: model name}, for the first instance of each of our models."""
+    out = {}
+    for name, model in models.items():
+        role = ROLES.get(model)
+        if role and role not in out:
+            out[role] = name
+    return out
+
+
+def _configured(slave_cls, applied: dict, instance: str):
+    slave = slave_cls(instance_name=f"{instance}-reference")
+    for key, value in applied.items():
+        inst, name = key.split(".", 1)
+        if inst != instance:
+            continue
+        base = name.split("[")[0]
+        var = slave._vars_by_name[base]
+        idx = dict(var.elements())[name]
+        slave.v[base][idx] = value
+    slave.configure()
+    return slave
+
+
+def reference_run(sim) -> tuple[Trajectory | None, str]:
+    """(trajectory, "") or (None, why the scenario has no monolithic reference)."""
+    from fmus.cmg_array.cmg_array_fmu import CmgArray
+    from fmus.spacecraft.spacecraft_fmu import Spacecraft
+    from fmus.steering.steering_fmu import SteeringLaw
+    r = roles(sim.models)
+    if "cmg" not in r or "steering" not in r:
+        return None, "the scenario has no CmgArray and SteeringLaw pair"
+    wiring = {**STANDARD_WIRING, **(SPACECRAFT_WIRING if "spacecraft" in r else {})}
+    for (src_role, src), (dst_role, dst) in wiring.items():
+        dst_inst, src_inst = sim.instances[r[dst_role]], r[src_role]
+        for n in dst_inst.expand(dst):
+            if sim.links.get((dst_inst.name, n)) != (src_inst, src + n[len(dst):]):
+                return None, f"{r[dst_role]}.{n} is not wired as the monolithic model assumes"
+    cmg = _configured(CmgArray, sim.applied, r["cmg"])
+    steering = _configured(SteeringLaw, sim.applied, r["steering"])
+    if not (np.allclose(cmg.array.a, steering.array.a) and np.allclose(cmg.array.w, steering.array.w)):
+        return None, "the steering law's model of the array differs from the array"
+    if float(cmg.v["gimbal_bandwidth"]) != 0.0:
+        return None, "the reference assumes ideal rate tracking (gimbal_bandwidth = 0)"
+    if float(cmg.v["gimbal_rate_max"]) < steering.params.rate_norm_max:
+        return None, "the per-gimbal limit gimbal_rate_max can bind; the reference has only the norm limit"
+    sigma0 = cmg.v["gimbal_angle0"].copy()
+    t_end = sim.scen.stop_time - sim.scen.start_time
+    if "spacecraft" in r:
+        body = _configured(Spacecraft, sim.applied, r["spacecraft"])
+        traj = simulate_closed_loop(cmg.array, steering.law, body.body, body.q0, body.omega0, t_end,
+                                    DT_CLOSED_LOOP, sigma0, steering.params, record_every=1)
+    else:
+        st = r["steering"]
+        sigs = [sim.signals[(st, f"torque_cmd[{i}]")] for i in (1, 2, 3)]
+        t0 = sim.scen.start_time
+
+        def torque(t):
+            return np.array([s.at(t0 + t) for s in sigs])
+        traj = simulate_open_loop(cmg.array, steering.law, torque, t_end, DT_OPEN_LOOP, sigma0, steering.params)
+    traj.t = traj.t + sim.scen.start_time
+    return traj, ""
+
+
+def compare(traj: Trajectory, t: np.ndarray, sigma: np.ndarray, q: np.ndarray | None) -> dict:
+    """Co-simulation error against the reference: gimbal angles over time, final attitude."""
+    ref_sigma = np.column_stack([np.interp(t, traj.t, traj.sigma[:, i]) for i in range(traj.sigma.shape[1])])
+    out = {"gimbal_angle_max_rad": float(np.max(np.abs(sigma - ref_sigma)))}
+    if q is not None and "q" in traj.extra:
+        qe = sc.quat_multiply(sc.quat_conjugate(traj.extra["q"][-1]), q[-1])
+        out["final_attitude_rad"] = sc.principal_angle(qe)
+    return out

@@ -1,0 +1,225 @@
+"""Scenarios: TOML files naming FMU instances, parameters, connections, inputs and the experiment.
+
+A scenario looks like this (see scenarios/*.toml)::
+
+    description = "..."
+    connections = [
+        "spacecraft.torque_cmd -> steering.torque_cmd",      # vector form: every element
+        "cmg.gimbal_angle[1] -> steering.gimbal_angle[1]",   # element form
+    ]
+    record = ["*"]                    # optional: outputs to record ("*" = every input and output)
+
+    [experiment]
+    start_time = 0.0
+    stop_time = 60.0
+    step = 0.01
+    master = "gauss-seidel"           # or "jacobi"
+
+    [fmus]                            # instance name = built-in model name or a path to an .fmu
+    cmg = "CmgArray"
+
+    [parameters]
+    "cmg.h_wheel" = [1.15, 1.15, 1.15, 1.15]   # vector form, or "cmg.h_wheel[1]" = 1.15
+
+    [inputs]                          # values for inputs left unconnected
+    "steering.torque_cmd" = [1.0, 0.0, 0.0]    # constant
+    [inputs."steering.torque_cmd"]             # or tabulated: piecewise constant ("previous", default) or linear
+    time = [0.0, 0.83]
+    values = [[0.7071, 0.7071, 0.0], [-0.7071, 0.7071, 0.0]]
+
+Every mistake found here raises :class:`ScenarioError` with the file and line.
+"""
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+MASTERS = ("gauss-seidel", "jacobi")
+ELEMENT = re.compile(r"^([A-Za-z_]\w*)\.([A-Za-z_]\w*)(\[[0-9, ]+\])?$")
+
+
+class ScenarioError(ValueError):
+    """A mistake in a scenario, reported with its file and line."""
+
+
+@dataclass
+class InputSignal:
+    """Values for one unconnected scalar input: piecewise constant or linear in time."""
+
+    time: np.ndarray
+    values: np.ndarray
+    interpolation: str = "previous"
+
+    def at(self, t: float) -> float:
+        if self.interpolation == "linear":
+            return float(np.interp(t, self.time, self.values))
+        i = int(np.searchsorted(self.time, t + 1e-12 * max(1.0, abs(t)), side="right")) - 1
+        return float(self.values[max(i, 0)])
+
+
+@dataclass
+class Scenario:
+    path: Path
+    text: str
+    description: str
+    fmus: dict[str, str]                    #: instance -> model name or .fmu path
+    parameters: dict[str, object]           #: "instance.var" or "instance.var[i]" -> value (scalar or list)
+    connections: list[tuple[str, str]]      #: (source, destination), as written
+    inputs: dict[str, object]               #: "instance.var" -> constant, list, or table dict
+    start_time: float
+    stop_time: float
+    step: float
+    master: str
+    record: list[str] = field(default_factory=lambda: ["*"])
+
+    def line_of(self, needle: str) -> int | None:
+        """1-based line of the first occurrence of needle in the file, if any."""
+        for i, line in enumerate(self.text.splitlines(), start=1):
+            if needle in line:
+                return i
+        return None
+
+    def error(self, message: str, needle: str | None = None) -> ScenarioError:
+        line = self.line_of(needle) if needle else None
+        where = f"{self.path}:{line}" if line else str(self.path)
+        return ScenarioError(f"{where}: {message}")
+
+
+def _number(value, what: str, scen: Scenario) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise scen.error(f"{what} must be a number, got {value!r}", what.split()[0])
+    if not math.isfinite(value):
+        raise scen.error(f"{what} = {value!r} must be finite", what.split()[0])
+    return float(value)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and check the structure of a scenario file (names are checked against the FMUs later)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"{path}: no such scenario file")
+    text = path.read_text(encoding="utf-8")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+
+    scen = Scenario(path, text, "", {}, {}, [], {}, 0.0, 0.0, 0.0, "gauss-seidel")
+    known = {"description", "connections", "record", "experiment", "fmus", "parameters", "inputs"}
+    for key in data:
+        if key not in known:
+            raise scen.error(f"unknown key {key!r}; expected one of {', '.join(sorted(known))}", key)
+    scen.description = str(data.get("description", ""))
+
+    exp = data.get("experiment")
+    if not isinstance(exp, dict):
+        raise scen.error("missing [experiment] table (start_time, stop_time, step, master)")
+    for key in exp:
+        if key not in ("start_time", "stop_time", "step", "master"):
+            raise scen.error(f"unknown key {key!r} in [experiment]", key)
+    scen.start_time = _number(exp.get("start_time", 0.0), "start_time", scen)
+    if "stop_time" not in exp:
+        raise scen.error("[experiment] needs stop_time", "[experiment]")
+    scen.stop_time = _number(exp["stop_time"], "stop_time", scen)
+    scen.step = _number(exp.get("step", 0.01), "step", scen)
+    scen.master = str(exp.get("master", "gauss-seidel"))
+    check_experiment(scen)
+
+    fmus = data.get("fmus")
+    if not isinstance(fmus, dict) or not fmus:
+        raise scen.error("missing [fmus] table (instance = model name or .fmu path)")
+    for inst, model in fmus.items():
+        if not re.match(r"^[A-Za-z_]\w*$", inst):
+            raise scen.error(f"instance name {inst!r} must be an identifier", inst)
+        if not isinstance(model, str):
+            raise scen.error(f"[fmus] {inst} must be a model name or an .fmu path, got {model!r}", inst)
+    scen.fmus = dict(fmus)
+
+    params = data.get("parameters", {})
+    if not isinstance(params, dict):
+        raise scen.error("[parameters] must be a table", "parameters")
+    scen.parameters = dict(params)
+
+    conns = data.get("connections", [])
+    if not isinstance(conns, list):
+        raise scen.error("connections must be a list of \"source -> destination\" strings", "connections")
+    for c in conns:
+        if not isinstance(c, str) or c.count("->") != 1:
+            raise scen.error(f"connection {c!r} must read \"instance.output -> instance.input\"", str(c))
+        src, dst = (x.strip() for x in c.split("->"))
+        for end in (src, dst):
+            if not ELEMENT.match(end):
+                raise scen.error(f"{end!r} in connection {c!r} is not of the form instance.variable", c)
+        scen.connections.append((src, dst))
+
+    inputs = data.get("inputs", {})
+    if not isinstance(inputs, dict):
+        raise scen.error("[inputs] must be a table", "inputs")
+    scen.inputs = dict(inputs)
+
+    record = data.get("record", ["*"])
+    if not isinstance(record, list) or not all(isinstance(r, str) for r in record):
+        raise scen.error("record must be a list of variable names or \"*\"", "record")
+    scen.record = record
+    return scen
+
+
+def check_experiment(scen: Scenario):
+    """Step, start and stop time and master make sense (also after command-line overrides)."""
+    if not (scen.step > 0):
+        raise scen.error(f"step = {scen.step!r} must be positive", "step")
+    if not (scen.stop_time > scen.start_time):
+        raise scen.error(f"stop_time = {scen.stop_time!r} must be after start_time = {scen.start_time!r}",
+                         "stop_time")
+    if scen.master not in MASTERS:
+        raise scen.error(f"master = {scen.master!r}; choose {' or '.join(MASTERS)}", "master")
+
+
+def parse_set(text: str) -> tuple[str, object]:
+    """'instance.var=value' or 'instance.var=1,2,3' from the command line."""
+    if "=" not in text:
+        raise ScenarioError(f"--set {text!r}: expected instance.variable=value")
+    name, value = (x.strip() for x in text.split("=", 1))
+    if not ELEMENT.match(name):
+        raise ScenarioError(f"--set {text!r}: {name!r} is not of the form instance.variable")
+    try:
+        parts = [float(x) for x in value.split(",")]
+    except ValueError:
+        raise ScenarioError(f"--set {text!r}: {value!r} is not a number or a comma-separated list") from None
+    parts = [int(x) if x.is_integer() and "." not in value and "e" not in value.lower() else x for x in parts]
+    return name, parts[0] if len(parts) == 1 else parts
+
+
+def input_signal(scen: Scenario, key: str, value, n: int) -> list[InputSignal]:
+    """The per-element signals of scenario input ``key`` (an input with n elements)."""
+    if isinstance(value, dict):
+        unknown = set(value) - {"time", "values", "interpolation"}
+        if unknown:
+            raise scen.error(f"input {key}: unknown key(s) {sorted(unknown)} (time, values, interpolation)", key)
+        if "time" not in value or "values" not in value:
+            raise scen.error(f"input {key}: a table needs 'time' and 'values'", key)
+        times, rows = value["time"], value["values"]
+        interp = value.get("interpolation", "previous")
+        if interp not in ("previous", "linear"):
+            raise scen.error(f"input {key}: interpolation {interp!r}; choose previous or linear", key)
+    else:
+        times, rows, interp = [scen.start_time], [value], "previous"
+    try:
+        t = np.asarray(times, dtype=float)
+        V = np.asarray(rows, dtype=float)
+    except (TypeError, ValueError):
+        raise scen.error(f"input {key}: times and values must be numbers", key) from None
+    if t.ndim != 1 or t.size == 0 or np.any(np.diff(t) < 0):
+        raise scen.error(f"input {key}: time must be a non-empty increasing list", key)
+    if n == 1 and V.ndim == 1:
+        V = V[:, None]
+    if V.shape != (t.size, n):
+        raise scen.error(f"input {key}: expected {t.size} row(s) of {n} value(s), got shape {V.shape}", key)
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(V))):
+        raise scen.error(f"input {key}: times and values must be finite", key)
+    return [InputSignal(t, V[:, i], interp) for i in range(n)]
