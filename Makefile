@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/cmgsim reference sim1 --out out/sim1
+	$(VENV)/bin/cmgsim run scenarios/rest_to_rest.toml
 
 test: $(STAMP)
 	$(PY) -m pytest -q

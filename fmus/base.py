@@ -29,13 +29,18 @@ What this base adds to pythonfmu, once for every slave:
 * full state save and restore, internal integrator state included, and its
   JSON serialization (floats round-trip exactly);
 * input checks: a NaN or infinite input, or a parameter ``configure`` rejects,
-  is logged through the FMI logger naming the variable and value, and the call
-  fails.
+  is logged through the FMI logger (category logStatusError) naming the
+  variable and the value; the outputs become NaN and every later do_step
+  returns fmi2Discard.
 
-Status codes: pythonfmu 0.7's C++ wrapper turns a Python exception into
-fmi2Fatal and a ``False`` from do_step into fmi2Discard; it has no path to
-fmi2Error.  A rejected input therefore ends the call with fmi2Fatal, with the
-message (variable name and value) in the log.
+Status codes.  pythonfmu 0.7's C++ wrapper has no path to fmi2Error: do_step
+returning False gives fmi2Discard, and a Python exception gives fmi2Fatal *and
+corrupts the instance* -- the wrapper releases the Python slave object while
+handling the exception and uses it again on the next call, which ends in heap
+corruption ("corrupted double-linked list" at process exit, seen here with
+fmpy).  So no exception leaves these slaves: errors are logged, remembered, and
+reported as fmi2Discard by do_step, the first call whose status can say so (a
+setter, getter or exitInitializationMode cannot fail without an exception).
 """
 from __future__ import annotations
 
@@ -121,6 +126,7 @@ class CmgSlave(Fmi2Slave):
         self._initialized = False
         self._stale_params = True
         self._stale_outputs = True
+        self._failure: str | None = None
         for var in self.INTERFACE:
             dtype = {"Real": float, "Integer": np.int64, "Boolean": bool}[var.kind]
             self.v[var.name] = np.array(var.start, dtype=dtype).reshape(var.shape)
@@ -201,13 +207,25 @@ class CmgSlave(Fmi2Slave):
                 self.finite(var.name)
 
     # ------------------------------------------------------------------ FMI entry points
-    def _guarded(self, what: str, fn, *args):
+    def _guarded(self, what: str, fn, *args) -> bool:
+        """Run fn; on a model error log it, poison the outputs with NaN and remember the failure.
+
+        No exception may leave a pythonfmu 0.7 slave (see the module docstring).
+        """
+        if self._failure is not None:
+            return False
         try:
-            return fn(*args)
-        except (ModelError, ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
-            msg = f"{self.instance_name} ({type(self).__name__}), {what} at t = {self._time:g}: {exc}"
-            self.log(msg, Fmi2Status.error)
-            raise ModelError(msg) from None
+            fn(*args)
+            return True
+        except Exception as exc:     # noqa: BLE001 -- an escaping exception corrupts the instance
+            kind = "" if isinstance(exc, (ModelError, ValueError, FloatingPointError, np.linalg.LinAlgError)) \
+                else f"internal error {type(exc).__name__}: "
+            self._failure = f"{self.instance_name} ({type(self).__name__}), {what} at t = {self._time:g}: {kind}{exc}"
+            self.log(self._failure, Fmi2Status.error)
+            for var in self.INTERFACE:
+                if var.causality == "output" and var.kind == "Real":
+                    self.v[var.name][...] = np.nan
+            return False
 
     def _sync(self):
         def run():
@@ -232,9 +250,12 @@ class CmgSlave(Fmi2Slave):
         self._stale_outputs = True
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        """False (fmi2Discard) once the instance has failed; the log says why."""
         self._sync()
-        self._guarded("do_step", self._step, current_time, step_size)
-        return True
+        if self._failure is not None:
+            self.log(f"{self._failure} (no step possible)", Fmi2Status.error)
+            return False
+        return self._guarded("do_step", self._step, current_time, step_size)
 
     def _step(self, t: float, dt: float):
         if not (np.isfinite(dt) and dt > 0):

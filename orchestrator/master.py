@@ -18,8 +18,6 @@ outputs already advanced to t + h.
 """
 from __future__ import annotations
 
-import ctypes
-import time as _time
 from dataclasses import dataclass, field
 from graphlib import CycleError, TopologicalSorter
 from pathlib import Path
@@ -103,38 +101,35 @@ class CoSimulation:
         return {name: inst.md.modelName for name, inst in self.instances.items()}
 
     # ------------------------------------------------------------------ resolution (no simulation yet)
-    def _split(self, ref: str, where: str) -> tuple[Instance, str]:
+    def _split(self, ref: str, where: str, needle: str | None = None) -> tuple[Instance, str]:
         m = ELEMENT.match(ref)
         inst, base = m.group(1), m.group(2) + (m.group(3) or "").replace(" ", "")
         if inst not in self.instances:
-            raise self.scen.error(f"{where}: unknown instance {inst!r} (instances: {', '.join(self.instances)})", ref)
+            raise self.scen.error(f"{where}: unknown instance {inst!r} (instances: {', '.join(self.instances)})",
+                                  needle or ref)
         return self.instances[inst], base
 
     def _resolve_connections(self):
-        for src, dst in self.scen.connections:
-            where = f"connection {src} -> {dst}"
-            si, sbase = self._split(src, where)
-            di, dbase = self._split(dst, where)
+        for src, dst, text in self.scen.connections:
+            def fail(msg):
+                return self.scen.error(f"connection {src} -> {dst}: {msg}", text)
+            si, sbase = self._split(src, f"connection {src} -> {dst}", text)
+            di, dbase = self._split(dst, f"connection {src} -> {dst}", text)
             snames, dnames = si.expand(sbase), di.expand(dbase)
             if not snames:
-                raise self.scen.error(f"{where}: {si.name} has no variable {sbase!r}", src)
+                raise fail(f"{si.name} has no variable {sbase!r}")
             if not dnames:
-                raise self.scen.error(f"{where}: {di.name} has no variable {dbase!r}", dst)
-            for n in snames:
-                if si.variables[n].causality != "output":
-                    raise self.scen.error(f"{where}: {si.name}.{n} is an {si.variables[n].causality}, "
-                                          f"not an output", src)
-            for n in dnames:
-                if di.variables[n].causality != "input":
-                    raise self.scen.error(f"{where}: {di.name}.{n} is an {di.variables[n].causality}, "
-                                          f"not an input", dst)
+                raise fail(f"{di.name} has no variable {dbase!r}")
+            for inst, names, causality in ((si, snames, "output"), (di, dnames, "input")):
+                for n in names:
+                    if inst.variables[n].causality != causality:
+                        raise fail(f"{inst.name}.{n} is an {inst.variables[n].causality}, not an {causality}")
             if len(snames) != len(dnames):
-                raise self.scen.error(f"{where}: {len(snames)} source element(s) but {len(dnames)} destination "
-                                      f"element(s)", src)
-            for s, d in zip(snames, dnames):
+                raise fail(f"{len(snames)} source element(s) but {len(dnames)} destination element(s)")
+            for s_, d in zip(snames, dnames):
                 if (di.name, d) in self.links:
-                    raise self.scen.error(f"{where}: {di.name}.{d} is already connected", dst)
-                self.links[(di.name, d)] = (si.name, s)
+                    raise fail(f"{di.name}.{d} is already connected")
+                self.links[(di.name, d)] = (si.name, s_)
 
     def _add_parameter(self, key: str, value, needle, origin: str | None = None):
         where = origin or f"parameter {key}"
@@ -195,9 +190,13 @@ class CoSimulation:
             self.order = list(TopologicalSorter(deps).static_order())
         except CycleError as exc:
             raise self.scen.error(f"algebraic loop through direct-feedthrough outputs: {exc.args[1]}") from None
+        self.level = {}
+        for key in self.order:
+            self.level[key] = 1 + max((self.level[d] for d in deps[key]), default=-1)
         self.step_order = list(dict.fromkeys(i for i, _ in self.order))
         self.step_order += [i for i in self.instances if i not in self.step_order]
         self.direct = deps
+        self._full_plan = self._groups(set(self.order))
 
     # ------------------------------------------------------------------ FMI calls
     def _call(self, inst: Instance, what: str, fn, *args):
@@ -205,7 +204,7 @@ class CoSimulation:
         try:
             return fn(*args)
         except FMICallException as exc:
-            logged = "; ".join(m for m in inst.log if m) or "no message logged"
+            logged = "; ".join(m for status, m in inst.log if status >= 2 and m) or "no message logged"
             raise SimulationError(f"FMU {inst.name} ({inst.md.modelName}) failed in {what} at t = "
                                   f"{self.t:g} s: {logged}") from exc
 
@@ -231,63 +230,53 @@ class CoSimulation:
         for n, v in zip(names, vals):
             self.values[(inst.name, n)] = v
 
+    def _groups(self, keys) -> list[tuple[Instance, list[str], list[str]]]:
+        """(instance, inputs to set, outputs to read) in dependency order, one group per instance and level.
+
+        The level of an output is the length of the longest chain of direct dependencies
+        behind it, so every source of a group is read in an earlier group.
+        """
+        groups: dict[tuple[int, str], tuple[list, list]] = {}
+        for key in self.order:
+            if key not in keys:
+                continue
+            inst_name, out = key
+            inst = self.instances[inst_name]
+            feeds, outs = groups.setdefault((self.level[key], inst_name), ([], []))
+            outs.append(out)
+            for inp in inst.names("input"):
+                if self.links.get((inst_name, inp)) in self.direct[key] and inp not in feeds:
+                    feeds.append(inp)
+        return [(self.instances[i], feeds, outs) for (_, i), (feeds, outs) in sorted(groups.items(),
+                key=lambda item: (item[0][0], list(self.instances).index(item[0][1])))]
+
     def _evaluate(self, t: float, targets=None):
         """Read outputs in dependency order, setting the inputs they depend on first.
 
         ``targets``: only the outputs these keys need (default: all outputs).
         """
-        needed = None
-        if targets is not None:
+        if targets is None:
+            plan = self._full_plan
+        else:
             needed, stack = set(), list(targets)
             while stack:
                 k = stack.pop()
                 if k not in needed:
                     needed.add(k)
                     stack.extend(self.direct[k])
-        for key in self.order:
-            if needed is not None and key not in needed:
-                continue
-            inst_name, out = key
-            inst = self.instances[inst_name]
-            feeds = [inp for inp in inst.names("input")
-                     if (inst_name, inp) in self.links and self.links[(inst_name, inp)] in self.direct[key]]
+            plan = self._groups(needed)
+        for inst, feeds, outs in plan:
             if feeds:
                 self._set_inputs(inst, t, feeds)
-            self._read(inst, [out])
+            self._read(inst, outs)
 
     # ------------------------------------------------------------------ lifecycle
-    def _logger_for(self, inst: Instance):
-        from fmpy.fmi2 import fmi2CallbackLoggerTYPE
-
-        def logger(component, instance_name, status, category, message):
-            text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
-            if status >= 2 and not text.startswith("Fatal py exception"):
-                inst.log.append(text)
-        return fmi2CallbackLoggerTYPE(logger)
-
     def setup(self):
         """Instantiate, apply parameters, initialize with consistent outputs."""
-        from fmpy import extract
-        from fmpy.fmi2 import FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, \
-            fmi2CallbackFunctions
-        from fmpy import calloc, free
+        from .fmi import instantiate
         self.t = self.scen.start_time
-        self._callbacks = []
         for inst in self.instances.values():
-            unzip = extract(str(inst.path))
-            inst.fmu = FMU2Slave(guid=inst.md.guid, unzipDirectory=unzip,
-                                 modelIdentifier=inst.md.coSimulation.modelIdentifier, instanceName=inst.name)
-            cb = fmi2CallbackFunctions()
-            cb.logger = self._logger_for(inst)
-            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            try:
-                from fmpy.logging import addLoggerProxy
-                addLoggerProxy(ctypes.byref(cb))
-            except Exception:
-                pass
-            self._callbacks.append(cb)
-            self._call(inst, "instantiate", inst.fmu.instantiate, False, cb, True)
+            inst.fmu, inst.log = self._call(inst, "instantiate", instantiate, inst.path, inst.name, inst.md)
             self._call(inst, "setupExperiment", inst.fmu.setupExperiment, None, self.scen.start_time,
                        self.scen.stop_time)
             mine = [(n, v) for (i, n), v in self.params.items() if i == inst.name]
@@ -339,7 +328,9 @@ class CoSimulation:
         return vals
 
     def close(self):
+        from .fmi import release
         for inst in self.instances.values():
+            release(inst.name)
             if inst.fmu is not None:
                 try:
                     inst.fmu.terminate()

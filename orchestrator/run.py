@@ -61,7 +61,7 @@ class Progress:
 
 
 def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_dir="build/fmus",
-                 progress=None, figures=True, compare_reference=True) -> RunResult:
+                 progress=None, figures=True, compare_reference=True, stop_time=None) -> RunResult:
     """Co-simulate a scenario file; see `cmgsim run --help`.
 
     Raises ScenarioError for a mistake in the scenario or the overrides (before
@@ -73,6 +73,8 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
         scen.step = float(step)
     if master is not None:
         scen.master = master
+    if stop_time is not None:
+        scen.stop_time = float(stop_time)
     check_experiment(scen)
     out = Path(out_dir) if out_dir is not None else Path("out") / Path(path).stem
     sim = CoSimulation(scen, ensure_fmus(Path(fmu_dir)), list(overrides))

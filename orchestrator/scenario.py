@@ -69,7 +69,7 @@ class Scenario:
     description: str
     fmus: dict[str, str]                    #: instance -> model name or .fmu path
     parameters: dict[str, object]           #: "instance.var" or "instance.var[i]" -> value (scalar or list)
-    connections: list[tuple[str, str]]      #: (source, destination), as written
+    connections: list[tuple[str, str, str]]  #: (source, destination, the connection as written)
     inputs: dict[str, object]               #: "instance.var" -> constant, list, or table dict
     start_time: float
     stop_time: float
@@ -155,7 +155,7 @@ def load_scenario(path: str | Path) -> Scenario:
         for end in (src, dst):
             if not ELEMENT.match(end):
                 raise scen.error(f"{end!r} in connection {c!r} is not of the form instance.variable", c)
-        scen.connections.append((src, dst))
+        scen.connections.append((src, dst, c))
 
     inputs = data.get("inputs", {})
     if not isinstance(inputs, dict):

@@ -136,21 +136,25 @@ def test_spacecraft_coasting_conserves_momentum_and_energy(fmu_paths):
 # ------------------------------------------------------------------ state save and restore
 
 class Slave:
-    """A bare FMU2Slave with logging collected, for the state and error tests."""
+    """An instantiated FMU2Slave with its log, through the project's process-wide callbacks.
+
+    (fmpy.simulate_fmu with a logger of its own is not safe with pythonfmu 0.7 FMUs: see orchestrator/fmi.py.)
+    """
+
+    count = 0
 
     def __init__(self, path, start_values=None):
+        from orchestrator.fmi import instantiate
         self.md = read_model_description(str(path))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.messages = []
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(str(path)),
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="x")
-        self.fmu.instantiate(loggingOn=True, callbacks=None)
+        Slave.count += 1
+        self.fmu, self.log = instantiate(path, f"test{Slave.count}", self.md)
         self.fmu.setupExperiment(startTime=0.0)
         self.set(start_values or {})
 
     def set(self, values):
         for name, value in values.items():
-            if name in self.vr and self.md.modelVariables[self.vr[name]].type == "Integer":
+            if self.md.modelVariables[self.vr[name]].type == "Integer":
                 self.fmu.setInteger([self.vr[name]], [int(value)])
             else:
                 self.fmu.setReal([self.vr[name]], [float(value)])
@@ -160,6 +164,10 @@ class Slave:
 
     def outputs(self):
         return self.get([v.name for v in self.md.modelVariables if v.causality == "output"])
+
+    def close(self):
+        self.fmu.terminate()
+        self.fmu.freeInstance()
 
 
 @pytest.mark.parametrize("model,start,inp", [
@@ -204,23 +212,24 @@ def test_state_save_restore_and_serialize_are_bit_identical(fmu_paths, model, st
     # the state really moved (the comparison is not between constants); SteeringLaw's GSR dither moves with t
     assert not np.array_equal(first[0], first[-1])
     s.fmu.freeFMUstate(state)
-    for x in (s, other):
-        x.fmu.terminate(); x.fmu.freeInstance()
+    s.close()
+    other.close()
 
 
 # ------------------------------------------------------------------ bad input
 
-def _fails_with_message(path, start, inp, expect, steps=1):
-    logged = []
-
-    def logger(component, instance, status, category, message):
-        logged.append(message.decode())
-
+def _fails_with_message(path, start, inp, expect):
+    s = Slave(path, start)
+    s.fmu.enterInitializationMode()
+    s.set(inp or {})
+    s.fmu.exitInitializationMode()
     with pytest.raises(FMICallException) as info:
-        simulate_fmu(str(path), stop_time=0.1 * steps, step_size=0.1, start_values=start,
-                     input=inputs(**inp) if inp else None, logger=logger, debug_logging=True)
-    assert info.value.status >= 3  # not OK, not a warning: pythonfmu 0.7 maps a Python exception to fmi2Fatal
-    assert any(all(e in m for e in expect) for m in logged), logged
+        s.fmu.doStep(0.0, 0.1)
+    # fmi2Discard with fmi2Terminated: the only failing status pythonfmu 0.7 can give without an
+    # exception (fmus/base.py); the message came with it, at error level
+    assert info.value.status == 2 and s.fmu.getBooleanStatus(3)
+    assert any(status == 3 and all(e in m for e in expect) for status, m in s.log), s.log
+    s.close()
 
 
 @pytest.mark.parametrize("model,start,inp,expect", [
@@ -237,3 +246,35 @@ def _fails_with_message(path, start, inp, expect, steps=1):
 ])
 def test_bad_input_fails_with_a_message_naming_the_variable(fmu_paths, model, start, inp, expect):
     _fails_with_message(fmu_paths[model], start, inp, expect)
+
+
+def test_a_rejected_input_neither_crashes_nor_corrupts_the_process(fmu_paths, tmp_path):
+    """Regression: an exception escaping a pythonfmu 0.7 slave corrupted the heap (abort at exit)."""
+    import subprocess
+    import sys
+    code = f"""
+from fmpy import simulate_fmu
+for _ in range(3):
+    for sv in ({{"law": 9}}, {{"h_wheel[2]": -1.0}}):
+        res = simulate_fmu({str(fmu_paths["SteeringLaw"])!r}, stop_time=0.2, step_size=0.1, start_values=sv)
+        assert res["time"][-1] == 0.0
+res = simulate_fmu({str(fmu_paths["SteeringLaw"])!r}, stop_time=0.2, step_size=0.1, output=["m"])
+print("m", res["m"][-1])
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "corrupted" not in r.stderr and "m 1.08" in r.stdout
+
+
+def test_after_a_failure_outputs_are_nan_and_every_step_is_refused(fmu_paths):
+    s = Slave(fmu_paths["CmgArray"], {"h_wheel[1]": float("nan")})
+    s.fmu.enterInitializationMode()
+    s.fmu.exitInitializationMode()          # cannot fail without an exception; the log already says why
+    assert any("h_wheel[1] = nan is not finite" in m for _, m in s.log)
+    for t in (0.0, 0.1):
+        with pytest.raises(FMICallException) as info:
+            s.fmu.doStep(t, 0.1)
+        assert info.value.status == 2
+        assert s.fmu.getBooleanStatus(3)     # fmi2Terminated: the slave asks the master to stop
+    assert np.all(np.isnan(s.get(["h[1]", "torque[2]"])))
+    s.close()

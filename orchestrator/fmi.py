@@ -1,0 +1,49 @@
+"""Loading FMUs with fmpy, with one process-wide set of FMI callbacks.
+
+pythonfmu 0.7 FMUs do not keep to their own instance's logger: a message can
+arrive through the logger callback of another instance, even one freed long
+ago (seen here: a second instance crashing the process by logging through the
+callback of an fmpy.simulate_fmu run that had returned, and messages of one
+instance arriving in another's callback).  So every instance this project loads
+shares one callback structure that lives as long as the process, and messages
+are filed by the instance name the FMU passes along, not by which callback ran.
+Instance names must therefore be unique among the instances alive at a time.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+_logs: dict[str, list[tuple[int, str]]] = {}
+
+
+def _logger(component, instance_name, status, category, message):
+    name = instance_name.decode("utf-8", "replace") if instance_name else ""
+    text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+    if name in _logs:
+        _logs[name].append((int(status), text))
+
+
+CALLBACKS = fmi2CallbackFunctions()
+CALLBACKS.logger = fmi2CallbackLoggerTYPE(_logger)
+CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+
+
+def instantiate(path: Path | str, instance_name: str, md=None, logging_on: bool = True):
+    """An instantiated FMU2Slave and the list its log messages (status, text) are filed in."""
+    path = str(path)
+    md = md or read_model_description(path)
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+    log = _logs[instance_name] = []
+    fmu.instantiate(False, CALLBACKS, logging_on)
+    return fmu, log
+
+
+def release(instance_name: str):
+    """Stop filing messages for an instance (after freeInstance)."""
+    _logs.pop(instance_name, None)

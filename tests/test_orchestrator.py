@@ -1,0 +1,203 @@
+"""The orchestrator end to end: the thesis's four simulations through the FMUs, accuracy, errors."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cmgphysics import pyramid
+from cmgphysics.singularity import classify, envelope_extent
+from orchestrator.run import column, run_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+SCEN = ROOT / "scenarios"
+BETA = np.deg2rad(54.74)
+ELLIPTIC_H = 2 * np.cos(BETA)          # |h| of the elliptic singularity along x, h_w = 1
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(fmu_paths):
+    return next(iter(fmu_paths.values())).parent
+
+
+@pytest.fixture(scope="module")
+def runs(fmu_dir, tmp_path_factory):
+    cache = {}
+
+    def run(name, law=None, **kw):
+        key = (name, law, tuple(sorted(kw.items())))
+        if key not in cache:
+            over = [("steering.law", law)] if law is not None else []
+            out = tmp_path_factory.mktemp(name)
+            cache[key] = run_scenario(SCEN / f"{name}.toml", over, out, fmu_dir=fmu_dir, figures=False, **kw)
+        return cache[key]
+    return run
+
+
+def h_norm(res):
+    return np.linalg.norm(column(res.columns, res.data, "cmg.h"), axis=1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["sim1_constant_torque", "sim2_switching_torque"])
+def test_pseudoinverse_is_trapped_at_the_internal_elliptic_singularity(runs, name):
+    res = runs(name, law=0)
+    s = res.summary
+    # the singular point is met with |h| = 2 cos(beta) h_w, far inside the envelope (3.15 h_w)
+    assert s["first_singular_time"] is not None
+    assert s["first_singular_h"] == pytest.approx(ELLIPTIC_H, abs=5e-3)
+    assert h_norm(res).max() < ELLIPTIC_H + 5e-3        # and the momentum never gets past it
+    sigma = column(res.columns, res.data, "cmg.gimbal_angle")[-1]
+    assert classify(pyramid(1.0), sigma, rtol=1e-2).kind == "elliptic"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["sim1_constant_torque", "sim2_switching_torque"])
+def test_scaled_null_motion_reaches_the_saturation_envelope_first(runs, name):
+    res = runs(name, law=4)
+    s = res.summary
+    hn = h_norm(res)
+    h = column(res.columns, res.data, "cmg.h")
+    m = column(res.columns, res.data, "steering.m")
+    # it passes |h| = 1.155 without a singular point ...
+    passed = np.flatnonzero(hn > ELLIPTIC_H + 0.1)[0]
+    assert np.min(m[: passed + 1]) > 0.3
+    # ... and m only vanishes (if at all) at the envelope: |h| within 1 % of the extent along h
+    end = len(hn) - 1 if s["first_singular_time"] is None else int(np.argmax(m < 0.05))
+    extent = envelope_extent(pyramid(1.0), h[end])
+    assert hn[end] == pytest.approx(extent, rel=1e-2)
+    assert hn[end] > 3.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["rest_to_rest", "motion_to_rest"])
+def test_maneuvers_converge_singularity_free(runs, name):
+    s = runs(name).summary
+    assert s["final_att_error"] < 1e-3                  # rad, after 60 s (measured about 3e-5)
+    assert s["first_singular_time"] is None
+    assert s["min_m"] > 0.9                             # measured 0.98 (rest-to-rest), 4.6 (motion-to-rest)
+    assert s["momentum_drift"] < 1e-9                   # N.m.s
+    assert s["reference"]["available"]
+    assert s["reference"]["final_attitude_rad"] < 1e-4
+
+
+@pytest.mark.slow
+def test_cosimulation_error_shrinks_at_least_linearly_with_the_step(runs):
+    """Gauss-Seidel at 20, 10 and 5 ms against the monolithic reference, rest-to-rest, 20 s.
+
+    The coupling is first order (inputs held over a step).  Measured: gimbal angles
+    4.02e-2, 2.09e-2, 1.07e-2 rad; attitude at 20 s 1.22e-3, 6.15e-4, 3.09e-4 rad
+    (observed order 0.95-0.99, the h^2 term has the opposite sign to the h term).
+    """
+    steps = [0.02, 0.01, 0.005]
+    errs = np.array([[runs("rest_to_rest", step=h, stop_time=20.0).summary["reference"][k]
+                      for k in ("gimbal_angle_max_rad", "final_attitude_rad")] for h in steps])
+    order = np.polyfit(np.log(steps), np.log(errs), 1)[0]
+    assert np.all(order > 0.9), order
+    assert np.all(errs[1:] < 0.55 * errs[:-1]), errs     # each halving at least nearly halves the error
+
+
+# ------------------------------------------------------------------ the command line
+
+def cmgsim(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *map(str, args)], cwd=cwd,
+                          capture_output=True, text=True, timeout=600)
+
+
+def write(tmp_path, text, name="bad.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+GOOD = (SCEN / "sim1_constant_torque.toml").read_text()
+
+
+@pytest.mark.parametrize("edit,expect", [
+    (lambda s: s.replace('"cmg.gimbal_angle -> steering.gimbal_angle"', '"cmg.gimbal_anlge -> steering.gimbal_angle"'),
+     ["bad.toml:8:", "cmg has no variable 'gimbal_anlge'"]),
+    (lambda s: s.replace('"cmg.gimbal_angle -> steering.gimbal_angle"', '"cmg.gimbal_rate_cmd -> steering.gimbal_angle"'),
+     ["bad.toml:8:", "cmg.gimbal_rate_cmd[1] is an input, not an output"]),
+    (lambda s: s.replace('    "cmg.gimbal_angle -> steering.gimbal_angle",\n', ''),
+     ["input steering.gimbal_angle[1] is neither connected nor given a value"]),
+    (lambda s: s.replace('"steering.C" = 1.25', '"steering.Cx" = 1.25'), ["bad.toml:", "steering has no variable 'Cx'"]),
+    (lambda s: s.replace('step = 0.005', 'step = -0.005'), ["bad.toml:", "step = -0.005 must be positive"]),
+    (lambda s: s.replace('[fmus]', '[fmus'), ["not valid TOML"]),
+])
+def test_scenario_mistakes_are_one_line_errors_with_exit_status_2(tmp_path, fmu_dir, edit, expect):
+    p = write(tmp_path, edit(GOOD))
+    r = cmgsim("run", p, "--fmus", fmu_dir, "--out", tmp_path / "out")
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    for e in expect:
+        assert e in r.stderr
+    assert not (tmp_path / "out" / "result.csv").exists()     # nothing was simulated
+
+
+def test_set_of_a_non_parameter_is_refused(tmp_path, fmu_dir):
+    r = cmgsim("run", SCEN / "sim1_constant_torque.toml", "--set", "cmg.gimbal_angle=1,2,3,4",
+               "--fmus", fmu_dir, "--out", tmp_path)
+    assert r.returncode == 2 and "--set cmg.gimbal_angle: cmg.gimbal_angle[1] is an output, not a parameter" in r.stderr
+
+
+def test_non_finite_input_values_are_refused_up_front(tmp_path, fmu_dir):
+    text = GOOD.replace('[inputs]\n"steering.torque_cmd" = [1.0, 0.0, 0.0]',
+                        '[inputs."steering.torque_cmd"]\ntime = [0.0, 0.5]\nvalues = [[1.0, 0.0, 0.0], [nan, 0.0, 0.0]]')
+    r = cmgsim("run", write(tmp_path, text), "--fmus", fmu_dir, "--out", tmp_path / "out")
+    assert r.returncode == 2 and "input steering.torque_cmd: times and values must be finite" in r.stderr
+
+
+FAULTY = """
+import numpy as np
+from fmus.base import CmgSlave, ModelError, Var
+
+
+class Faulty(CmgSlave):
+    description = "test source: a torque request that fails at t = 0.5 s"
+    INTERFACE = (Var("tau", "output", [0.0] * 3, "N.m", "request", (3,)),)
+
+    def compute_outputs(self):
+        self.v["tau"][:] = [1.0, 0.0, 0.0]
+
+    def advance(self, t, dt):
+        if t >= 0.5 - 1e-9:
+            raise ModelError("sensor lost at t = %g" % t)
+"""
+
+
+def test_an_fmu_failing_mid_run_names_itself_the_time_and_its_message(tmp_path, fmu_dir):
+    from pythonfmu.builder import FmuBuilder
+    script = tmp_path / "faulty_fmu.py"
+    script.write_text(FAULTY)
+    (tmp_path / "pkg" / "fmus").mkdir(parents=True)
+    for f in ("__init__.py", "base.py"):
+        (tmp_path / "pkg" / "fmus" / f).write_text((ROOT / "fmus" / f).read_text())
+    fmu = FmuBuilder.build_FMU(script, dest=tmp_path / "Faulty.fmu", project_files=[tmp_path / "pkg" / "fmus"])
+    text = GOOD.replace("[fmus]\n", f'[fmus]\nsrc = "{fmu}"\n').replace(
+        'connections = [\n', 'connections = [\n    "src.tau -> steering.torque_cmd",\n').replace(
+        '[inputs]\n"steering.torque_cmd" = [1.0, 0.0, 0.0]\n', '')
+    r = cmgsim("run", write(tmp_path, text), "--fmus", fmu_dir, "--out", tmp_path / "out")
+    assert r.returncode == 1, r.stderr
+    assert "FMU src (Faulty) failed in doStep at t = 0.5 s" in r.stderr and "sensor lost at t = 0.5" in r.stderr
+    assert "Traceback" not in r.stderr
+    data = np.loadtxt(tmp_path / "out" / "result.csv", delimiter=",", skiprows=1)
+    assert data[-1, 0] == pytest.approx(0.5) and data.shape[0] == 101    # what was computed so far
+
+
+def test_result_files_and_summary_keys(runs):
+    res = runs("sim1_constant_torque")
+    cols = res.columns
+    assert cols[0] == "time" and "cmg.gimbal_angle[1]" in cols and "steering.torque_cmd[3]" in cols
+    with open(res.out_dir / "result.csv") as fh:
+        header = fh.readline().strip().split(",")
+    assert header == cols
+    data = np.loadtxt(res.out_dir / "result.csv", delimiter=",", skiprows=1)
+    assert data.shape == (801, len(cols)) and data[-1, 0] == pytest.approx(4.0)
+    s = json.loads((res.out_dir / "summary.json").read_text())
+    for key in ("stop_time", "steps", "wall_time_s", "min_m", "min_m_time", "first_singular_time",
+                "first_singular_h", "final_att_error", "momentum_drift", "scenario", "parameters"):
+        assert key in s
+    assert s["parameters"]["steering.C"] == 1.25 and s["parameters"]["cmg.h_wheel[4]"] == 1.0
+    assert s["parameters"]["cmg.gimbal_bandwidth"] == 0.0          # defaults are listed too
