@@ -100,6 +100,47 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_export_ssp(args) -> int:
+    from .master import CoSimulation
+    from .run import ensure_fmus
+    from .scenario import ScenarioError, load_scenario, parse_set
+    from .ssp import export_ssp
+    try:
+        overrides = [parse_set(x) for x in args.set]
+        sim = CoSimulation(load_scenario(args.scenario), ensure_fmus(Path(args.fmus)), overrides)
+        out = export_ssp(sim, args.output)
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_env(args) -> int:
+    from .hostenv import shell_exports
+    try:
+        print(shell_exports())
+    except RuntimeError as exc:
+        raise UsageError(str(exc)) from None
+    return 0
+
+
+def cmd_describe(args) -> int:
+    from .build import FMUS
+    from .describe import tables_markdown, update_readme
+    from .run import ensure_fmus
+    folder = ensure_fmus(Path(args.fmus))
+    tables = tables_markdown({spec.model: folder / f"{spec.model}.fmu" for spec in FMUS})
+    if args.readme:
+        try:
+            changed = update_readme(Path(args.readme), tables)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        print(f"{args.readme}: {'updated' if changed else 'already up to date'}")
+    else:
+        print(tables, end="")
+    return 0
+
+
 def format_summary(s: dict, out_dir) -> str:
     def num(x, fmt=".4g", unit=""):
         return "-" if x is None else f"{x:{fmt}}{unit}"
@@ -158,6 +199,21 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--master", choices=["gauss-seidel", "jacobi"], help="master algorithm")
     r.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built there if missing)")
     r.set_defaults(func=cmd_run)
+
+    e = sub.add_parser("export-ssp", help="write a scenario as an SSP 1.0 package")
+    e.add_argument("scenario", help="scenario TOML file")
+    e.add_argument("-o", "--output", required=True, help="the .ssp file to write")
+    e.add_argument("--set", action="append", default=[], metavar="INSTANCE.VAR=VALUE", help="override a parameter")
+    e.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built there if missing)")
+    e.set_defaults(func=cmd_export_ssp)
+
+    en = sub.add_parser("env", help="print the environment a non-Python FMI host needs (LD_PRELOAD etc.)")
+    en.set_defaults(func=cmd_env)
+
+    d = sub.add_parser("describe", help="the FMUs' variable tables (Markdown), from their modelDescription")
+    d.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built there if missing)")
+    d.add_argument("--readme", help="update the generated block of this README instead of printing")
+    d.set_defaults(func=cmd_describe)
 
     ref = sub.add_parser("reference", help="run a thesis open-loop case monolithically and plot it")
     ref.add_argument("case", choices=["sim1", "sim2"])

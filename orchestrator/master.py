@@ -10,11 +10,15 @@ output that depends directly on an input (ModelStructure/Outputs dependencies)
 is read only after that input was set from its source.  At every communication
 point this gives consistent outputs, including the initial ones.
 
-Masters.  Jacobi steps every FMU with the inputs of the communication point t.
-Gauss-Seidel steps the FMUs one after another (in the order in which their
-outputs first appear in the evaluation order) and gives each the newest values:
-before an FMU steps, the feedthrough chain that feeds it is re-evaluated with the
-outputs already advanced to t + h.
+Masters.  Jacobi is the textbook one that fmpy's SSP runner and Ecos use: every
+FMU steps with the inputs set at the last exchange, then all outputs are read
+and passed on once.  A direct-feedthrough output read after the step still
+reflects the inputs before it, so its effect reaches the next FMU one step late.
+Gauss-Seidel (the default) steps the FMUs one after another (in the order in
+which their outputs first appear in the evaluation order) and gives each the
+newest values: before an FMU steps, the feedthrough chain that feeds it is
+re-evaluated with the outputs already advanced to t + h, and after every step
+the outputs are made consistent again in dependency order.
 """
 from __future__ import annotations
 
@@ -308,6 +312,10 @@ class CoSimulation:
                 self._set_inputs(inst, t)
             for inst in self.instances.values():
                 self._call(inst, "doStep", inst.fmu.doStep, t, h)
+            self.t = t + h
+            for inst in self.instances.values():      # one exchange, as fmpy's SSP runner and Ecos do
+                self._read(inst, inst.names("output"))
+            return
         else:
             for name in self.step_order:
                 inst = self.instances[name]

@@ -1,0 +1,49 @@
+"""What a non-Python FMI host needs to load these FMUs, found from the running interpreter.
+
+pythonfmu FMUs do not link libpython: a Python host (fmpy, ecospy in-process) has
+it loaded already, but a C/C++ host such as Ecos's `ecos` program or fmuCheck
+must preload it (LD_PRELOAD on Linux) and point the embedded interpreter at a
+Python that has numpy and scipy (PYTHONHOME, PYTHONPATH).
+"""
+from __future__ import annotations
+
+import os
+import shlex
+import site
+import stat
+import sys
+import sysconfig
+from pathlib import Path
+
+
+def libpython() -> Path:
+    """The shared libpython of this interpreter; RuntimeError if it was built without one."""
+    libdir, soname = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME")
+    candidates = [Path(libdir or "") / (soname or ""), Path(sys.base_prefix) / "lib" / (soname or "")]
+    for c in candidates:
+        if soname and c.is_file():
+            return c
+    raise RuntimeError(f"no shared libpython found for {sys.executable} (looked for {soname!r} in {libdir}); "
+                       f"a non-Python FMI host needs a Python built with --enable-shared")
+
+
+def host_environment() -> dict[str, str]:
+    """Environment variables for a non-Python host running these FMUs with this Python."""
+    paths = [p for p in site.getsitepackages() if Path(p).is_dir()]
+    return {"LD_PRELOAD": str(libpython()), "PYTHONHOME": sys.base_prefix, "PYTHONPATH": os.pathsep.join(paths)}
+
+
+def shell_exports() -> str:
+    return "\n".join(f"export {k}={shlex.quote(v)}" for k, v in host_environment().items())
+
+
+def ecos_executable() -> Path:
+    """The `ecos` program bundled with the ecospy wheel, made executable (pip drops its run bit)."""
+    import ecospy
+    exe = Path(ecospy.__file__).parent / "binaries" / ("ecos.exe" if os.name == "nt" else "ecos")
+    if not exe.is_file():
+        raise RuntimeError(f"ecospy at {exe.parent} has no ecos program")
+    for prog in (exe, exe.with_name("proxyfmu")):
+        if prog.is_file() and not os.access(prog, os.X_OK):
+            prog.chmod(prog.stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
+    return exe

@@ -1,0 +1,185 @@
+"""The FMUs in tools the project did not write: fmpy's SSP reader and runner, Ecos (in-process and CLI)."""
+import os
+import subprocess
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy.ssp.ssd import Parameter, ParameterSet, read_ssd, read_ssv
+from fmpy.ssp.simulation import simulate_ssp
+
+from orchestrator.master import CoSimulation
+from orchestrator.run import column, run_scenario
+from orchestrator.scenario import ScenarioError, load_scenario
+from orchestrator.ssp import PARAMETER_SET, export_ssp
+
+from test_orchestrator import SCEN
+
+STOP = 5.0
+SIGMA = [f"cmg.gimbal_angle[{i}]" for i in range(1, 5)]
+Q = [f"spacecraft.q[{i}]" for i in range(1, 5)]
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(fmu_paths):
+    return next(iter(fmu_paths.values())).parent
+
+
+@pytest.fixture(scope="module")
+def ssp(fmu_dir, tmp_path_factory):
+    sim = CoSimulation(load_scenario(SCEN / "rest_to_rest.toml"), fmu_dir)
+    return export_ssp(sim, tmp_path_factory.mktemp("ssp") / "rest_to_rest.ssp")
+
+
+def ours(fmu_dir, tmp_path_factory, step):
+    """cmgsim run --master jacobi: gimbal angles and attitude, one row per communication point."""
+    res = run_scenario(SCEN / "rest_to_rest.toml", [], tmp_path_factory.mktemp("jacobi"), step=step,
+                       master="jacobi", fmu_dir=fmu_dir, figures=False, compare_reference=False, stop_time=STOP)
+    return res.data[:, 0], np.column_stack([column(res.columns, res.data, n) for n in SIGMA + Q])
+
+
+def test_export_passes_fmpys_ssp_schema_and_carries_everything(ssp):
+    ssd = read_ssd(str(ssp))                      # validates SystemStructureDescription.xsd
+    comps = {c.name: c for c in ssd.system.elements}
+    assert set(comps) == {"spacecraft", "steering", "cmg"}
+    assert len(ssd.system.connections) == 3 + 4 + 4 + 3 + 3
+    kinds = {(c.name, k.name): k.kind for c in comps.values() for k in c.connectors}
+    assert kinds[("cmg", "gimbal_rate_cmd[1]")] == "input" and kinds[("cmg", "torque[3]")] == "output"
+    with zipfile.ZipFile(ssp) as z:
+        names = set(z.namelist())
+    assert {"resources/CmgArray.fmu", "resources/SteeringLaw.fmu", "resources/Spacecraft.fmu"} <= names
+    values = {}
+    for c in comps.values():
+        (binding,) = c.parameterBindings
+        pset = read_ssv(str(ssp), resource=binding.source)          # validates the .ssv schema
+        assert pset.name == PARAMETER_SET
+        values.update({f"{c.name}.{p.name}": p.value for p in pset.parameters})
+    assert values["spacecraft.q0[2]"] == "0.7071" and values["steering.law"] == "4"
+    assert values["cmg.h_wheel[3]"] == "1.15" and values["spacecraft.I[1,1]"] == "15.0"
+
+
+def test_a_tabulated_input_cannot_be_exported(fmu_dir, tmp_path):
+    sim = CoSimulation(load_scenario(SCEN / "sim2_switching_torque.toml"), fmu_dir)
+    with pytest.raises(ScenarioError, match=r"input steering.torque_cmd\[1\] is tabulated"):
+        export_ssp(sim, tmp_path / "x.ssp")
+
+
+def fmpy_runner(ssp, step):
+    """fmpy.ssp.simulation.simulate_ssp on the package.
+
+    The runner ignores the SSD's ParameterBindings; it takes a parameter set as an argument, so we
+    hand it the package's own .ssv files, read with fmpy's read_ssv and prefixed with the component.
+    """
+    ssd = read_ssd(str(ssp))
+    pset = ParameterSet(name=PARAMETER_SET, parameters=[])
+    for comp in ssd.system.elements:
+        for b in comp.parameterBindings:
+            for p in read_ssv(str(ssp), resource=b.source).parameters:
+                pset.parameters.append(Parameter(name=f"{comp.name}.{p.name}", type=p.type, value=p.value))
+    r = simulate_ssp(str(ssp), stop_time=STOP, step_size=step, parameter_set=pset)
+    return r["time"], np.column_stack([r[n] for n in SIGMA + Q])
+
+
+@pytest.mark.slow
+def test_fmpy_ssp_runner_agrees_with_cmgsim_jacobi(ssp, fmu_dir, tmp_path_factory):
+    """fmpy's runner is a Jacobi master, with two differences from ours, read off its source:
+
+    * it records the values after the step from t to t + h under time t: we compare its row k
+      with our row k + 1;
+    * it starts every connector at 0.0 instead of the consistent initial values, so the CMG
+      gets a zero rate command for the first two steps (the second because the steering law's
+      output it then receives was computed from the zeroed inputs).  Its gimbal angles lag ours
+      by two steps of the initial gimbal motion, 2 h |sigma_dot_i(0)|, a difference that halves
+      with the step -- which is what we assert, rather than a looser tolerance.
+    """
+    diffs = []
+    for h in (0.01, 0.005):
+        t_f, x_f = fmpy_runner(ssp, h)
+        t_o, x_o = ours(fmu_dir, tmp_path_factory, h)
+        n = len(t_o) - 1                          # its loop may take one extra step past stop_time
+        assert np.allclose(t_f[:n] + h, t_o[1:], atol=1e-9)
+        d = np.abs(x_f[:n] - x_o[1:])
+        rate0 = np.abs(x_o[1, :4] - x_o[0, :4]) / h        # |sigma_dot(0)| of our run
+        assert np.max(d[:, :4]) <= 2 * h * rate0.max() * 1.05
+        diffs.append((np.max(d[:, :4]), np.max(d[:, 4:])))
+    (s1, q1), (s2, q2) = diffs
+    assert 1.9 < s1 / s2 < 2.1 and 1.8 < q1 / q2 < 2.2, diffs
+
+
+def ecos_rows(sim, names, steps):
+    rows = [[sim.get_time()] + [sim.get_real(n.replace(".", "::", 1)) for n in names]]
+    for _ in range(steps):
+        sim.step(1)
+        rows.append([sim.get_time()] + [sim.get_real(n.replace(".", "::", 1)) for n in names])
+    return np.array(rows)
+
+
+def ecos_header(line: str) -> list[str]:
+    """Column names of an Ecos CSV; names such as 'spacecraft::I[1,1][REAL]' hold commas themselves."""
+    names, part = [], ""
+    for token in line.strip().split(","):
+        part = f"{part},{token}" if part else token
+        if part.count("[") == part.count("]"):
+            names.append(part.strip())
+            part = ""
+    return names
+
+
+#: the same algorithm on the same FMUs: only the order of floating-point operations may differ
+SAME_ALGORITHM = 1e-10
+
+
+@pytest.mark.slow
+def test_ecos_in_process_agrees_with_cmgsim_jacobi(ssp, fmu_dir, tmp_path_factory):
+    from ecospy import EcosLib, EcosSimulation
+    EcosLib.set_log_level("warn")
+    h = 0.01
+    sim = EcosSimulation(step_size=h, ssp_path=str(ssp))
+    assert sim.init(parameter_set=PARAMETER_SET)
+    assert sim.get_real("spacecraft::q0[2]") == 0.7071 and sim.get_integer("steering::law") == 4
+    e = ecos_rows(sim, SIGMA + Q, int(round(STOP / h)))
+    sim.terminate()
+    t_o, x_o = ours(fmu_dir, tmp_path_factory, h)
+    assert np.allclose(e[:, 0], t_o, atol=1e-9)
+    assert np.max(np.abs(e[:, 1:] - x_o)) < SAME_ALGORITHM
+    assert np.ptp(x_o[:, 0]) > 0.5                       # the gimbals really moved
+
+
+@pytest.mark.slow
+def test_ecos_command_line_runs_the_fmus_with_the_printed_environment(ssp, fmu_dir, tmp_path, tmp_path_factory):
+    """`ecos simulate` is not a Python host: it runs the FMUs only with `cmgsim env`'s LD_PRELOAD."""
+    from orchestrator.hostenv import ecos_executable
+    exports = subprocess.run(["cmgsim", "env"], capture_output=True, text=True, check=True,
+                             env=dict(os.environ, PATH=os.path.dirname(__import__("sys").executable) + os.pathsep
+                                      + os.environ.get("PATH", ""))).stdout
+    env = dict(os.environ)
+    for line in exports.strip().splitlines():
+        key, value = line.removeprefix("export ").split("=", 1)
+        env[key] = value.strip("'")
+    h = 0.01
+    cmd = [str(ecos_executable()), "simulate", "--path", str(ssp), "--stepSize", str(h), "--stopTime", str(STOP),
+           "--parameterSet", PARAMETER_SET, "--noParallel"]
+    r = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    csv = tmp_path / f"{ssp.stem}.csv"
+    with open(csv) as fh:
+        header = ecos_header(fh.readline())
+    data = np.loadtxt(csv, delimiter=",", skiprows=1)
+    col = {c.split("[REAL]")[0].replace("::", "."): i for i, c in enumerate(header)}
+    x_e = np.column_stack([data[:, col[n]] for n in SIGMA + Q])
+    t_o, x_o = ours(fmu_dir, tmp_path_factory, h)
+    assert np.allclose(data[:, col["time"]], t_o, atol=1e-9)
+    # Ecos writes six decimals ("%f"): each value is ours rounded, within half a unit of the 6th decimal
+    assert np.max(np.abs(x_e - x_o)) <= 0.5e-6 * (1 + 1e-6) + SAME_ALGORITHM
+    # and without the preload the same program cannot run them (seen here: a segmentation fault)
+    bare = {k: v for k, v in env.items() if k != "LD_PRELOAD"}
+    r = subprocess.run(cmd, cwd=tmp_path, env=bare, capture_output=True, text=True, timeout=600)
+    assert r.returncode != 0
+
+
+def test_readme_variable_tables_are_the_generated_ones(fmu_paths):
+    from orchestrator.describe import END, START, tables_markdown
+    from test_orchestrator import ROOT
+    text = (ROOT / "README.md").read_text()
+    block = text[text.index(START) + len(START):text.index(END)].strip("\n")
+    assert block == tables_markdown(fmu_paths).strip("\n"), "run `cmgsim describe --readme README.md`"
