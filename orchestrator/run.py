@@ -61,8 +61,12 @@ class Progress:
 
 
 def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_dir="build/fmus",
-                 progress=None, figures=True, compare_reference=True, stop_time=None) -> RunResult:
+                 progress=None, figures=True, compare_reference=True, stop_time=None,
+                 inputs: dict | None = None) -> RunResult:
     """Co-simulate a scenario file; see `cmgsim run --help`.
+
+    ``overrides``: (instance.variable, value) parameter settings on top of the scenario's;
+    ``inputs``: {instance.input: value or table} replacing or adding scenario [inputs] entries.
 
     Raises ScenarioError for a mistake in the scenario or the overrides (before
     anything is simulated) and SimulationError if an FMU fails mid-run (result.csv
@@ -75,6 +79,8 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
         scen.master = master
     if stop_time is not None:
         scen.stop_time = float(stop_time)
+    if inputs:
+        scen.inputs.update(inputs)
     check_experiment(scen)
     out = Path(out_dir) if out_dir is not None else Path("out") / Path(path).stem
     sim = CoSimulation(scen, ensure_fmus(Path(fmu_dir)), list(overrides))
