@@ -94,6 +94,12 @@ class RotorArray:
         """Output rate J(sigma) sigma_dot: the CMG output torque h_dot (N.m), eq. 2.5b."""
         return self.jacobian(sigma) @ np.asarray(sigma_dot, dtype=float)
 
+    def subset(self, keep) -> "RotorArray":
+        """The array of the elements where ``keep`` (a boolean mask or index list) is true."""
+        keep = np.asarray(keep)
+        return RotorArray(self.a[:, keep], self.b[:, keep], self.w[keep],
+                          None if self.axes is None else self.axes[:, keep], self.name)
+
     def with_magnitudes(self, w) -> "RotorArray":
         """The same geometry with other element magnitudes."""
         return RotorArray(self.a, self.b, w, self.axes, self.name)

@@ -202,9 +202,13 @@ def extended_jacobian(J, tau, state: SteeringState):
     along the null motion), with a drift correction of gain ``ej_gain``.  Where J_e
     is singular but J is not -- the extra singularities the thesis criticises --
     ``state.je_singular`` is set (see JE_TRANSVERSALITY_MIN); where J_e is numerically
-    singular the minimum-norm least-squares solution is used.
+    singular the minimum-norm least-squares solution is used.  Without redundancy
+    (n = m) it is the plain inverse J^-1.
     """
     array, sigma, params = state.array, state.sigma, state.params
+    if J.shape[1] <= J.shape[0]:     # no redundancy (e.g. a failed gimbal): G is vacuous, J_e = J
+        state.det_je = float(np.linalg.det(J)) if J.shape[1] == J.shape[0] else 0.0
+        return pseudoinverse_solution(J, tau)
     G = optimality_condition(array, sigma)
     Je = np.vstack([J, optimality_gradient(array, sigma)])
     rhs = np.append(tau, -params.ej_gain * G)
@@ -228,12 +232,16 @@ def scaled_null_motion(J, tau, state: SteeringState):
     divided by its norm).  This is the reading the thesis's own proof of eq. 5.4
     needs (J_e J_e^T = diag(J J^T, 1) holds only for N^T N = 1).  Then
     |det(J_e)| = m and |psi N| = C m |sigma_dot_MP|^p; the product det(J_e) N does
-    not depend on the sign of N.  Needs one degree of redundancy (n = m + 1).
+    not depend on the sign of N.  Needs at most one degree of redundancy (n = m + 1);
+    with none (n = m, e.g. one gimbal of four failed) it is the plain inverse J^-1.
     """
     params = state.params
+    rate_mp = pseudoinverse_solution(J, tau)
+    if J.shape[1] <= J.shape[0]:     # no null space (e.g. a failed gimbal): the pseudoinverse, J^-1
+        state.det_je = float(np.linalg.det(J)) if J.shape[1] == J.shape[0] else 0.0
+        return rate_mp
     N = measures.null_vector(J)
     norm = np.linalg.norm(N)
-    rate_mp = pseudoinverse_solution(J, tau)
     if norm == 0.0:
         state.det_je = 0.0
         return rate_mp
@@ -308,6 +316,8 @@ def steer(law, array: RotorArray, sigma, tau, t: float = 0.0,
     state = SteeringState(array, sigma, t, params)
     raw = np.asarray(spec.fn(J, tau, state), dtype=float)
     rate, limited = limit_rate(raw, params.rate_norm_max)
-    if np.isnan(state.det_je) and J.shape[1] == J.shape[0] + 1:
-        state.det_je = measures.det_extended_jacobian(J)
+    if np.isnan(state.det_je):
+        n, m = J.shape[1], J.shape[0]
+        state.det_je = measures.det_extended_jacobian(J) if n == m + 1 else \
+            float(np.linalg.det(J)) if n == m else 0.0 if n < m else float("nan")
     return SteeringResult(rate, raw, limited, measures.manipulability(J), state.det_je, state.je_singular)

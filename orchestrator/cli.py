@@ -148,9 +148,12 @@ def format_summary(s: dict, out_dir) -> str:
              f"  min m {num(s['min_m'])} at t = {num(s['min_m_time'], '.3f', ' s')}; first m < 0.05: "
              + ("never" if s["first_singular_time"] is None else
                 f"t = {s['first_singular_time']:.3f} s with |h| = {s['first_singular_h']:.4f} N.m.s")]
+    for f in s.get("failures", []):
+        lines.append(f"  gimbal {f['gimbal']} failed at t = {f['time']:g} s")
     if s.get("final_att_error") is not None:
         lines.append(f"  final attitude error {s['final_att_error']:.3e} rad; momentum drift "
-                     f"{s['momentum_drift']:.2e} N.m.s")
+                     f"{s['momentum_drift']:.2e} N.m.s; maneuver "
+                     + ("completed" if s["completed"] else f"NOT completed: {s['why_not_completed']}"))
     ref = s.get("reference")
     if ref:
         if ref["available"]:

@@ -181,15 +181,13 @@ class CoSimulation:
 
     def _plan(self):
         """Evaluation order of outputs (variable level) and the Gauss-Seidel stepping order."""
-        deps = {}
+        deps, self.input_deps = {}, {}
         for inst in self.instances.values():
             direct = {u.variable.name: [d.name for d in (u.dependencies or [])] for u in inst.md.outputs}
             for out in inst.names("output"):
-                sources = set()
-                for inp in direct.get(out, inst.names("input")):
-                    if (inst.name, inp) in self.links:
-                        sources.add(self.links[(inst.name, inp)])
-                deps[(inst.name, out)] = sources
+                inputs = direct.get(out, inst.names("input"))
+                self.input_deps[(inst.name, out)] = inputs
+                deps[(inst.name, out)] = {self.links[(inst.name, i)] for i in inputs if (inst.name, i) in self.links}
         try:
             self.order = list(TopologicalSorter(deps).static_order())
         except CycleError as exc:
@@ -248,9 +246,7 @@ class CoSimulation:
             inst = self.instances[inst_name]
             feeds, outs = groups.setdefault((self.level[key], inst_name), ([], []))
             outs.append(out)
-            for inp in inst.names("input"):
-                if self.links.get((inst_name, inp)) in self.direct[key] and inp not in feeds:
-                    feeds.append(inp)
+            feeds.extend(i for i in self.input_deps[key] if i not in feeds)
         return [(self.instances[i], feeds, outs) for (_, i), (feeds, outs) in sorted(groups.items(),
                 key=lambda item: (item[0][0], list(self.instances).index(item[0][1])))]
 

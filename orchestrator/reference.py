@@ -66,6 +66,11 @@ def reference_run(sim) -> tuple[Trajectory | None, str]:
         for n in dst_inst.expand(dst):
             if sim.links.get((dst_inst.name, n)) != (src_inst, src + n[len(dst):]):
                 return None, f"{r[dst_role]}.{n} is not wired as the monolithic model assumes"
+    for role in ("cmg", "steering"):
+        for n in sim.instances[r[role]].expand("failed"):
+            sig = sim.signals.get((r[role], n))
+            if sig is None or np.any(sig.values != 0):
+                return None, "gimbal failures are not part of the monolithic reference"
     cmg = _configured(CmgArray, sim.applied, r["cmg"])
     steering = _configured(SteeringLaw, sim.applied, r["steering"])
     if not (np.allclose(cmg.array.a, steering.array.a) and np.allclose(cmg.array.w, steering.array.w)):

@@ -15,6 +15,8 @@ from .scenario import check_experiment, load_scenario
 
 #: m below which the array counts as singular in the summary
 SINGULAR_M = 0.05
+#: attitude error at the stop time below which a maneuver counts as completed, rad (0.057 deg)
+COMPLETED_ATT_ERROR = 1e-3
 
 
 @dataclass
@@ -159,6 +161,10 @@ def summarize(sim: CoSimulation, data: np.ndarray, wall: float) -> dict:
                 s["first_singular_h"] = float(np.linalg.norm(h[sing[0]]))
     if h is not None:
         s["max_h"] = float(np.max(np.linalg.norm(h, axis=1)))
+    failed = column(cols, data, f"{r['cmg']}.failed") if "cmg" in r and len(t) else None
+    s["failures"] = [] if failed is None else [
+        {"gimbal": i + 1, "time": float(t[np.argmax(failed[:, i] > 0.5)])}
+        for i in range(failed.shape[1]) if np.any(failed[:, i] > 0.5)]
     if "spacecraft" in r and len(t):
         sc = r["spacecraft"]
         s["final_att_error"] = float(column(cols, data, f"{sc}.att_error")[-1])
@@ -167,6 +173,13 @@ def summarize(sim: CoSimulation, data: np.ndarray, wall: float) -> dict:
         hc = column(cols, data, f"{sc}.h_cmg")
         H = np.linalg.norm(w @ I.T + hc, axis=1)
         s["momentum_drift"] = float(np.max(np.abs(H - H[0])))
+        s["completed"] = bool(s["final_att_error"] < COMPLETED_ATT_ERROR)
+        if not s["completed"]:
+            why = f"attitude error {s['final_att_error']:.3g} rad at t = {t[-1]:g} s"
+            if s["first_singular_time"] is not None:
+                why += (f"; the array met a singular configuration at t = {s['first_singular_time']:g} s "
+                        f"(|h| = {s['first_singular_h']:.3f} N.m.s) and could not deliver the request")
+            s["why_not_completed"] = why
     s["fmus"] = sim.models
     s["parameters"] = sim.applied
     return s

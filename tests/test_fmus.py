@@ -46,10 +46,9 @@ def test_every_variable_has_description_and_declared_unit(fmu_paths, model):
 def test_steering_declares_direct_feedthrough(fmu_paths):
     md = read_model_description(str(fmu_paths["SteeringLaw"]))
     deps = {u.variable.name: {d.name for d in u.dependencies} for u in md.outputs}
-    assert deps["gimbal_rate_cmd[1]"] == {"torque_cmd[1]", "torque_cmd[2]", "torque_cmd[3]",
-                                          "gimbal_angle[1]", "gimbal_angle[2]", "gimbal_angle[3]",
-                                          "gimbal_angle[4]"}
-    assert deps["m"] == {f"gimbal_angle[{i}]" for i in range(1, 5)}
+    angles_and_failures = {f"gimbal_angle[{i}]" for i in range(1, 5)} | {f"failed[{i}]" for i in range(1, 5)}
+    assert deps["gimbal_rate_cmd[1]"] == {"torque_cmd[1]", "torque_cmd[2]", "torque_cmd[3]"} | angles_and_failures
+    assert deps["m"] == angles_and_failures
 
 
 def test_documentation_is_bundled(fmu_paths, tmp_path):

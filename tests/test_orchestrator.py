@@ -143,8 +143,8 @@ def test_set_of_a_non_parameter_is_refused(tmp_path, fmu_dir):
 
 
 def test_non_finite_input_values_are_refused_up_front(tmp_path, fmu_dir):
-    text = GOOD.replace('[inputs]\n"steering.torque_cmd" = [1.0, 0.0, 0.0]',
-                        '[inputs."steering.torque_cmd"]\ntime = [0.0, 0.5]\nvalues = [[1.0, 0.0, 0.0], [nan, 0.0, 0.0]]')
+    text = GOOD.replace('"steering.torque_cmd" = [1.0, 0.0, 0.0]',
+                        '"steering.torque_cmd" = {time = [0.0, 0.5], values = [[1.0, 0.0, 0.0], [nan, 0.0, 0.0]]}')
     r = cmgsim("run", write(tmp_path, text), "--fmus", fmu_dir, "--out", tmp_path / "out")
     assert r.returncode == 2 and "input steering.torque_cmd: times and values must be finite" in r.stderr
 
@@ -177,7 +177,7 @@ def test_an_fmu_failing_mid_run_names_itself_the_time_and_its_message(tmp_path, 
     fmu = FmuBuilder.build_FMU(script, dest=tmp_path / "Faulty.fmu", project_files=[tmp_path / "pkg" / "fmus"])
     text = GOOD.replace("[fmus]\n", f'[fmus]\nsrc = "{fmu}"\n').replace(
         'connections = [\n', 'connections = [\n    "src.tau -> steering.torque_cmd",\n').replace(
-        '[inputs]\n"steering.torque_cmd" = [1.0, 0.0, 0.0]\n', '')
+        '"steering.torque_cmd" = [1.0, 0.0, 0.0]\n', '')
     r = cmgsim("run", write(tmp_path, text), "--fmus", fmu_dir, "--out", tmp_path / "out")
     assert r.returncode == 1, r.stderr
     assert "FMU src (Faulty) failed in doStep at t = 0.5 s" in r.stderr and "sensor lost at t = 0.5" in r.stderr

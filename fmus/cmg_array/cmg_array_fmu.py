@@ -5,6 +5,9 @@ Equations (thesis eqs. 2.1-2.5b, cmgphysics.kinematics):
     torque     = J(sigma) sigma_dot,  J = dh/dsigma                   CMG output torque = dh/dt
 Gimbal i sits at phi_i = (i-1) 90 deg, theta_i = skew_angle.
 
+Failures: a gimbal with failed[i] true holds its angle; its rate is zero whatever
+is commanded (from the step in which the flag is seen).
+
 Gimbal rate loop: each commanded rate is first clipped to +-gimbal_rate_max
 (the hardware limit).  With gimbal_bandwidth = 0 the gimbal follows the clipped
 command at once (ideal rate tracking: gimbal_rate and torque then depend directly
@@ -29,13 +32,14 @@ class CmgArray(CmgSlave):
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=0.01)
     INTERFACE = (
         Var("gimbal_rate_cmd", "input", [0.0] * N, "rad/s", "commanded gimbal rates", (N,)),
+        Var("failed", "input", [False] * N, "1", "gimbal i has failed: it holds its angle", (N,), kind="Boolean"),
         Var("gimbal_angle", "output", [0.0] * N, "rad", "gimbal angles sigma_i", (N,)),
         Var("gimbal_rate", "output", [0.0] * N, "rad/s", "actual gimbal rates (after limit and rate loop)", (N,),
-            depends=("gimbal_rate_cmd",)),
+            depends=("gimbal_rate_cmd", "failed")),
         Var("h", "output", [0.0] * 3, "N.m.s", "array angular momentum, body frame (eq. 2.4)", (3,)),
         Var("torque", "output", [0.0] * 3, "N.m",
             "CMG output torque dh/dt = J sigma_dot (eq. 2.5b); the torque on the spacecraft is its negative", (3,),
-            depends=("gimbal_rate_cmd",)),
+            depends=("gimbal_rate_cmd", "failed")),
         Var("h_wheel", "parameter", [1.0] * N, "N.m.s", "wheel angular momentum of each unit", (N,)),
         Var("skew_angle", "parameter", float(np.deg2rad(PYRAMID_SKEW_DEG)), "rad", "pyramid skew angle theta"),
         Var("gimbal_angle0", "parameter", [0.0] * N, "rad", "initial gimbal angles", (N,)),
@@ -54,12 +58,14 @@ class CmgArray(CmgSlave):
 
     def _commanded(self):
         lim = float(self.v["gimbal_rate_max"])
-        return np.clip(self.v["gimbal_rate_cmd"], -lim, lim)
+        return np.where(self.v["failed"], 0.0, np.clip(self.v["gimbal_rate_cmd"], -lim, lim))
 
     def compute_outputs(self):
         sigma = self.v["gimbal_angle"]
         if self.v["gimbal_bandwidth"] == 0:
             self.v["gimbal_rate"][:] = self._commanded()
+        else:
+            self.v["gimbal_rate"][self.v["failed"]] = 0.0
         self.v["h"][:] = self.array.momentum(sigma)
         self.v["torque"][:] = self.array.jacobian(sigma) @ self.v["gimbal_rate"]
 
@@ -70,7 +76,7 @@ class CmgArray(CmgSlave):
             self.v["gimbal_angle"] += c * dt
             self.v["gimbal_rate"][:] = c
         else:
-            r0 = self.v["gimbal_rate"].copy()
+            r0 = np.where(self.v["failed"], 0.0, self.v["gimbal_rate"])
             decay = np.exp(-b * dt)
             self.v["gimbal_angle"] += c * dt + (r0 - c) * (1.0 - decay) / b
             self.v["gimbal_rate"][:] = c + (r0 - c) * decay

@@ -13,6 +13,12 @@ Laws (parameter `law`): 0 pseudoinverse (eq. 2.6), 1 sr_inverse (eq. 4.5),
 N), 5 local_gradient.  SR and GSR use alpha0 and mu; the GSR dither runs on the
 communication time.
 
+Failed gimbals (input failed[i]) get a zero command and the law steers the
+others.  With three working gimbals there is no null space: the pseudoinverse,
+the extended Jacobian, the scaled null motion and the local gradient laws all
+become the plain inverse J^-1 (det_Je = det J), SR and GSR stay regularized;
+every internal singularity of the 3-CMG array is then unavoidable.
+
 The outputs are direct feedthrough: they are computed from the inputs present
 when they are read.  The flight software carries its own model of the hardware
 (h_wheel, skew_angle), which may differ from the CmgArray's.
@@ -28,7 +34,7 @@ from cmgphysics.steering import SteeringParams, resolve_law, steer
 from fmus.base import CmgSlave, ModelError, Var
 
 N = 4
-IN = ("torque_cmd", "gimbal_angle")
+IN = ("torque_cmd", "gimbal_angle", "failed")
 
 
 class SteeringLaw(CmgSlave):
@@ -37,9 +43,11 @@ class SteeringLaw(CmgSlave):
     INTERFACE = (
         Var("torque_cmd", "input", [0.0] * 3, "N.m", "requested CMG output torque dh/dt, body frame", (3,)),
         Var("gimbal_angle", "input", [0.0] * N, "rad", "measured gimbal angles", (N,)),
+        Var("failed", "input", [False] * N, "1", "gimbal i has failed: steer with the others", (N,),
+            kind="Boolean"),
         Var("gimbal_rate_cmd", "output", [0.0] * N, "rad/s", "commanded gimbal rates", (N,), depends=IN),
-        Var("m", "output", 0.0, "1", "manipulability sqrt(det(J J^T)) (eq. 4.3), in units of h_wheel^3",
-            depends=("gimbal_angle",)),
+        Var("m", "output", 0.0, "1", "manipulability sqrt(det(J J^T)) (eq. 4.3) of the working gimbals, "
+            "in units of h_wheel^3", depends=("gimbal_angle", "failed")),
         Var("det_Je", "output", 0.0, "1", "determinant of the law's extended Jacobian (eq. 4.12 or 5.3b)",
             depends=IN),
         Var("torque_out", "output", [0.0] * 3, "N.m", "torque the command delivers, J gimbal_rate_cmd", (3,),
@@ -70,10 +78,13 @@ class SteeringLaw(CmgSlave):
                                      p=float(self.v["p"]), alpha0=float(self.v["alpha0"]), mu=float(self.v["mu"]))
 
     def compute_outputs(self):
-        sigma = self.v["gimbal_angle"]
-        J = self.array.jacobian(sigma)
-        res = steer(self.law, self.array, sigma, self.v["torque_cmd"], self._time, self.params, J)
-        self.v["gimbal_rate_cmd"][:] = res.rate
+        working = ~self.v["failed"]
+        array = self.array if working.all() else self.array.subset(working)
+        sigma = self.v["gimbal_angle"][working]
+        J = array.jacobian(sigma)
+        res = steer(self.law, array, sigma, self.v["torque_cmd"], self._time, self.params, J)
+        self.v["gimbal_rate_cmd"][:] = 0.0
+        self.v["gimbal_rate_cmd"][working] = res.rate
         self.v["torque_out"][:] = J @ res.rate
         self.v["m"][...] = res.m
         self.v["det_Je"][...] = res.det_je
