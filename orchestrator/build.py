@@ -90,5 +90,20 @@ def build_fmus(out_dir: Path | str = "build/fmus") -> dict[str, Path]:
                 spec.script, dest=out_dir / f"{spec.model}.fmu",
                 project_files=[stage / "cmgphysics", stage / "fmus"], documentation_folder=doc,
                 canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+            record_guid(Path(path))
             built[spec.model] = Path(path)
     return built
+
+
+#: where the build records the GUID the FMU's binary and resources were built with
+GUID_RECORD = "resources/cmgsim_guid.txt"
+
+
+def record_guid(fmu: Path):
+    """Store the modelDescription GUID inside the FMU, so a host can tell a mismatched package."""
+    import xml.etree.ElementTree as ET
+    import zipfile
+    with zipfile.ZipFile(fmu) as z:
+        guid = ET.fromstring(z.read("modelDescription.xml")).get("guid")
+    with zipfile.ZipFile(fmu, "a") as z:
+        z.writestr(GUID_RECORD, guid)

@@ -84,20 +84,39 @@ def cmd_validate(args) -> int:
     return 0 if all(c.ok for c in checks) else 1
 
 
-def cmd_run(args) -> int:
+def _simulate(fn, *args, **kwargs) -> int:
+    """Run a simulation call and map its outcomes to exit statuses (2 bad input, 1 failed or stopped)."""
     from .master import SimulationError
-    from .run import run_scenario
-    from .scenario import ScenarioError, parse_set
+    from .run import Interrupted
+    from .scenario import ScenarioError
     try:
-        overrides = [parse_set(x) for x in args.set]
-        res = run_scenario(args.scenario, overrides, args.out, args.step, args.master, args.fmus)
+        res = fn(*args, **kwargs)
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
     except SimulationError as exc:
         print(f"cmgsim: simulation failed: {exc}", file=sys.stderr)
         return 1
+    except Interrupted as exc:
+        print(f"cmgsim: {exc}", file=sys.stderr)
+        return 1
     print(format_summary(res.summary, res.out_dir))
     return 0
+
+
+def cmd_run(args) -> int:
+    from .run import run_scenario
+    from .scenario import ScenarioError, parse_set
+    try:
+        overrides = [parse_set(x) for x in args.set]
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+    return _simulate(run_scenario, args.scenario, overrides, args.out, args.step, args.master, args.fmus,
+                     checkpoint_every=args.checkpoint_every, stop_time=args.stop)
+
+
+def cmd_resume(args) -> int:
+    from .run import resume_run
+    return _simulate(resume_run, args.dir)
 
 
 def cmd_export_ssp(args) -> int:
@@ -199,9 +218,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a parameter (repeatable; vectors as 1,2,3)")
     r.add_argument("--out", help="output folder (default out/<scenario name>)")
     r.add_argument("--step", type=float, help="communication step, s")
+    r.add_argument("--stop", type=float, help="stop time, s (default: the scenario's)")
     r.add_argument("--master", choices=["gauss-seidel", "jacobi"], help="master algorithm")
     r.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built there if missing)")
+    r.add_argument("--checkpoint-every", type=float, metavar="T",
+                   help="write the state of every FMU and of the master every T simulated seconds")
     r.set_defaults(func=cmd_run)
+    rs = sub.add_parser("resume", help="continue a checkpointed run to its stop time")
+    rs.add_argument("dir", help="the run's output folder (holds checkpoint.json and result.csv)")
+    rs.set_defaults(func=cmd_resume)
 
     e = sub.add_parser("export-ssp", help="write a scenario as an SSP 1.0 package")
     e.add_argument("scenario", help="scenario TOML file")

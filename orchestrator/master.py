@@ -66,6 +66,14 @@ def _fmu_path(scen: Scenario, model: str, fmu_dir: Path) -> Path:
     return fmu_dir / f"{model}.fmu"
 
 
+def _recorded_guid(path: Path) -> str | None:
+    """The GUID cmgsim's build stored in the FMU (orchestrator.build.GUID_RECORD), if any."""
+    import zipfile
+    from .build import GUID_RECORD
+    with zipfile.ZipFile(path) as z:
+        return z.read(GUID_RECORD).decode().strip() if GUID_RECORD in z.namelist() else None
+
+
 class CoSimulation:
     """A wired set of FMU instances for one scenario."""
 
@@ -84,6 +92,10 @@ class CoSimulation:
                 raise scen.error(f"instance {inst}: {path} is not a readable FMU ({exc})", inst) from None
             if md.coSimulation is None:
                 raise scen.error(f"instance {inst}: {path} has no co-simulation interface", inst)
+            built_for = _recorded_guid(path)
+            if built_for is not None and built_for != md.guid:
+                raise scen.error(f"instance {inst}: the GUID of {path.name}'s modelDescription.xml ({md.guid}) does "
+                                 f"not match the GUID its binary and resources were built with ({built_for})", inst)
             self.instances[inst] = Instance(inst, path, md, {v.name: v for v in md.modelVariables})
         self.links: dict[tuple[str, str], tuple[str, str]] = {}      # destination -> source
         self._resolve_connections()
@@ -288,6 +300,11 @@ class CoSimulation:
             self._set_inputs(inst, self.t)
             self._call(inst, "exitInitializationMode", inst.fmu.exitInitializationMode)
         self._evaluate(self.t)
+        for inst in self.instances.values():
+            rejected = [m for status, m in inst.log if status >= 3]
+            if rejected:    # an error while initializing: the FMU refused the parameters or inputs given
+                raise ScenarioError(f"{self.scen.path}: FMU {inst.name} ({inst.md.modelName}) rejected its "
+                                    f"set-up: {'; '.join(rejected)}")
         self.applied = self._applied_parameters()
 
     def _applied_parameters(self) -> dict[str, object]:
@@ -323,6 +340,33 @@ class CoSimulation:
                 self._read(inst, inst.names("output"))
         self.t = t + h
         self._evaluate(self.t)
+
+    # ------------------------------------------------------------------ checkpoints
+    def get_state(self) -> dict:
+        """Everything needed to continue from self.t: each FMU's serialized state and the master's."""
+        import base64
+        fmus = {}
+        for inst in self.instances.values():
+            st = self._call(inst, "getFMUstate", inst.fmu.getFMUstate)
+            blob = self._call(inst, "serializeFMUstate", inst.fmu.serializeFMUstate, st)
+            self._call(inst, "freeFMUstate", inst.fmu.freeFMUstate, st)
+            fmus[inst.name] = {"guid": inst.md.guid, "state": base64.b64encode(bytes(blob)).decode("ascii")}
+        return {"t": self.t, "values": [[i, n, v] for (i, n), v in self.values.items()], "fmus": fmus}
+
+    def set_state(self, state: dict):
+        """Restore get_state()'s snapshot into instances that went through setup()."""
+        import base64
+        for name, entry in state["fmus"].items():
+            inst = self.instances[name]
+            if entry["guid"] != inst.md.guid:
+                raise ScenarioError(f"FMU {name}: {inst.path} is not the FMU the checkpoint was taken with "
+                                    f"(GUID {inst.md.guid}, checkpoint {entry['guid']}); was it rebuilt?")
+            blob = base64.b64decode(entry["state"])
+            st = self._call(inst, "deSerializeFMUstate", inst.fmu.deSerializeFMUstate, blob)
+            self._call(inst, "setFMUstate", inst.fmu.setFMUstate, st)
+            self._call(inst, "freeFMUstate", inst.fmu.freeFMUstate, st)
+        self.t = state["t"]
+        self.values = {(i, n): v for i, n, v in state["values"]}
 
     def row(self) -> list[float]:
         vals = [self.t]

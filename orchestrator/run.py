@@ -1,9 +1,11 @@
 """Run a scenario: co-simulate, write result.csv, summary.json and the figures."""
 from __future__ import annotations
 
-import csv
 import json
+import os
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .master import CoSimulation, SimulationError, communication_points
-from .scenario import check_experiment, load_scenario
+from .scenario import ScenarioError, check_experiment, load_scenario
 
 #: m below which the array counts as singular in the summary
 SINGULAR_M = 0.05
@@ -62,18 +64,7 @@ class Progress:
             sys.stderr.write("\n")
 
 
-def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_dir="build/fmus",
-                 progress=None, figures=True, compare_reference=True, stop_time=None,
-                 inputs: dict | None = None) -> RunResult:
-    """Co-simulate a scenario file; see `cmgsim run --help`.
-
-    ``overrides``: (instance.variable, value) parameter settings on top of the scenario's;
-    ``inputs``: {instance.input: value or table} replacing or adding scenario [inputs] entries.
-
-    Raises ScenarioError for a mistake in the scenario or the overrides (before
-    anything is simulated) and SimulationError if an FMU fails mid-run (result.csv
-    then holds what was computed so far).
-    """
+def _prepared(path, step=None, master=None, stop_time=None, inputs=None):
     scen = load_scenario(path)
     if step is not None:
         scen.step = float(step)
@@ -84,48 +75,154 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     if inputs:
         scen.inputs.update(inputs)
     check_experiment(scen)
+    return scen
+
+
+def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_dir="build/fmus",
+                 progress=None, figures=True, compare_reference=True, stop_time=None,
+                 inputs: dict | None = None, checkpoint_every: float | None = None) -> RunResult:
+    """Co-simulate a scenario file; see `cmgsim run --help`.
+
+    ``overrides``: (instance.variable, value) parameter settings on top of the scenario's;
+    ``inputs``: {instance.input: value or table} replacing or adding scenario [inputs] entries;
+    ``checkpoint_every``: simulated seconds between checkpoints (out_dir/checkpoint.json).
+
+    Raises ScenarioError for a mistake in the scenario or the overrides (before
+    anything is simulated), SimulationError if an FMU fails mid-run and
+    Interrupted on SIGTERM or Ctrl-C (result.csv then holds what was computed so far).
+    """
+    if checkpoint_every is not None and not checkpoint_every > 0:
+        raise ScenarioError(f"--checkpoint-every {checkpoint_every!r} must be positive (simulated seconds)")
+    scen = _prepared(path, step, master, stop_time, inputs)
     out = Path(out_dir) if out_dir is not None else Path("out") / Path(path).stem
-    sim = CoSimulation(scen, ensure_fmus(Path(fmu_dir)), list(overrides))
+    fmu_dir = ensure_fmus(Path(fmu_dir))
+    sim = CoSimulation(scen, fmu_dir, list(overrides))
     out.mkdir(parents=True, exist_ok=True)
+    plan = {"scenario": str(Path(path).resolve()), "overrides": list(overrides), "step": scen.step,
+            "master": scen.master, "stop_time": scen.stop_time, "inputs": inputs or {},
+            "fmu_dir": str(Path(fmu_dir).resolve()), "checkpoint_every": checkpoint_every,
+            "figures": figures, "compare_reference": compare_reference}
+    (out / CHECKPOINT).unlink(missing_ok=True)
+    with open(out / "result.csv", "wb", buffering=0) as fh:
+        fh.write(_line(sim.columns))
+    return _execute(sim, out, plan, progress, resume=None)
+
+
+def resume_run(out_dir, progress=None) -> RunResult:
+    """Continue an interrupted `cmgsim run --checkpoint-every` from its last checkpoint.
+
+    result.csv is cut back to the rows of the checkpoint and appended to; the rows equal an
+    uninterrupted run's bit for bit.
+    """
+    out = Path(out_dir)
+    ck_path = out / CHECKPOINT
+    if not ck_path.is_file():
+        raise ScenarioError(f"{out}: no {CHECKPOINT} (was the run started with --checkpoint-every?)")
+    try:
+        ck = json.loads(ck_path.read_text())
+        plan = ck["plan"]
+    except (json.JSONDecodeError, KeyError) as exc:
+        raise ScenarioError(f"{ck_path}: not a cmgsim checkpoint ({exc})") from None
+    scen = _prepared(plan["scenario"], plan["step"], plan["master"], plan["stop_time"], plan["inputs"])
+    sim = CoSimulation(scen, Path(plan["fmu_dir"]), [tuple(o) for o in plan["overrides"]])
+    if not (out / "result.csv").is_file():
+        raise ScenarioError(f"{out}: result.csv is missing; the checkpoint cannot be resumed")
+    return _execute(sim, out, plan, progress, resume=ck)
+
+
+class Interrupted(RuntimeError):
+    """The run was stopped by a signal; a checkpoint was written if the run had them."""
+
+
+CHECKPOINT = "checkpoint.json"
+
+
+def _line(values) -> bytes:
+    """One CSV row as a single write, so a killed run never leaves half a row."""
+    return (",".join(values) + "\n").encode()
+
+
+def _write_checkpoint(out: Path, plan: dict, sim: CoSimulation, k: int, csv_bytes: int, wall: float):
+    ck = {"format": 1, "plan": plan, "index": k, "csv_bytes": csv_bytes, "wall_time_s": wall,
+          "master_state": sim.get_state()}
+    tmp = out / (CHECKPOINT + ".tmp")
+    with open(tmp, "w") as fh:
+        json.dump(ck, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, out / CHECKPOINT)
+
+
+def _execute(sim: CoSimulation, out: Path, plan: dict, progress, resume: dict | None) -> RunResult:
+    scen = sim.scen
     points = communication_points(scen.start_time, scen.stop_time, scen.step)
+    every = plan.get("checkpoint_every")
     bar = Progress(len(points) - 1, progress)
-    rows = []
-    t_wall = time.perf_counter()
     failure = None
-    with open(out / "result.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(sim.columns)
-        try:
-            sim.setup()
-            rows.append(sim.row())
-            writer.writerow(_fmt(rows[-1]))
-            for k in range(1, len(points)):
+    stop = {"signal": None}
+
+    def on_signal(signum, frame):
+        stop["signal"] = signum
+
+    in_main = threading.current_thread() is threading.main_thread()   # signals can only be caught there
+    handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)} if in_main else {}
+    t_wall = time.perf_counter() - (resume["wall_time_s"] if resume else 0.0)
+    try:
+        sim.setup()
+        with open(out / "result.csv", "r+b", buffering=0) as fh:
+            if resume is None:
+                fh.seek(0, os.SEEK_END)
+                fh.write(_line(_fmt(sim.row())))
+                k0 = 0
+            else:
+                sim.set_state(resume["master_state"])
+                k0 = resume["index"]
+                fh.truncate(resume["csv_bytes"])
+                fh.seek(0, os.SEEK_END)
+            next_ck = (points[k0] + every) if every else None
+            for k in range(k0 + 1, len(points)):
+                if stop["signal"] is not None:
+                    if every:
+                        _write_checkpoint(out, plan, sim, k - 1, fh.tell(), time.perf_counter() - t_wall)
+                    raise Interrupted(f"interrupted by signal {stop['signal']} at t = {points[k - 1]:g} s"
+                                      + (f"; continue with `cmgsim resume {out}`" if every else ""))
                 sim.step(points[k] - points[k - 1])
                 sim.t = points[k]
-                rows.append(sim.row())
-                writer.writerow(_fmt(rows[-1]))
+                fh.write(_line(_fmt(sim.row())))
                 bar.update(k)
-        except SimulationError as exc:
-            failure = exc
-        finally:
-            fh.flush()
-            bar.close()
-            sim.close()
+                if every and points[k] >= next_ck - 1e-9 * scen.step:
+                    _write_checkpoint(out, plan, sim, k, fh.tell(), time.perf_counter() - t_wall)
+                    next_ck += every
+    except SimulationError as exc:
+        failure = exc
+    finally:
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+        bar.close()
+        sim.close()
     wall = time.perf_counter() - t_wall
-    data = np.array(rows) if rows else np.empty((0, len(sim.columns)))
+    data = _read_result(out / "result.csv", len(sim.columns))
     summary = summarize(sim, data, wall)
     summary["failed"] = str(failure) if failure else None
-    if failure is None and compare_reference:
+    if failure is None and plan.get("compare_reference", True):
         summary["reference"] = _reference_summary(sim, data)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     result = RunResult(summary, sim.columns, data, out)
-    if figures and len(data) > 1:
+    if plan.get("figures", True) and len(data) > 1:
         from .plots import scenario_figures
-        summary["figures"] = [str(p) for p in scenario_figures(result, Path(path).stem)]
+        summary["figures"] = [str(p) for p in scenario_figures(result, Path(plan["scenario"]).stem)]
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if failure is not None:
         raise failure
     return result
+
+
+def _read_result(path: Path, ncols: int) -> np.ndarray:
+    """result.csv back as an array (values are written with repr, so they round-trip exactly)."""
+    with open(path) as fh:
+        lines = fh.read().splitlines()[1:]
+    data = np.array([[float(x) for x in line.split(",")] for line in lines if line]) if len(lines) else None
+    return data if data is not None and data.size else np.empty((0, ncols))
 
 
 def _fmt(row):

@@ -60,3 +60,160 @@ def test_per_gimbal_rate_saturation_shows_in_the_delivered_torque(fmu_dir, tmp_p
                              figures=False, compare_reference=False, stop_time=1.0)
     d = column(unlimited.columns, unlimited.data, "cmg.torque")[1:]
     assert np.allclose(d, requested[1:], atol=1e-9)         # without the limit it is delivered
+
+
+# ------------------------------------------------------------------ checkpoints
+
+import signal
+import subprocess
+import sys
+import time as _time
+
+from test_orchestrator import ROOT, cmgsim
+
+
+def start(*args):
+    return subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *map(str, args)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for(path, proc, timeout=300):
+    t0 = _time.time()
+    while not path.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert _time.time() - t0 < timeout
+        _time.sleep(0.05)
+
+
+def parses(csv):
+    lines = csv.read_text().splitlines()
+    header = lines[0].split(",")
+    rows = np.array([[float(x) for x in line.split(",")] for line in lines[1:]])
+    assert rows.shape[1] == len(header)
+    return rows
+
+
+RUN = ("run", SCEN / "rest_to_rest.toml", "--stop", "20")
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(fmu_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("whole")
+    r = cmgsim(*RUN, "--fmus", fmu_dir, "--out", out)
+    assert r.returncode == 0, r.stderr
+    return (out / "result.csv").read_bytes()
+
+
+@pytest.mark.slow
+def test_sigterm_leaves_a_checkpoint_and_resume_is_bit_identical(fmu_dir, tmp_path, uninterrupted):
+    proc = start(*RUN, "--fmus", fmu_dir, "--out", tmp_path, "--checkpoint-every", "2")
+    wait_for(tmp_path / "checkpoint.json", proc)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 1 and "interrupted by signal 15" in err and "cmgsim resume" in err
+    rows = parses(tmp_path / "result.csv")
+    assert 0 < rows[-1, 0] < 20.0                          # stopped part-way
+    before = (tmp_path / "result.csv").read_bytes()
+    r = cmgsim("resume", tmp_path)
+    assert r.returncode == 0, r.stderr
+    after = (tmp_path / "result.csv").read_bytes()
+    assert after.startswith(before)                         # appended, not rewritten
+    assert after == uninterrupted                           # and bit for bit the uninterrupted run
+
+
+@pytest.mark.slow
+def test_a_killed_run_leaves_a_parseable_result_and_resumes_from_its_last_checkpoint(fmu_dir, tmp_path,
+                                                                                      uninterrupted):
+    proc = start(*RUN, "--fmus", fmu_dir, "--out", tmp_path, "--checkpoint-every", "1")
+    wait_for(tmp_path / "checkpoint.json", proc)
+    _time.sleep(1.0)
+    proc.kill()                                             # SIGKILL: no handler runs
+    proc.communicate()
+    rows = parses(tmp_path / "result.csv")
+    assert len(rows) >= 2
+    r = cmgsim("resume", tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "result.csv").read_bytes() == uninterrupted
+
+
+def test_resume_without_a_checkpoint_is_a_clear_error(tmp_path):
+    r = cmgsim("resume", tmp_path)
+    assert r.returncode == 2 and "no checkpoint.json" in r.stderr and "Traceback" not in r.stderr
+
+
+# ------------------------------------------------------------------ bad input, everywhere a user gives it
+
+SIM1 = (SCEN / "sim1_constant_torque.toml").read_text()
+R2R = (SCEN / "rest_to_rest.toml").read_text()
+
+
+def edited(text, old, new):
+    assert old in text
+    return text.replace(old, new)
+
+
+def bad_fmu(kind, fmu_paths, tmp_path):
+    import zipfile
+    src = fmu_paths["CmgArray"]
+    dst = tmp_path / "CmgArray.fmu"
+    if kind == "truncated":
+        dst.write_bytes(src.read_bytes()[: src.stat().st_size // 2])
+    elif kind == "not a zip":
+        dst.write_text("this is not an FMU\n")
+    else:   # a modelDescription.xml whose GUID is not the one the FMU was built with
+        with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+            for item in zin.infolist():
+                data = zin.read(item.filename)
+                if item.filename == "modelDescription.xml":
+                    import re
+                    data = re.sub(rb'guid="[^"]+"', b'guid="00000000-0000-0000-0000-000000000000"', data)
+                zout.writestr(item, data)
+    return dst
+
+
+CASES = [
+    ("unknown instance", SIM1, ('"cmg.gimbal_angle -> steering.gimbal_angle"', '"cmgx.gimbal_angle -> steering.gimbal_angle"'),
+     (), ["unknown instance 'cmgx'"]),
+    ("unknown law", SIM1, None, ("--set", "steering.law=9"), ["rejected its set-up", "unknown steering law 9"]),
+    ("text for a number", SIM1, ('"steering.C" = 1.25', '"steering.C" = "big"'), (), ["steering.C", "needs a number, got 'big'"]),
+    ("fraction for an Integer", SIM1, ('"steering.law" = 4 ', '"steering.law" = 4.5 '), (), ["law is an Integer, got 4.5"]),
+    ("NaN parameter", SIM1, ('"steering.C" = 1.25', '"steering.C" = nan'), (), ["C = nan must be finite"]),
+    ("infinite parameter", SIM1, ('"steering.p" = 1.5', '"steering.p" = inf'), (), ["p = inf must be finite"]),
+    ("zero step", SIM1, ("step = 0.005", "step = 0.0"), (), ["step = 0.0 must be positive"]),
+    ("zero step on the command line", SIM1, None, ("--step", "0"), ["step = 0.0 must be positive"]),
+    ("stop before start", SIM1, ("stop_time = 4.0", "stop_time = -1.0"), (), ["stop_time = -1.0 must be after start_time = 0.0"]),
+    ("missing FMU", SIM1, ('cmg = "CmgArray"', 'cmg = "nowhere/CmgArray.fmu"'), (), ["instance cmg: no FMU at", "nowhere/CmgArray.fmu"]),
+    ("zero quaternion", R2R, None, ("--set", "spacecraft.q0=0,0,0,0"), ["q0 = [0.0, 0.0, 0.0, 0.0] has norm 0 and cannot be normalized"]),
+    ("singular inertia", R2R, ('"spacecraft.I" = [[15.0, 0.0, 0.0], [0.0, 12.0, 0.0], [0.0, 0.0, 10.0]]',
+                              '"spacecraft.I" = [[15.0, 0.0, 0.0], [0.0, 12.0, 0.0], [0.0, 0.0, 0.0]]'), (),
+     ["inertia I", "is not positive definite"]),
+    ("unknown law name in --set", SIM1, None, ("--set", "steering.law=four"), ["is not a number"]),
+    ("negative checkpoint period", SIM1, None, ("--checkpoint-every", "-1"), ["--checkpoint-every -1.0 must be positive"]),
+]
+
+
+@pytest.mark.parametrize("name,text,edit,extra,expect", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_is_a_one_line_error_with_exit_status_2(fmu_dir, tmp_path, name, text, edit, extra, expect):
+    scen = tmp_path / "scenario.toml"
+    scen.write_text(edited(text, *edit) if edit else text)
+    r = cmgsim("run", scen, "--fmus", fmu_dir, "--out", tmp_path / "out", *extra)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    for e in expect:
+        assert e in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("kind,expect", [("truncated", "is not a readable FMU"), ("not a zip", "is not a readable FMU"),
+                                         ("guid", "does not match the GUID its binary and resources were built with")])
+def test_a_broken_fmu_file_is_named(fmu_paths, fmu_dir, tmp_path, kind, expect):
+    broken = bad_fmu(kind, fmu_paths, tmp_path)
+    scen = tmp_path / "scenario.toml"
+    scen.write_text(edited(SIM1, 'cmg = "CmgArray"', f'cmg = "{broken}"'))
+    r = cmgsim("run", scen, "--fmus", fmu_dir, "--out", tmp_path / "out")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "instance cmg" in r.stderr and expect in r.stderr, r.stderr
+
+
+def test_debug_shows_the_traceback(fmu_dir, tmp_path):
+    r = cmgsim("--debug", "run", SCEN / "sim1_constant_torque.toml", "--fmus", fmu_dir, "--step", "0")
+    assert r.returncode != 0 and "Traceback" in r.stderr and "must be positive" in r.stderr

@@ -1,0 +1,389 @@
+"""Monte Carlo sweeps (orchestrator.sweep) and their report (orchestrator.report).
+
+Small sweeps of the open-loop simulation I (1.5 s at 10 ms) keep this file fast; what is checked is
+that the rows do not depend on how the runs were scheduled: one worker, two workers, a Dask cluster,
+or an interrupted sweep continued with resume.
+"""
+import argparse
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cmgphysics import pyramid
+from cmgphysics.singularity import envelope_extent
+from orchestrator.report import law_stats, load_runs, markdown_table, write_report
+from orchestrator.sweep import (INTERNAL_FRACTION, SweepError, add_commands, load_sweep, read_rows, run_one,
+                                run_specs, run_sweep, settling_time)
+
+ROOT = Path(__file__).resolve().parent.parent
+SIM1 = ROOT / "scenarios" / "sim1_constant_torque.toml"
+R2R = ROOT / "scenarios" / "rest_to_rest.toml"
+ELLIPTIC_H = 2 * np.cos(np.deg2rad(54.74))
+
+SMALL = f"""
+description = "test sweep"
+scenario = "{SIM1}"
+runs = 4
+seed = 7
+
+[experiment]
+stop_time = 1.5
+step = 0.01
+
+[vary]
+"steering.law" = {{grid = [0, 4]}}
+"steering.torque_cmd" = {{distribution = "unit_sphere"}}
+"steering.C" = {{distribution = "uniform", low = 0.5, high = 2.0}}
+"""
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(fmu_paths):
+    return next(iter(fmu_paths.values())).parent
+
+
+def write(folder: Path, text: str, name="sweep.toml") -> Path:
+    p = folder / name
+    p.write_text(text)
+    return p
+
+
+def by_id(folder: Path) -> dict[int, dict]:
+    header, rows = read_rows(folder / "runs.csv")
+    return {int(r["run_id"]): r for r in rows}
+
+
+def same_rows(a: dict, b: dict):
+    """Every column equal as written (full repr precision), except the wall time."""
+    assert sorted(a) == sorted(b)
+    for k in a:
+        ra = {c: v for c, v in a[k].items() if c != "wall_time_s"}
+        rb = {c: v for c, v in b[k].items() if c != "wall_time_s"}
+        assert ra == rb, k
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    return write(tmp_path_factory.mktemp("sweepfile"), SMALL)
+
+
+@pytest.fixture(scope="module")
+def one_worker(small, fmu_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("one")
+    res = run_sweep(small, out, workers=1, fmu_dir=fmu_dir, progress=False)
+    assert (res.total, res.ran, res.failed, res.complete) == (8, 8, 0, True)
+    return by_id(out)
+
+
+# ------------------------------------------------------------------ the run list
+
+def test_run_list_is_grid_times_draws_fixed_by_the_seed(small, fmu_dir, tmp_path):
+    sw = load_sweep(small, fmu_dir)
+    specs = run_specs(sw, fmu_dir)
+    assert [s["run_id"] for s in specs] == list(range(8))
+    assert [s["law"] for s in specs] == [0, 4] * 4                 # draw by draw, every law per draw
+    for s in specs:
+        tau = [s["values"][f"steering.torque_cmd[{i}]"] for i in (1, 2, 3)]
+        assert np.linalg.norm(tau) == pytest.approx(1.0, abs=1e-12)
+        assert 0.5 <= s["values"]["steering.C"] < 2.0
+        assert s["inputs"]["steering.torque_cmd"] == tau
+        assert ("steering.C", s["values"]["steering.C"]) in s["overrides"]
+    # the same draw for both laws: a paired comparison
+    assert specs[0]["values"]["steering.torque_cmd[1]"] == specs[1]["values"]["steering.torque_cmd[1]"]
+    assert specs[0]["values"]["steering.torque_cmd[1]"] != specs[2]["values"]["steering.torque_cmd[1]"]
+    # reloading gives the same draws; another seed other ones
+    again = run_specs(load_sweep(small, fmu_dir), fmu_dir)
+    assert [s["values"] for s in again] == [s["values"] for s in specs]
+    other = run_specs(load_sweep(write(tmp_path, SMALL.replace("seed = 7", "seed = 8")), fmu_dir), fmu_dir)
+    assert other[0]["values"]["steering.torque_cmd[1]"] != specs[0]["values"]["steering.torque_cmd[1]"]
+    # each variable has its own stream: varying one more thing leaves the directions as they were
+    more = SMALL + '"cmg.gimbal_angle0" = {distribution = "uniform", low = -0.1, high = 0.1}\n'
+    more_specs = run_specs(load_sweep(write(tmp_path, more, "more.toml"), fmu_dir), fmu_dir)
+    for s, t in zip(specs, more_specs):
+        assert {k: v for k, v in t["values"].items() if not k.startswith("cmg.")} == s["values"]
+        assert all(-0.1 <= t["values"][f"cmg.gimbal_angle0[{i}]"] < 0.1 for i in range(1, 5))
+
+
+def test_random_attitude_is_a_unit_quaternion_with_nonnegative_scalar(fmu_dir, tmp_path):
+    text = f"""scenario = "{R2R}"
+runs = 200
+[vary]
+"spacecraft.q_target" = {{distribution = "random_attitude"}}
+"""
+    specs = run_specs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
+    q = np.array([[s["values"][f"spacecraft.q_target[{i}]"] for i in range(1, 5)] for s in specs])
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0)
+    assert np.all(q[:, 0] >= 0)
+    # uniform on SO(3): the vector part points everywhere (mean near 0), E[q0^2] = 1/4 for each element
+    assert np.all(np.abs(q[:, 1:].mean(axis=0)) < 0.1)
+    assert np.mean(q ** 2, axis=0) == pytest.approx([0.25] * 4, abs=0.06)
+
+
+BAD = [
+    ('nonsense = 1\n', "unknown key 'nonsense'", 1),
+    ('runs = 0\n', "runs = 0 must be an integer >= 1", 1),
+    ('seed = "x"\n', "seed = 'x' must be an integer", 1),
+    ('[experiment]\nstep = -0.01\n', "step = -0.01 must be a positive number", 2),
+    ('[experiment]\nstart_time = 1.0\n', "unknown key 'start_time' in [experiment]", 2),
+    ('[vary]\n"steering.lw" = {grid = [1.0]}\n', "steering has no variable 'lw'", 2),
+    ('[vary]\n"ship.law" = {grid = [1]}\n', "unknown instance 'ship'", 2),
+    ('[vary]\n"steering.C" = {distribution = "gaussian", mean = 1}\n', "unknown distribution 'gaussian'", 2),
+    ('[vary]\n"steering.C" = {distribution = "uniform", low = 2.0, high = 1.0}\n', "must be below high", 2),
+    ('[vary]\n"steering.C" = {distribution = "uniform", low = 0.5}\n', "uniform needs high", 2),
+    ('[vary]\n"steering.C" = {distribution = "normal", mean = 1.0, std = "big"}\n', "'big' is not a finite number",
+     2),
+    ('[vary]\n"steering.law" = {distribution = "uniform", low = 0, high = 5}\n', "is an Integer", 2),
+    ('[vary]\n"steering.law" = {grid = [0, 1.5]}\n', "is an Integer, got 1.5", 2),
+    ('[vary]\n"cmg.gimbal_angle0" = {distribution = "unit_sphere"}\n', "has 4 element(s)", 2),
+    ('[vary]\n"steering.torque_cmd" = {grid = [[1.0, 0.0]]}\n', "has 2 value(s)", 2),
+    ('[vary]\n"steering.gimbal_angle" = {grid = [[0.0, 0.0, 0.0, 0.0]]}\n', "is connected in the scenario", 2),
+    ('[vary]\n"cmg.h" = {grid = [[0.0, 0.0, 0.0]]}\n', "only parameters and unconnected inputs", 2),
+    ('[vary]\n"steering.C" = {grid = [1.0], distribution = "uniform"}\n', "exactly one of grid or distribution", 2),
+    ('[vary]\n"steering.C" = 1.0\n', "expected {grid = [...]}", 2),
+]
+
+
+@pytest.mark.parametrize("extra,message,line", BAD, ids=[b[1][:30] for b in BAD])
+def test_sweep_file_mistakes_are_one_line_errors_naming_file_and_line(extra, message, line, fmu_dir, tmp_path):
+    head = f'scenario = "{SIM1}"\n'
+    if "runs" not in extra:
+        head += "runs = 2\n" if "distribution" in extra else ""
+    p = write(tmp_path, head + extra)
+    with pytest.raises(SweepError) as exc:
+        load_sweep(p, fmu_dir)
+    text = str(exc.value)
+    assert "\n" not in text
+    assert message in text
+    want = head.count("\n") + line
+    assert text.startswith(f"{p}:{want}:"), text
+
+
+def test_scenario_and_runs_without_random_variables_are_checked(fmu_dir, tmp_path):
+    with pytest.raises(SweepError, match="no such file"):
+        load_sweep(write(tmp_path, 'scenario = "missing.toml"\n'), fmu_dir)
+    with pytest.raises(SweepError, match="nothing in \\[vary\\] is random"):
+        load_sweep(write(tmp_path, f'scenario = "{SIM1}"\nruns = 5\n[vary]\n"steering.law" = {{grid = [0]}}\n'),
+                   fmu_dir)
+    # the scenario path is relative to the sweep file
+    sub = tmp_path / "sweeps"
+    sub.mkdir()
+    (tmp_path / "scen.toml").write_text(SIM1.read_text())
+    sw = load_sweep(write(sub, 'scenario = "../scen.toml"\n[vary]\n"steering.law" = {grid = [0, 3]}\n'), fmu_dir)
+    assert sw.scenario == (tmp_path / "scen.toml").resolve() and sw.total == 2
+
+
+# ------------------------------------------------------------------ one run
+
+def test_run_one_tells_an_internal_singularity_from_saturation(fmu_dir, tmp_path):
+    """The thesis's simulation I (1, 0, 0) N.m: the pseudoinverse is trapped at the elliptic
+    singularity |h| = 2 cos(beta) = 1.155, the scaled null motion law reaches the envelope (3.155)."""
+    text = f"""scenario = "{SIM1}"
+[experiment]
+stop_time = 3.4
+step = 0.01
+[vary]
+"steering.law" = {{grid = [0, 4]}}
+"""
+    sw = load_sweep(write(tmp_path, text), fmu_dir)
+    pinv, snm = (run_one(s) for s in run_specs(sw, fmu_dir))
+    extent = envelope_extent(pyramid(1.0), [1.0, 0.0, 0.0])
+    assert pinv["outcome"] == "internal_singularity"
+    assert pinv["h_at_first_singular"] == pytest.approx(ELLIPTIC_H, abs=5e-3)
+    assert pinv["envelope_at_first_singular"] == pytest.approx(extent, rel=1e-3)
+    assert pinv["max_h"] < ELLIPTIC_H + 5e-3 and pinv["min_m"] < 0.05
+    assert 1.1 < pinv["t_first_singular"] < 1.3
+    assert snm["outcome"] == "saturation"
+    assert snm["h_at_first_singular"] >= INTERNAL_FRACTION * snm["envelope_at_first_singular"]
+    assert snm["h_at_first_singular"] == pytest.approx(extent, rel=1e-2)
+    assert snm["max_h_frac"] == pytest.approx(1.0, abs=0.01)
+    assert snm["t_first_singular"] > 3.0
+    assert pinv["final_att_error"] is None and pinv["settling_time"] is None      # open loop
+    assert pinv["wall_time_s"] > 0
+
+
+def test_a_failing_run_is_a_row(fmu_dir, tmp_path):
+    text = f'scenario = "{SIM1}"\n[experiment]\nstop_time = 0.1\n[vary]\n"steering.rate_norm_max" = {{grid = [-1.0]}}\n'
+    sw = load_sweep(write(tmp_path, text), fmu_dir)
+    row = run_one(run_specs(sw, fmu_dir)[0])
+    # the steering FMU rejects the parameter and outputs NaN; the master names the FMU that then fails
+    assert row["outcome"].startswith("failed: FMU ") and "is not finite" in row["outcome"]
+    assert "\n" not in row["outcome"]
+    assert row["run_id"] == 0 and row["min_m"] is None and row["wall_time_s"] >= 0
+
+
+def test_closed_loop_rows_have_attitude_error_and_settling_time(fmu_dir, tmp_path):
+    text = f"""scenario = "{R2R}"
+runs = 2
+seed = 3
+[experiment]
+stop_time = 2.0
+step = 0.05
+[vary]
+"spacecraft.q_target" = {{distribution = "random_attitude"}}
+"""
+    sw = load_sweep(write(tmp_path, text), fmu_dir)
+    for spec in run_specs(sw, fmu_dir):
+        row = run_one(spec)
+        assert row["outcome"] == "ok", row["outcome"]
+        assert row["law"] == 4                                   # the scenario's law
+        assert row["final_att_error"] > math.radians(1.0)      # 2 s is far from settled
+        assert row["settling_time"] is None
+
+
+def test_settling_time_definition():
+    t = np.arange(6.0)
+    deg = math.radians(1.0)
+    assert settling_time(t, np.array([5, 3, 2, 0.5, 0.2, 0.1]) * deg) == 3.0
+    assert settling_time(t, np.array([0.5, 3, 0.2, 0.5, 0.2, 0.1]) * deg) == 2.0   # the last exit counts
+    assert settling_time(t, np.full(6, 0.5 * deg)) == 0.0
+    assert settling_time(t, np.array([5, 3, 2, 0.5, 0.2, 2]) * deg) is None          # not settled at the end
+    assert settling_time(t, np.array([5, 3, 2, 0.5, np.nan, 0.1]) * deg) == 5.0
+
+
+# ------------------------------------------------------------------ schedulers and resume
+
+def test_two_workers_give_the_rows_of_one(one_worker, small, fmu_dir, tmp_path):
+    res = run_sweep(small, tmp_path, workers=2, fmu_dir=fmu_dir, progress=False)
+    assert res.ran == 8 and res.complete
+    rows = by_id(tmp_path)
+    same_rows(rows, one_worker)
+    for r in rows.values():
+        assert r["law"] == r["steering.law"]
+        assert r["outcome"] in ("ok", "internal_singularity", "saturation")
+        assert 0 < float(r["min_m"]) and float(r["max_h"]) < 1.5 + 0.02          # 1.5 s of 1 N.m at most
+    # seed 7, draw 3: the pseudoinverse meets an internal singular point within the 1.5 s
+    assert rows[6]["outcome"] == "internal_singularity" and rows[7]["outcome"] == "ok"
+    assert float(rows[6]["h_at_first_singular"]) < INTERNAL_FRACTION * float(rows[6]["envelope_at_first_singular"])
+
+
+def test_dask_cluster_gives_the_rows_of_the_process_pool(one_worker, small, fmu_dir, tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=40) as cluster:
+        res = run_sweep(small, tmp_path, scheduler=cluster.scheduler_address, fmu_dir=fmu_dir, progress=False)
+    assert res.ran == 8 and res.failed == 0 and res.complete
+    same_rows(by_id(tmp_path), one_worker)
+
+
+def test_resume_keeps_finished_rows_and_completes_the_rest(one_worker, small, fmu_dir, tmp_path):
+    first = run_sweep(small, tmp_path, workers=2, limit=3, fmu_dir=fmu_dir, progress=False)
+    assert (first.ran, first.complete) == (3, False)
+    kept = by_id(tmp_path)
+    assert len(kept) == 3
+    # an interruption in the middle of writing a row: a cut-off last line
+    with open(tmp_path / "runs.csv", "a") as fh:
+        fh.write("7,3,4,4,0.12")
+    with pytest.raises(SweepError, match="pass --resume"):
+        run_sweep(small, tmp_path, workers=2, fmu_dir=fmu_dir, progress=False)
+    second = run_sweep(small, tmp_path, workers=2, resume=True, fmu_dir=fmu_dir, progress=False)
+    assert (second.skipped, second.ran, second.complete) == (3, 5, True)
+    rows = by_id(tmp_path)
+    same_rows(rows, one_worker)
+    for k, r in kept.items():
+        assert rows[k]["wall_time_s"] == r["wall_time_s"]      # not run again
+    text = (tmp_path / "runs.csv").read_text()
+    assert text.count("\n") == 9 and "0.12\n" not in text.replace(",0.12", "")
+    # nothing left: resume again runs nothing
+    assert run_sweep(small, tmp_path, resume=True, fmu_dir=fmu_dir, progress=False).ran == 0
+    # a changed sweep file cannot continue these rows
+    changed = write(small.parent, SMALL.replace("low = 0.5", "low = 0.6"), "changed.toml")
+    with pytest.raises(SweepError, match="cannot resume: the sweep file"):
+        run_sweep(changed, tmp_path, resume=True, fmu_dir=fmu_dir, progress=False)
+
+
+# ------------------------------------------------------------------ report
+
+def _runs_csv(folder: Path, rows: list[dict]):
+    cols = ["run_id", "draw", "law", "outcome", "min_m", "t_first_singular", "h_at_first_singular",
+            "envelope_at_first_singular", "max_h", "max_h_frac", "final_att_error", "settling_time", "wall_time_s"]
+    with open(folder / "runs.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, cols, lineterminator="\n")
+        w.writeheader()
+        for k, r in enumerate(rows):
+            w.writerow({"run_id": k, "draw": k, "wall_time_s": 0.5, **r})
+
+
+def test_report_table_has_the_right_fractions_and_medians(tmp_path):
+    I, S, O = "internal_singularity", "saturation", "ok"
+    rows = (
+        # law 0: 3 internal, 1 saturation
+        [{"law": 0, "outcome": I, "min_m": 1e-3, "t_first_singular": t, "h_at_first_singular": h,
+          "envelope_at_first_singular": 3.2, "max_h": h, "max_h_frac": h / 3.2}
+         for t, h in ((1.0, 1.1), (1.2, 1.2), (1.4, 1.6))]
+        + [{"law": 0, "outcome": S, "min_m": 0.01, "t_first_singular": 3.2, "h_at_first_singular": 3.2,
+            "envelope_at_first_singular": 3.2, "max_h": 3.2, "max_h_frac": 1.0}]
+        # law 4: 2 saturation, 1 never singular, 1 failed
+        + [{"law": 4, "outcome": S, "min_m": 0.02, "t_first_singular": 3.1, "h_at_first_singular": 3.1,
+            "envelope_at_first_singular": 3.15, "max_h": 3.1, "max_h_frac": 0.984} for _ in range(2)]
+        + [{"law": 4, "outcome": O, "min_m": 0.3, "max_h": 2.5, "max_h_frac": 0.8},
+           {"law": 4, "outcome": "failed: FMU steering failed"}]
+    )
+    _runs_csv(tmp_path, rows)
+    stats = {s.law: s for s in law_stats(load_runs(tmp_path))}
+    s0, s4 = stats[0], stats[4]
+    assert (s0.runs, s0.failed, s0.internal, s0.saturation, s0.clear) == (4, 0, 3, 1, 0)
+    assert s0.fraction(s0.internal) == 0.75
+    assert s0.median_max_h == pytest.approx(np.median([1.1, 1.2, 1.6, 3.2]))
+    assert s0.median_t_first_singular == pytest.approx(1.3)
+    assert (s4.runs, s4.failed, s4.completed, s4.internal, s4.saturation, s4.clear) == (4, 1, 3, 0, 2, 1)
+    assert s4.fraction(s4.saturation) == pytest.approx(2 / 3)
+    assert s4.median_max_h == pytest.approx(3.1) and s4.median_t_first_singular == pytest.approx(3.1)
+    assert s4.median_settling_time is None and s4.closed_loop == 0
+
+    table, figures = write_report(tmp_path)
+    lines = table.splitlines()
+    row0 = next(x for x in lines if x.startswith("| 0 pseudoinverse"))
+    row4 = next(x for x in lines if x.startswith("| 4 scaled_null_motion"))
+    assert "| 0.750 (3/4) | 0.250 (1/4) | 0.000 (0/4) | 0 |" in row0
+    assert "| 0.000 (0/3) | 0.667 (2/3) | 0.333 (1/3) | 1 |" in row4
+    assert "settling" not in lines[0]                                   # open loop: no settling column
+    assert table in (tmp_path / "report.md").read_text()
+    for p in figures:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
+
+
+def test_report_settling_column_for_closed_loop_rows(tmp_path):
+    rows = [{"law": 4, "outcome": "ok", "min_m": 0.9, "max_h": 2.0, "max_h_frac": 0.5, "final_att_error": e,
+             "settling_time": s} for e, s in ((1e-5, 28.0), (1e-5, 30.0), (0.1, ""))]
+    _runs_csv(tmp_path, rows)
+    table = markdown_table(law_stats(load_runs(tmp_path)))
+    assert "median settling time" in table and "| 29.00 s (2/3) |" in table
+
+
+# ------------------------------------------------------------------ command line
+
+def parser():
+    p = argparse.ArgumentParser(prog="cmgsim")
+    add_commands(p.add_subparsers(dest="command", required=True))
+    return p
+
+
+def test_sweep_and_report_commands(small, fmu_dir, tmp_path, capsys):
+    from orchestrator.cli import UsageError
+    out = tmp_path / "out"
+    args = parser().parse_args(["sweep", str(small), "--workers", "1", "--limit", "2", "--out", str(out),
+                                "--fmus", str(fmu_dir)])
+    assert args.func(args) == 0
+    said = capsys.readouterr().out
+    assert "2 run(s)" in said and "2/8 done" in said and "--resume" in said
+    assert len(by_id(out)) == 2
+    with pytest.raises(UsageError, match="pass --resume"):
+        args.func(args)
+    args = parser().parse_args(["report", str(out)])
+    assert args.func(args) == 0
+    said = capsys.readouterr().out
+    assert "| 0 pseudoinverse | 1 |" in said and (out / "report.md").is_file()
+    assert (out / "min_m_hist.png").is_file() and (out / "h_vs_envelope.png").is_file()
+    bad = write(tmp_path, f'scenario = "{SIM1}"\n[vary]\n"steering.nope" = {{grid = [1.0]}}\n', "bad.toml")
+    args = parser().parse_args(["sweep", str(bad), "--out", str(tmp_path / "x"), "--fmus", str(fmu_dir)])
+    with pytest.raises(UsageError, match="bad.toml:3: .*steering has no variable 'nope'"):
+        args.func(args)
+    args = parser().parse_args(["report", str(tmp_path / "nowhere")])
+    with pytest.raises(UsageError, match="no such file"):
+        args.func(args)
+    args = parser().parse_args(["sweep", str(small), "--workers", "2", "--scheduler", "tcp://x:1"])
+    with pytest.raises(UsageError, match="not both"):
+        args.func(args)
