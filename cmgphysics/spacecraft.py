@@ -15,9 +15,12 @@ import numpy as np
 
 def quat_multiply(p, q) -> np.ndarray:
     """Hamilton product p (x) q, scalar first."""
-    p0, pv = p[0], np.asarray(p[1:])
-    q0, qv = q[0], np.asarray(q[1:])
-    return np.concatenate(([p0 * q0 - pv @ qv], p0 * qv + q0 * pv + np.cross(pv, qv)))
+    p0, p1, p2, p3 = (float(x) for x in p)
+    q0, q1, q2, q3 = (float(x) for x in q)
+    return np.array([p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
+                     p0 * q1 + q0 * p1 + p2 * q3 - p3 * q2,
+                     p0 * q2 + q0 * p2 + p3 * q1 - p1 * q3,
+                     p0 * q3 + q0 * p3 + p1 * q2 - p2 * q1])
 
 
 def quat_conjugate(q) -> np.ndarray:
@@ -130,20 +133,34 @@ def propagate_momentum(I_inv, beta, H_body, h_cmg0, h_dot_cmg, dt: float, subste
     conserved to the integrator's accuracy whatever h_cmg does, and the rate is
     exact for the CMG momentum it is given.  Classical RK4 with ``substeps`` equal
     steps; the quaternion is renormalized at the end.
+
+    Written in plain floats: on 3-vectors numpy's per-call overhead costs more
+    than the arithmetic (bench/kernels.py measures both forms).
     """
-    hstep = dt / substeps
-    y = np.concatenate((beta, H_body))
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = np.asarray(I_inv, dtype=float).tolist()
+    g0, g1, g2 = (float(x) for x in h_cmg0)
+    d0, d1, d2 = (float(x) for x in h_dot_cmg)
 
-    def f(t, y):
-        H = y[4:]
-        w = I_inv @ (H - (h_cmg0 + h_dot_cmg * t))
-        return np.concatenate((quat_rate(y[:4], w), -np.cross(w, H)))
+    def f(t, b0, b1, b2, b3, H0, H1, H2):
+        u0, u1, u2 = H0 - g0 - d0 * t, H1 - g1 - d1 * t, H2 - g2 - d2 * t
+        w0 = a00 * u0 + a01 * u1 + a02 * u2
+        w1 = a10 * u0 + a11 * u1 + a12 * u2
+        w2 = a20 * u0 + a21 * u1 + a22 * u2
+        return (0.5 * (-b1 * w0 - b2 * w1 - b3 * w2), 0.5 * (b0 * w0 - b3 * w1 + b2 * w2),     # eq. 6.1
+                0.5 * (b3 * w0 + b0 * w1 - b1 * w2), 0.5 * (-b2 * w0 + b1 * w1 + b0 * w2),
+                -(w1 * H2 - w2 * H1), -(w2 * H0 - w0 * H2), -(w0 * H1 - w1 * H0))            # -omega x H
 
-    t = 0.0
-    for _ in range(substeps):
-        y = rk4_step(f, t, y, hstep)
-        t += hstep
-    return y[:4] / np.linalg.norm(y[:4]), y[4:]
+    y = [float(x) for x in beta] + [float(x) for x in H_body]
+    h = dt / substeps
+    for k in range(substeps):
+        t = k * h
+        k1 = f(t, *y)
+        k2 = f(t + 0.5 * h, *[yi + 0.5 * h * ki for yi, ki in zip(y, k1)])
+        k3 = f(t + 0.5 * h, *[yi + 0.5 * h * ki for yi, ki in zip(y, k2)])
+        k4 = f(t + h, *[yi + h * ki for yi, ki in zip(y, k3)])
+        y = [yi + (h / 6.0) * (p1 + 2.0 * p2 + 2.0 * p3 + p4) for yi, p1, p2, p3, p4 in zip(y, k1, k2, k3, k4)]
+    q = np.array(y[:4])
+    return q / np.linalg.norm(q), np.array(y[4:])
 
 
 def propagate(I, I_inv, beta, omega, h_cmg0, h_dot_cmg, dt: float, substeps: int):

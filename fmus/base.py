@@ -174,6 +174,10 @@ class CmgSlave(Fmi2Slave):
         """Integrate the state over [t, t + dt] (subclass hook)."""
         raise NotImplementedError
 
+    def state(self) -> dict:
+        """The integrated state {name: array}, checked for finiteness after every step (subclass hook)."""
+        return {}
+
     def internal_state(self) -> dict:
         """Integrator state beyond the registered variables, JSON-able (subclass hook)."""
         return {}
@@ -227,13 +231,20 @@ class CmgSlave(Fmi2Slave):
                     self.v[var.name][...] = np.nan
             return False
 
+    def _configure_if_needed(self):
+        if self._stale_params:
+            if self._initialized:
+                raise ModelError("parameters are fixed after initialization")
+            self.configure()
+            self._stale_params = False
+
     def _sync(self):
+        """Bring the outputs up to date with the parameters, the inputs and the state."""
+        if not (self._stale_outputs or self._stale_params):
+            return
+
         def run():
-            if self._stale_params:
-                if self._initialized:
-                    raise ModelError("parameters are fixed after initialization")
-                self.configure()
-                self._stale_params = False
+            self._configure_if_needed()
             if self._stale_outputs:
                 self.check_inputs()
                 self.compute_outputs()
@@ -250,17 +261,26 @@ class CmgSlave(Fmi2Slave):
         self._stale_outputs = True
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        """False (fmi2Discard) once the instance has failed; the log says why."""
-        self._sync()
+        """Step, then evaluate the outputs at the end of the step, so that a failure in either is
+        reported by this call.  False (fmi2Discard) once the instance has failed; the log says why."""
+        if self._stale_params or self._stale_outputs:
+            self._guarded("do_step", lambda: (self._configure_if_needed(), self.check_inputs()))
         if self._failure is not None:
             self.log(f"{self._failure} (no step possible)", Fmi2Status.error)
             return False
-        return self._guarded("do_step", self._step, current_time, step_size)
+        if self._guarded("do_step", self._step, current_time, step_size):
+            self._sync()
+        return self._failure is None
 
     def _step(self, t: float, dt: float):
         if not (np.isfinite(dt) and dt > 0):
             raise ModelError(f"communication step size {dt!r} must be positive")
         self.advance(t, dt)
+        for name, value in self.state().items():
+            if not np.all(np.isfinite(value)):
+                inputs = ", ".join(f"{v.name} = {self.v[v.name].tolist()}" for v in self.INTERFACE
+                                   if v.causality == "input")
+                raise ModelError(f"the state {name} became non-finite over [{t:g}, {t + dt:g}] s with {inputs}")
         self._time = t + dt
         self._stale_outputs = True
 

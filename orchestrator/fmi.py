@@ -11,6 +11,8 @@ Instance names must therefore be unique among the instances alive at a time.
 """
 from __future__ import annotations
 
+import atexit
+import shutil
 from pathlib import Path
 
 from fmpy import calloc, extract, free, read_model_description
@@ -18,6 +20,27 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
 _logs: dict[str, list[tuple[int, str]]] = {}
+_unzipped: dict[tuple, str] = {}
+
+
+def unzipped(path: Path | str) -> str:
+    """One extraction per FMU file (and version) per process, removed at exit.
+
+    Loading the same binary path again reuses the loaded library instead of loading a
+    fresh copy per instance, which keeps a long-running process (sweeps, soak) flat.
+    """
+    p = Path(path).resolve()
+    st = p.stat()
+    key = (str(p), st.st_mtime_ns, st.st_size)
+    if key not in _unzipped:
+        _unzipped[key] = extract(str(p))
+    return _unzipped[key]
+
+
+@atexit.register
+def _remove_unzipped():
+    for d in _unzipped.values():
+        shutil.rmtree(d, ignore_errors=True)
 
 
 def _logger(component, instance_name, status, category, message):
@@ -37,7 +60,7 @@ def instantiate(path: Path | str, instance_name: str, md=None, logging_on: bool 
     """An instantiated FMU2Slave and the list its log messages (status, text) are filed in."""
     path = str(path)
     md = md or read_model_description(path)
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path),
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped(path),
                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
     log = _logs[instance_name] = []
     fmu.instantiate(False, CALLBACKS, logging_on)

@@ -47,7 +47,11 @@ class Instance:
     fmu: object = None
 
     def names(self, causality: str) -> list[str]:
-        return [n for n, v in self.variables.items() if v.causality == causality]
+        """Scalar names of one causality, in modelDescription order (cached)."""
+        cache = self.__dict__.setdefault("_names", {})
+        if causality not in cache:
+            cache[causality] = [n for n, v in self.variables.items() if v.causality == causality]
+        return cache[causality]
 
     def vr(self, name: str) -> int:
         return self.variables[name].valueReference

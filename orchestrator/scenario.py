@@ -56,6 +56,8 @@ class InputSignal:
     interpolation: str = "previous"
 
     def at(self, t: float) -> float:
+        if self.time.size == 1:
+            return float(self.values[0])
         if self.interpolation == "linear":
             return float(np.interp(t, self.time, self.values))
         i = int(np.searchsorted(self.time, t + 1e-12 * max(1.0, abs(t)), side="right")) - 1

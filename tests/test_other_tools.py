@@ -69,13 +69,16 @@ def fmpy_runner(ssp, step):
 
     The runner ignores the SSD's ParameterBindings; it takes a parameter set as an argument, so we
     hand it the package's own .ssv files, read with fmpy's read_ssv and prefixed with the component.
+    It also sets a Boolean from the literal as `value != 0.0`, which makes the string "false" true
+    (every gimbal would fail): Boolean literals are handed over as 0.0 / 1.0.
     """
     ssd = read_ssd(str(ssp))
     pset = ParameterSet(name=PARAMETER_SET, parameters=[])
     for comp in ssd.system.elements:
         for b in comp.parameterBindings:
             for p in read_ssv(str(ssp), resource=b.source).parameters:
-                pset.parameters.append(Parameter(name=f"{comp.name}.{p.name}", type=p.type, value=p.value))
+                value = {"true": 1.0, "false": 0.0}[p.value] if p.type == "Boolean" else p.value
+                pset.parameters.append(Parameter(name=f"{comp.name}.{p.name}", type=p.type, value=value))
     r = simulate_ssp(str(ssp), stop_time=STOP, step_size=step, parameter_set=pset)
     return r["time"], np.column_stack([r[n] for n in SIGMA + Q])
 

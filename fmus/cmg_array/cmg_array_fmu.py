@@ -69,6 +69,9 @@ class CmgArray(CmgSlave):
         self.v["h"][:] = self.array.momentum(sigma)
         self.v["torque"][:] = self.array.jacobian(sigma) @ self.v["gimbal_rate"]
 
+    def state(self):
+        return {"gimbal_angle": self.v["gimbal_angle"], "gimbal_rate": self.v["gimbal_rate"]}
+
     def advance(self, t, dt):
         c = self._commanded()
         b = float(self.v["gimbal_bandwidth"])

@@ -74,6 +74,9 @@ class Spacecraft(CmgSlave):
     def start(self):
         self.H = self.body.inertia @ self.omega0 + self.v["h_cmg"]
 
+    def state(self):
+        return {"q": self.v["q"], "H": self.H}
+
     def internal_state(self):
         return {"H": None if self.H is None else self.H.tolist()}
 

@@ -1,0 +1,56 @@
+"""Per-call cost of the hot physics kernels: numpy on 3x4 matrices against plain floats.
+
+Where numpy's per-call overhead dominates (3-vectors, 3x3 and 3x4 matrices) the
+plain-float form is what the FMUs use; this prints both so the choice stays visible.
+Run: .venv/bin/python bench/kernels.py
+"""
+import timeit
+
+import numpy as np
+
+from cmgphysics import pyramid, spacecraft as sc
+from cmgphysics.steering import SteeringParams, steer
+
+
+def propagate_numpy(I_inv, beta, H_body, h0, hdot, dt, substeps):
+    """The straightforward numpy form of cmgphysics.spacecraft.propagate_momentum (kept for comparison)."""
+    hstep = dt / substeps
+    y = np.concatenate((beta, H_body))
+
+    def f(t, y):
+        H = y[4:]
+        w = I_inv @ (H - (h0 + hdot * t))
+        return np.concatenate((sc.quat_rate(y[:4], w), -np.cross(w, H)))
+
+    t = 0.0
+    for _ in range(substeps):
+        y = sc.rk4_step(f, t, y, hstep)
+        t += hstep
+    return y[:4] / np.linalg.norm(y[:4]), y[4:]
+
+
+def best_of(fn, number, repeat=7):
+    return min(timeit.repeat(fn, number=number, repeat=repeat)) / number
+
+
+def main():
+    I = np.array([[15.0, 0.3, 0.1], [0.3, 12.0, 0.2], [0.1, 0.2, 10.0]])
+    I_inv = np.linalg.inv(I)
+    beta = np.array([0.7071, 0.7071, 0.0, 0.0])
+    H = np.array([0.1, -0.2, 0.3])
+    h0, hdot = np.array([0.5, 0.1, -0.2]), np.array([0.3, -0.1, 0.05])
+    a = sc.propagate_momentum(I_inv, beta, H, h0, hdot, 0.01, 2)
+    b = propagate_numpy(I_inv, beta, H, h0, hdot, 0.01, 2)
+    assert np.allclose(a[0], b[0], atol=1e-14) and np.allclose(a[1], b[1], atol=1e-14)
+    t_np = best_of(lambda: propagate_numpy(I_inv, beta, H, h0, hdot, 0.01, 2), 500)
+    t_pf = best_of(lambda: sc.propagate_momentum(I_inv, beta, H, h0, hdot, 0.01, 2), 500)
+    print(f"spacecraft step (10 ms, 2 RK4 substeps): numpy {t_np * 1e6:7.1f} us, plain floats {t_pf * 1e6:7.1f} us, "
+          f"ratio {t_np / t_pf:.1f}")
+    arr, sigma, tau = pyramid(1.15), np.array([0.3, -0.2, 0.5, 0.1]), np.array([0.2, -0.1, 0.3])
+    for code in (0, 1, 2, 3, 4, 5):
+        t = best_of(lambda: steer(code, arr, sigma, tau, 0.0, SteeringParams()), 200)
+        print(f"steering law {code}: {t * 1e6:7.1f} us per call")
+
+
+if __name__ == "__main__":
+    main()
