@@ -246,7 +246,8 @@ def scaled_null_motion(J, tau, state: SteeringState):
         state.det_je = 0.0
         return rate_mp
     Nhat = N / norm
-    det_je = float(np.linalg.det(np.vstack([J, Nhat])))
+    # det([J; Nhat^T]) by expansion along the last row: (-1)^(n+1) |N| (measures.det_extended_jacobian)
+    det_je = (-1.0) ** (J.shape[1] + 1) * float(norm)
     state.det_je = det_je
     psi = params.C * det_je * np.linalg.norm(rate_mp) ** params.p
     return rate_mp + psi * Nhat

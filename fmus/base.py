@@ -45,6 +45,7 @@ setter, getter or exitInitializationMode cannot fail without an exception).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 from xml.etree.ElementTree import Element, SubElement
@@ -207,8 +208,8 @@ class CmgSlave(Fmi2Slave):
 
     def check_inputs(self):
         for var in self.INTERFACE:
-            if var.causality == "input" and var.kind == "Real":
-                self.finite(var.name)
+            if var.causality == "input" and var.kind == "Real" and not math.isfinite(self.v[var.name].sum()):
+                self.finite(var.name)      # names the element (or passes: a finite sum that overflowed)
 
     # ------------------------------------------------------------------ FMI entry points
     def _guarded(self, what: str, fn, *args) -> bool:

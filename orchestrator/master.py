@@ -227,13 +227,17 @@ class CoSimulation:
                                   f"{self.t:g} s: {logged}") from exc
 
     def _set(self, inst: Instance, names: list[str], values: list):
-        reals = [(inst.vr(n), float(v)) for n, v in zip(names, values) if inst.variables[n].type == "Real"]
-        ints = [(inst.vr(n), int(v)) for n, v in zip(names, values) if inst.variables[n].type == "Integer"]
-        bools = [(inst.vr(n), bool(v)) for n, v in zip(names, values) if inst.variables[n].type == "Boolean"]
-        for group, setter in ((reals, inst.fmu.setReal), (ints, inst.fmu.setInteger), (bools, inst.fmu.setBoolean)):
-            if group:
-                vrs, vals = zip(*group)
-                self._call(inst, "set", setter, list(vrs), list(vals))
+        plan = inst.__dict__.setdefault("_set_plans", {}).get(tuple(names))
+        if plan is None:      # value references grouped by type, once per list of names
+            plan = []
+            for typ, setter, convert in (("Real", inst.fmu.setReal, float), ("Integer", inst.fmu.setInteger, int),
+                                         ("Boolean", inst.fmu.setBoolean, bool)):
+                idx = [i for i, n in enumerate(names) if inst.variables[n].type == typ]
+                if idx:
+                    plan.append((setter, convert, idx, [inst.vr(names[i]) for i in idx]))
+            inst._set_plans[tuple(names)] = plan
+        for setter, convert, idx, vrs in plan:
+            self._call(inst, "set", setter, vrs, [convert(values[i]) for i in idx])
 
     def _input_value(self, key, t: float) -> float:
         return self.values[self.links[key]] if key in self.links else self.signals[key].at(t)
@@ -373,11 +377,17 @@ class CoSimulation:
         self.values = {(i, n): v for i, n, v in state["values"]}
 
     def row(self) -> list[float]:
-        vals = [self.t]
-        for inst in self.instances.values():
-            vals += [self._input_value((inst.name, n), self.t) for n in inst.names("input")]
-            vals += [self.values[(inst.name, n)] for n in inst.names("output")]
-        return vals
+        """time, then every input and output in the order of self.columns."""
+        plan = self.__dict__.get("_row_plan")
+        if plan is None:    # (key into self.values, or the input signal) per column
+            plan = self._row_plan = []
+            for inst in self.instances.values():
+                for n in inst.names("input"):
+                    key = (inst.name, n)
+                    plan.append((self.links[key], None) if key in self.links else (None, self.signals[key]))
+                plan.extend(((inst.name, n), None) for n in inst.names("output"))
+        t, values = self.t, self.values
+        return [t] + [values[key] if sig is None else sig.at(t) for key, sig in plan]
 
     def close(self):
         from .fmi import release

@@ -138,8 +138,34 @@ CHECKPOINT = "checkpoint.json"
 
 
 def _line(values) -> bytes:
-    """One CSV row as a single write, so a killed run never leaves half a row."""
     return (",".join(values) + "\n").encode()
+
+
+class _Rows:
+    """result.csv rows, written whole lines at a time (a killed run never leaves half a row).
+
+    Rows are passed to the file in batches of ROWS_PER_WRITE, one write call each, and at
+    every checkpoint and at the end, so a kill loses at most the rows of one batch.
+    """
+
+    ROWS_PER_WRITE = 50
+
+    def __init__(self, fh):
+        self.fh, self.pending = fh, []
+
+    def add(self, row):
+        self.pending.append(_line(_fmt(row)))
+        if len(self.pending) >= self.ROWS_PER_WRITE:
+            self.flush()
+
+    def flush(self):
+        if self.pending:
+            self.fh.write(b"".join(self.pending))
+            self.pending = []
+
+    def tell(self) -> int:
+        self.flush()
+        return self.fh.tell()
 
 
 def _write_checkpoint(out: Path, plan: dict, sim: CoSimulation, k: int, csv_bytes: int, wall: float):
@@ -170,29 +196,33 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, resume: dict | 
     try:
         sim.setup()
         with open(out / "result.csv", "r+b", buffering=0) as fh:
-            if resume is None:
-                fh.seek(0, os.SEEK_END)
-                fh.write(_line(_fmt(sim.row())))
-                k0 = 0
-            else:
-                sim.set_state(resume["master_state"])
-                k0 = resume["index"]
-                fh.truncate(resume["csv_bytes"])
-                fh.seek(0, os.SEEK_END)
-            next_ck = (points[k0] + every) if every else None
-            for k in range(k0 + 1, len(points)):
-                if stop["signal"] is not None:
-                    if every:
-                        _write_checkpoint(out, plan, sim, k - 1, fh.tell(), time.perf_counter() - t_wall)
-                    raise Interrupted(f"interrupted by signal {stop['signal']} at t = {points[k - 1]:g} s"
-                                      + (f"; continue with `cmgsim resume {out}`" if every else ""))
-                sim.step(points[k] - points[k - 1])
-                sim.t = points[k]
-                fh.write(_line(_fmt(sim.row())))
-                bar.update(k)
-                if every and points[k] >= next_ck - 1e-9 * scen.step:
-                    _write_checkpoint(out, plan, sim, k, fh.tell(), time.perf_counter() - t_wall)
-                    next_ck += every
+            rows = _Rows(fh)
+            try:
+                if resume is None:
+                    fh.seek(0, os.SEEK_END)
+                    rows.add(sim.row())
+                    k0 = 0
+                else:
+                    sim.set_state(resume["master_state"])
+                    k0 = resume["index"]
+                    fh.truncate(resume["csv_bytes"])
+                    fh.seek(0, os.SEEK_END)
+                next_ck = (points[k0] + every) if every else None
+                for k in range(k0 + 1, len(points)):
+                    if stop["signal"] is not None:
+                        if every:
+                            _write_checkpoint(out, plan, sim, k - 1, rows.tell(), time.perf_counter() - t_wall)
+                        raise Interrupted(f"interrupted by signal {stop['signal']} at t = {points[k - 1]:g} s"
+                                          + (f"; continue with `cmgsim resume {out}`" if every else ""))
+                    sim.step(points[k] - points[k - 1])
+                    sim.t = points[k]
+                    rows.add(sim.row())
+                    bar.update(k)
+                    if every and points[k] >= next_ck - 1e-9 * scen.step:
+                        _write_checkpoint(out, plan, sim, k, rows.tell(), time.perf_counter() - t_wall)
+                        next_ck += every
+            finally:
+                rows.flush()       # what was computed so far, also when an FMU failed or a signal came
     except SimulationError as exc:
         failure = exc
     finally:
@@ -226,7 +256,7 @@ def _read_result(path: Path, ncols: int) -> np.ndarray:
 
 
 def _fmt(row):
-    return [repr(float(x)) for x in row]
+    return map(repr, map(float, row))
 
 
 def column(columns: list[str], data: np.ndarray, name: str) -> np.ndarray | None:
