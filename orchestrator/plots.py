@@ -52,10 +52,23 @@ def open_loop_figure(traj, out: Path, title: str) -> Path:
         line, = axs[1, 0].plot(t, traj.torque_out[:, i], label=f"out {i + 1}")
         axs[1, 0].plot(t, traj.torque_cmd[:, i], "--", color=line.get_color(), lw=0.8)
     axs[1, 0].set_ylabel("torque (N.m), dashed: requested"); axs[1, 0].legend(fontsize=7)
-    axs[1, 1].plot(t, traj.h, lw=1); axs[1, 1].plot(t, np.linalg.norm(traj.h, axis=1), "k", label="|h|")
-    ax2 = axs[1, 1].twinx(); ax2.plot(t, traj.m, "r:", label="m"); ax2.set_ylabel("m (red)")
-    axs[1, 1].set_ylabel("array momentum (N.m.s)"); axs[1, 1].legend(fontsize=7)
-    for ax in axs[1]:
+    _momentum_panel(axs[1, 1], traj)
+    return _finish(fig, axs, title, out)
+
+
+def _momentum_panel(ax, traj):
+    """Array momentum components, |h| and the manipulability m on a second axis."""
+    ax.plot(traj.t, traj.h, lw=1)
+    ax.plot(traj.t, np.linalg.norm(traj.h, axis=1), "k", label="|h|")
+    ax.set_ylabel("array momentum (N.m.s)")
+    ax.legend(fontsize=7)
+    ax2 = ax.twinx()
+    ax2.plot(traj.t, traj.m, "r:")
+    ax2.set_ylabel("m (red)")
+
+
+def _finish(fig, axs, title, out):
+    for ax in axs[-1]:
         ax.set_xlabel("time (s)")
     for ax in axs.flat:
         ax.grid(True, alpha=0.3)
@@ -89,16 +102,8 @@ def closed_loop_figure(traj, out: Path, title: str) -> Path:
         ax.plot(t, traj.torque_cmd[:, i], "k--", lw=1, label="requested")
         ax.plot(t, traj.torque_out[:, i], "C1", lw=1, label="output")
         ax.set_ylabel(f"torque, axis {i + 1} (N.m)"); ax.legend(fontsize=7)
-    ax = axs[3, 1]
-    ax.plot(t, traj.h, lw=1); ax.plot(t, np.linalg.norm(traj.h, axis=1), "k", label="|h|")
-    ax.set_ylabel("array momentum (N.m.s)"); ax.legend(fontsize=7)
-    ax2 = ax.twinx(); ax2.plot(t, traj.m, "r:"); ax2.set_ylabel("m (red)")
-    for ax in axs[3]:
-        ax.set_xlabel("time (s)")
-    for ax in axs.flat:
-        ax.grid(True, alpha=0.3)
-    fig.suptitle(title)
-    return _save(fig, out)
+    _momentum_panel(axs[3, 1], traj)
+    return _finish(fig, axs, title, out)
 
 
 def trajectory_from_result(result):

@@ -186,28 +186,22 @@ def test_state_save_restore_and_serialize_are_bit_identical(fmu_paths, model, st
     state = s.fmu.getFMUstate()
     blob = s.fmu.serializeFMUstate(state)
     t_saved = t
-    first = []
-    for _ in range(9):
-        s.fmu.doStep(t, h); t += h
-        first.append(s.outputs())
-    # restore in place
-    s.fmu.setFMUstate(state)
-    t = t_saved
-    again = []
-    for _ in range(9):
-        s.fmu.doStep(t, h); t += h
-        again.append(s.outputs())
-    assert np.array_equal(np.array(first), np.array(again))
-    # and into a fresh instance from the serialized bytes
-    other = Slave(fmu_paths[model])
+
+    def nine_steps(slave):
+        rows, t = [], t_saved
+        for _ in range(9):
+            slave.fmu.doStep(t, h)
+            t += h
+            rows.append(slave.outputs())
+        return np.array(rows)
+
+    first = nine_steps(s)
+    s.fmu.setFMUstate(state)                    # restore in place
+    assert np.array_equal(first, nine_steps(s))
+    other = Slave(fmu_paths[model])             # and into a fresh instance from the serialized bytes
     other.fmu.enterInitializationMode(); other.fmu.exitInitializationMode()
     other.fmu.setFMUstate(other.fmu.deSerializeFMUstate(blob))
-    t = t_saved
-    fresh = []
-    for _ in range(9):
-        other.fmu.doStep(t, h); t += h
-        fresh.append(other.outputs())
-    assert np.array_equal(np.array(first), np.array(fresh))
+    assert np.array_equal(first, nine_steps(other))
     # the state really moved (the comparison is not between constants); SteeringLaw's GSR dither moves with t
     assert not np.array_equal(first[0], first[-1])
     s.fmu.freeFMUstate(state)
