@@ -243,6 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--readme", help="update the generated block of this README instead of printing")
     d.set_defaults(func=cmd_describe)
 
+    from .sweep import add_commands
+    add_commands(sub)      # sweep, report
+
     ref = sub.add_parser("reference", help="run a thesis open-loop case monolithically and plot it")
     ref.add_argument("case", choices=["sim1", "sim2"])
     ref.add_argument("--law", default="scaled_null_motion", help="steering law code or name")

@@ -3,15 +3,22 @@
 Per steering law, over the runs that did not fail:
 
 * the fraction that met an *internal singularity before saturation*: at the first m < 0.05,
-  |h| < 0.98 x the saturation envelope's extent along h (orchestrator.sweep.INTERNAL_FRACTION);
-* the fraction whose first singular point was at the envelope (saturation) and the fraction that
-  never had m < 0.05;
-* medians of the momentum used (max |h|, and max |h| / envelope extent along h), of min m, of the
-  time to the first singular point (over the runs that had one), of the settling time (closed-loop
-  sweeps, over the runs that settled) and of the wall time per run.
+  u . h < 0.98 x the saturation envelope's extent along u, u the singular direction there
+  (orchestrator.sweep.INTERNAL_FRACTION; see orchestrator.sweep for why along u);
+* the fraction whose first singular point was at the envelope (saturation), the fraction that
+  *stalled* (no m < 0.05, yet at the stop time |torque - request| > 10 % of the request,
+  orchestrator.sweep.TORQUE_LOST) and the fraction that did none of these;
+* the fraction that never came within 10 % of the envelope (max |h| < FAR_FRACTION = 0.9 of the
+  envelope's distance along h: the momentum the array could not use);
+* the median time the torque was lost (missed by more than 10 %);
+* medians of the momentum used (max |h|, and that |h| over the envelope's distance along h), of
+  min m, of the time to the first singular point (over the runs that had one), of the settling
+  time (closed-loop sweeps, over the runs that settled) and of the wall time per run.
 
 Figures (matplotlib, Agg): ``min_m_hist.png`` (histogram of min m per law) and
-``h_vs_envelope.png`` (|h| at the first singular point against the envelope extent along h there).
+``h_vs_envelope.png`` (the momentum along the singular direction u at the first singular point,
+u . h, against the envelope's extent along u: saturation on the diagonal, internal singular points
+below it).
 """
 from __future__ import annotations
 
@@ -20,11 +27,13 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-NUMERIC = ("min_m", "t_first_singular", "h_at_first_singular", "envelope_at_first_singular", "max_h",
-           "max_h_frac", "final_att_error", "settling_time", "wall_time_s")
+NUMERIC = ("min_m", "t_first_singular", "h_at_first_singular", "hu_at_first_singular", "envelope_at_first_singular",
+           "t_torque_lost", "torque_lost_time", "max_h", "max_h_frac", "final_att_error", "settling_time",
+           "wall_time_s")
 REQUIRED = ("run_id", "law", "outcome") + NUMERIC
+
+#: a run whose largest |h| stays below this fraction of the envelope's distance along h never got near it
+FAR_FRACTION = 0.9
 
 
 class ReportError(ValueError):
@@ -67,7 +76,8 @@ class LawStats:
     failed: int
     internal: int
     saturation: int
-    clear: int             #: never m < 0.05
+    stalled: int           #: torque lost at the end, never m < 0.05
+    clear: int             #: never m < 0.05, torque delivered
     median_max_h: float | None
     median_max_h_frac: float | None
     median_min_m: float | None
@@ -77,6 +87,8 @@ class LawStats:
     settled: int
     closed_loop: int       #: runs with an attitude error
     median_wall_time_s: float | None
+    median_torque_lost_time: float | None = None
+    far: int = 0           #: max |h| < FAR_FRACTION x the envelope's distance along h
 
     @property
     def completed(self) -> int:
@@ -87,6 +99,7 @@ class LawStats:
 
 
 def _median(values) -> float | None:
+    import numpy as np
     vals = [v for v in values if v is not None and not math.isnan(v)]
     return float(np.median(vals)) if vals else None
 
@@ -104,11 +117,13 @@ def law_stats(rows: list[dict]) -> list[LawStats]:
             law, len(mine), len(mine) - len(good),
             sum(r["outcome"] == "internal_singularity" for r in good),
             sum(r["outcome"] == "saturation" for r in good),
+            sum(r["outcome"] == "stalled" for r in good),
             sum(r["outcome"] == "ok" for r in good),
             _median(r["max_h"] for r in good), _median(r["max_h_frac"] for r in good),
             _median(r["min_m"] for r in good), _median(r["t_first_singular"] for r in sing), len(sing),
             _median(r["settling_time"] for r in settled), len(settled), len(closed),
-            _median(r["wall_time_s"] for r in mine)))
+            _median(r["wall_time_s"] for r in mine), _median(r["torque_lost_time"] for r in good),
+            sum(r["max_h_frac"] is not None and r["max_h_frac"] < FAR_FRACTION for r in good)))
     return out
 
 
@@ -123,18 +138,20 @@ def _num(x, fmt: str = ".3g", unit: str = "") -> str:
 
 def markdown_table(stats: list[LawStats]) -> str:
     closed = any(s.closed_loop for s in stats)
-    head = ["law", "runs", "internal singularity before saturation", "saturation first", "no m < 0.05",
-            "failed", "median max \\|h\\| (N.m.s)", "median max \\|h\\| / envelope", "median min m",
-            "median t of first m < 0.05"]
+    head = ["law", "runs", "internal singularity before saturation", "saturation first", "stalled (no m < 0.05)",
+            "none of these", "failed", f"max \\|h\\| < {FAR_FRACTION} envelope", "median max \\|h\\| (N.m.s)",
+            "median max \\|h\\| / envelope along h", "median min m", "median t of first m < 0.05",
+            "median time torque lost"]
     if closed:
         head.append("median settling time (settled)")
     head.append("median wall time per run")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for s in stats:
         cells = [f"{s.law} {law_name(s.law)}", str(s.runs), _frac(s, s.internal), _frac(s, s.saturation),
-                 _frac(s, s.clear), str(s.failed), _num(s.median_max_h, ".3f"), _num(s.median_max_h_frac, ".3f"),
-                 _num(s.median_min_m, ".2g"),
-                 "-" if s.median_t_first_singular is None else f"{s.median_t_first_singular:.3f} s ({s.singular})"]
+                 _frac(s, s.stalled), _frac(s, s.clear), str(s.failed), _frac(s, s.far), _num(s.median_max_h, ".3f"),
+                 _num(s.median_max_h_frac, ".3f"), _num(s.median_min_m, ".2g"),
+                 "-" if s.median_t_first_singular is None else f"{s.median_t_first_singular:.3f} s ({s.singular})",
+                 _num(s.median_torque_lost_time, ".2f", " s")]
         if closed:
             cells.append("-" if s.median_settling_time is None else
                          f"{s.median_settling_time:.2f} s ({s.settled}/{s.closed_loop})")
@@ -156,6 +173,7 @@ def _panels(n: int):
 
 
 def min_m_figure(rows: list[dict], path: Path) -> Path:
+    import numpy as np
     from .sweep import SINGULAR_M
     good = [r for r in rows if not r["outcome"].startswith("failed") and r["min_m"] is not None]
     laws = sorted({r["law"] for r in good})
@@ -181,30 +199,31 @@ def min_m_figure(rows: list[dict], path: Path) -> Path:
 
 
 def h_envelope_figure(rows: list[dict], path: Path) -> Path:
+    import numpy as np
     from .sweep import INTERNAL_FRACTION
     good = [r for r in rows if not r["outcome"].startswith("failed")]
     laws = sorted({r["law"] for r in good})
     plt, fig, axes = _panels(max(len(laws), 1))
-    pts = [r for r in good if r["h_at_first_singular"] is not None and r["envelope_at_first_singular"] is not None]
-    hi = max([r["envelope_at_first_singular"] for r in pts] + [r["h_at_first_singular"] for r in pts] + [1.0])
+    pts = [r for r in good if r["hu_at_first_singular"] is not None and r["envelope_at_first_singular"] is not None]
+    hi = max([r["envelope_at_first_singular"] for r in pts] + [r["hu_at_first_singular"] for r in pts] + [1.0])
     lo = min([r["envelope_at_first_singular"] for r in pts] + [hi]) * 0.95
     for ax, law in zip(axes, laws):
         mine = [r for r in pts if r["law"] == law]
         for kind, color in (("internal_singularity", "C3"), ("saturation", "C0")):
             sel = [r for r in mine if r["outcome"] == kind]
-            ax.scatter([r["envelope_at_first_singular"] for r in sel], [r["h_at_first_singular"] for r in sel],
+            ax.scatter([r["envelope_at_first_singular"] for r in sel], [r["hu_at_first_singular"] for r in sel],
                        s=6, color=color, alpha=0.6, label=f"{kind.replace('_', ' ')} ({len(sel)})")
         x = np.array([lo, hi * 1.02])
-        ax.plot(x, x, color="k", lw=0.8, label="|h| = envelope")
+        ax.plot(x, x, color="k", lw=0.8, label="u.h = envelope")
         ax.plot(x, INTERNAL_FRACTION * x, color="k", lw=0.8, ls=":", label=f"{INTERNAL_FRACTION} x envelope")
-        clear = sum(r["outcome"] == "ok" for r in good if r["law"] == law)
+        clear = sum(r["outcome"] in ("ok", "stalled") for r in good if r["law"] == law)
         ax.set_title(f"{law} {law_name(law)}" + (f" ({clear} never singular)" if clear else ""), fontsize=10)
         ax.set_xlim(lo, hi * 1.02)
         ax.set_ylim(0, hi * 1.05)
-        ax.set_xlabel("envelope extent along h (N.m.s)")
-        ax.set_ylabel("|h| at first m < 0.05 (N.m.s)")
+        ax.set_xlabel("envelope extent along u (N.m.s)")
+        ax.set_ylabel("u.h at first m < 0.05 (N.m.s)")
         ax.legend(fontsize=7, loc="lower right")
-    fig.suptitle("Momentum at the first singular point against the saturation envelope")
+    fig.suptitle("Momentum along the singular direction u at the first m < 0.05, against the envelope along u")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -213,7 +232,7 @@ def h_envelope_figure(rows: list[dict], path: Path) -> Path:
 
 def write_report(folder: Path) -> tuple[str, list[Path]]:
     """Write folder/report.md and the figures; return (the Markdown, figure paths)."""
-    from .sweep import INTERNAL_FRACTION, SETTLE_DEG, SINGULAR_M
+    from .sweep import INTERNAL_FRACTION, SETTLE_DEG, SINGULAR_M, TORQUE_LOST
     folder = Path(folder)
     rows = load_runs(folder)
     stats = law_stats(rows)
@@ -230,7 +249,9 @@ def write_report(folder: Path) -> tuple[str, list[Path]]:
         intro.append("")
     intro.append(f"{len(rows)} run(s) in runs.csv" + (f" of {total}" if total else "") + ". "
                  f"A run meets an *internal singularity before saturation* when, at its first m < {SINGULAR_M}, "
-                 f"|h| < {INTERNAL_FRACTION} x the envelope extent along h; fractions are of the runs that did not "
+                 f"u . h < {INTERNAL_FRACTION} x the envelope's extent along u, u the singular direction there; a run "
+                 f"*stalled* when it never had m < {SINGULAR_M} and still missed the torque request by more than "
+                 f"{TORQUE_LOST:.0%} at the stop time; fractions are of the runs that did not "
                  f"fail" + (f"; settling: attitude error within {SETTLE_DEG} deg to the end" if
                              any(s.closed_loop for s in stats) else "") + ".")
     table = markdown_table(stats)

@@ -33,23 +33,41 @@ ordered draw by draw (all grid points of draw 0, then of draw 1, ...) and
 Each run is one call of :func:`run_one` (a co-simulation with its own FMU
 instances in a temporary folder, removed afterwards) in a worker process: a local
 process pool (default: one worker per core) or, with ``scheduler``, an existing Dask
-distributed cluster.  Rows are appended to ``OUT/runs.csv`` as runs finish (the order
-differs between schedulers; ``run_id`` identifies a row); ``resume`` skips the
-run_ids already there.  ``OUT/sweep.json`` records what the rows came from (hashes
-of the sweep file, the scenario and the physics sources) and ``OUT/fmus/`` the FMUs
-every run of the sweep uses.
+distributed cluster (its workers need cmgsim installed and must see the scenario and
+``OUT/fmus`` at the same paths, i.e. a shared file system; a run holds a process-wide
+lock, so a worker with several threads still runs one co-simulation at a time).  Rows
+are appended to ``OUT/runs.csv`` as runs finish (the order differs between
+schedulers; ``run_id`` identifies a row); ``resume`` skips the run_ids already there.
+``OUT/fmus/`` holds the FMUs every run of the sweep uses (a copy made when it starts,
+reused on resume) and ``OUT/sweep.json`` what the rows came from (hashes of the sweep
+file, the scenario and those FMUs); resume refuses rows whose sweep file, scenario or
+FMUs changed.
 
 Outcome of a run (columns of runs.csv):
 
 * ``min_m``: minimum manipulability m = sqrt(det J J^T) over the run;
 * ``t_first_singular``: first communication point with m < SINGULAR_M = 0.05 (empty if none),
-  ``h_at_first_singular`` = |h| there, ``envelope_at_first_singular`` = the saturation
-  envelope's extent along h there (:func:`cmgphysics.singularity.envelope_extent`);
-* ``outcome``: ``internal_singularity`` if at that first singular point |h| < INTERNAL_FRACTION
-  (0.98) x the envelope extent along h, ``saturation`` if |h| is at or beyond it, ``ok`` if m never
-  fell below 0.05, ``failed: <message>`` if the co-simulation failed (a row, not a crash);
-* ``max_h``: the largest |h| (the momentum the law used), ``max_h_frac``: the largest |h| / envelope
-  extent along h (how close the array came to saturation);
+  ``h_at_first_singular`` = |h| there, ``hu_at_first_singular`` = u . h with u the singular
+  direction there (the left singular vector of J's smallest singular value, u . h >= 0), and
+  ``envelope_at_first_singular`` = the saturation envelope's extent along u (:func:`support`:
+  :func:`cmgphysics.singularity.envelope_extent`, sum_i h_i |g_i x u|).  At a singular point
+  every h_i lies in the plane of g_i and u, so u . h = sum_i eps_i h_i |g_i x u| with eps_i = +-1:
+  it equals the envelope extent exactly when all signs are +1 (saturation) and falls short by
+  2 h_i |g_i x u| for each element with eps_i = -1 (an internal singular surface).  Along h itself
+  the envelope's extent is no test: where the envelope's normal is not radial, a saturated |h| is
+  up to ~5 % below sum_i h_i |g_i x h/|h||;
+* ``t_torque_lost``: first communication point where the array's torque (cmg.torque) misses the
+  steering law's request by more than TORQUE_LOST = 10 % of it (empty if never), and
+  ``torque_lost_time`` the total time it does (s; the sum of the steps ending at such points);
+* ``outcome``: ``internal_singularity`` if at that first singular point u . h < INTERNAL_FRACTION
+  (0.98) x the envelope extent along u, ``saturation`` if it is at or beyond; without a singular
+  point, ``stalled`` if the torque is still lost at the stop time (the law is stuck while the array is
+  not singular: e.g. the extended Jacobian law at a singularity of its own J_e), else ``ok``
+  (a passing shortfall, e.g. at the gimbal-rate limit, shows in the two torque columns only);
+  ``failed: <message>`` if the co-simulation failed (a row, not a crash);
+* ``max_h``: the largest |h| (the momentum the law used), ``max_h_frac``: that |h| over the distance
+  from the origin to the envelope along h (:func:`radial_extent`; how close the array came to
+  saturation, 1 on the envelope);
 * closed loop only (a Spacecraft instance): ``final_att_error`` and ``settling_time``, the first
   communication point (from the start) after which the attitude error stays within
   SETTLE_DEG = 1 deg to the end of the run (0 if it never exceeds it, empty if it has not
@@ -58,7 +76,6 @@ Outcome of a run (columns of runs.csv):
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import hashlib
 import itertools
@@ -75,21 +92,25 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
+# Imports of numpy and of the rest of the project happen inside the functions: the command line
+# builds its parser from add_commands() below, and `cmgsim --help` stays instant.  cmgphysics in
+# particular is never imported before a run, on purpose: the FMU slaves run in the worker's own
+# interpreter, and the first one to import cmgphysics decides which copy every later import gets.
+# Left to the slaves, it is the copy inside the sweep's FMUs (OUT/fmus), so a sweep's physics is
+# that of its FMU snapshot even when the project's sources are edited while it runs or before it is
+# resumed.
 
-# The physics core is imported here, at module level, on purpose: a worker process then holds the
-# project's cmgphysics before it instantiates any FMU, so the slaves' `import cmgphysics` finds it
-# in sys.modules and never depends on the per-run unpacking folder, which run_one deletes.
-from cmgphysics.kinematics import pyramid
-from cmgphysics.singularity import envelope_extent
+#: m below which the array counts as singular (orchestrator.run.SINGULAR_M)
+SINGULAR_M = 0.05
 
-from .run import SINGULAR_M
-
-#: "internal singularity before saturation": at the first m < SINGULAR_M, |h| is below this
-#: fraction of the saturation envelope's extent along h
+#: "internal singularity before saturation": at the first m < SINGULAR_M, the momentum along the
+#: singular direction u, u . h, is below this fraction of the saturation envelope's extent along u
 INTERNAL_FRACTION = 0.98
 #: attitude-error band of the settling time, deg
 SETTLE_DEG = 1.0
+#: the torque counts as lost where |cmg.torque - requested torque| > TORQUE_LOST x |request|
+#: (+ 1e-3 x the largest request, so that a request settling to zero is not judged relatively)
+TORQUE_LOST = 0.10
 
 DISTRIBUTIONS = {
     "uniform": ("low", "high"),
@@ -100,10 +121,9 @@ DISTRIBUTIONS = {
 }
 TOP_KEYS = ("description", "scenario", "runs", "seed", "experiment", "parameters", "inputs", "vary")
 EXPERIMENT_KEYS = ("stop_time", "step", "master")
-OUTCOME_COLUMNS = ["outcome", "min_m", "t_first_singular", "h_at_first_singular", "envelope_at_first_singular",
-                   "max_h", "max_h_frac", "final_att_error", "settling_time", "wall_time_s"]
-#: time-dependent columns: everything of a row except these is fixed by (seed, run_id)
-NONDETERMINISTIC = ("wall_time_s",)
+OUTCOME_COLUMNS = ["outcome", "min_m", "t_first_singular", "h_at_first_singular", "hu_at_first_singular",
+                   "envelope_at_first_singular", "t_torque_lost", "torque_lost_time", "max_h", "max_h_frac",
+                   "final_att_error", "settling_time", "wall_time_s"]
 
 
 class SweepError(ValueError):
@@ -120,6 +140,7 @@ class Variable:
     names: list[str] = field(default_factory=list)   #: scalar columns, instance.element
     target: str = ""           #: "parameter" or "input"
     integer: bool = False
+    boolean: bool = False
 
     @property
     def n(self) -> int:
@@ -312,17 +333,27 @@ def _parse_variable(sw: Sweep, key: str, spec) -> Variable:
 
 def _vector(sw: Sweep, v: Variable, value, what: str) -> list:
     """value as a list of v.n numbers (a scalar broadcast only where the caller allows it)."""
+    import numpy as np
     vals = value if isinstance(value, list) else [value]
     vals = list(np.ravel(np.asarray(vals, dtype=object))) if any(isinstance(x, list) for x in vals) else vals
     if len(vals) != v.n:
         raise sw.error(f"[vary] {v.key!r}: {what} {value!r} has {len(vals)} value(s); {v.key} has {v.n} "
                        f"element(s)", v.key)
     for x in vals:
+        if v.boolean:
+            if not isinstance(x, bool):
+                raise sw.error(f"[vary] {v.key!r}: {what} {value!r}: {v.key} is a Boolean, got {x!r}", v.key)
+            continue
         if not _is_number(x):
             raise sw.error(f"[vary] {v.key!r}: {what} {value!r}: {x!r} is not a finite number", v.key)
         if v.integer and float(x) != int(x):
             raise sw.error(f"[vary] {v.key!r}: {what} {value!r}: {v.key} is an Integer, got {x!r}", v.key)
-    return [int(x) for x in vals] if v.integer else [float(x) for x in vals]
+    return _typed(v, vals)
+
+
+def _typed(v: Variable, vals) -> list:
+    return [bool(x) for x in vals] if v.boolean else [int(x) for x in vals] if v.integer else \
+        [float(x) for x in vals]
 
 
 def _resolve_variable(sw: Sweep, sim, v: Variable):
@@ -354,17 +385,18 @@ def _resolve_variable(sw: Sweep, sim, v: Variable):
     if v.key in sw.parameters or v.key in sw.inputs:
         raise sw.error(f"[vary] {v.key!r} is also fixed in [parameters] or [inputs]; give one or the other", v.key)
     types = {inst.variables[n].type for n in scalars}
-    if types - {"Real", "Integer"}:
-        raise sw.error(f"[vary] {v.key!r}: only Real and Integer variables can vary", v.key)
-    v.integer = types == {"Integer"}
+    if len(types) != 1 or types - {"Real", "Integer", "Boolean"}:
+        raise sw.error(f"[vary] {v.key!r}: only Real, Integer and Boolean variables can vary", v.key)
+    v.integer, v.boolean = types == {"Integer"}, types == {"Boolean"}
     v.names = [f"{inst_name}.{n}" for n in scalars]
 
     s = v.spec
     if v.how == "grid":
         s["grid"] = [_vector(sw, v, x, "grid value") for x in s["grid"]]
         return
-    if v.integer and v.how != "choice":
-        raise sw.error(f"[vary] {v.key!r} is an Integer: vary it with a grid or distribution = \"choice\"", v.key)
+    if (v.integer or v.boolean) and v.how != "choice":
+        raise sw.error(f"[vary] {v.key!r} is {'an Integer' if v.integer else 'a Boolean'}: vary it with a grid "
+                       f"or distribution = \"choice\"", v.key)
     if v.how == "unit_sphere" and v.n != 3:
         raise sw.error(f"[vary] {v.key!r}: unit_sphere draws 3-vectors; {v.key} has {v.n} element(s)", v.key)
     if v.how == "random_attitude" and v.n != 4:
@@ -388,6 +420,7 @@ def _resolve_variable(sw: Sweep, sim, v: Variable):
 
 def _draws(sw: Sweep) -> dict[str, np.ndarray]:
     """{variable key: array (runs, n)} of every random variable, fixed by (seed, key, draw index)."""
+    import numpy as np
     out = {}
     for v in sw.random:
         rng = np.random.default_rng([sw.seed, zlib.crc32(v.key.encode("utf-8"))])
@@ -413,8 +446,7 @@ def _spec(sw: Sweep, g: int, point: tuple, r: int, draws: dict, fmu_dir) -> dict
     values, overrides, inputs = {}, list(sw.parameters.items()), dict(sw.inputs)
     chosen = dict(zip((v.key for v in sw.grid), point))
     for v in sw.vary:
-        vals = chosen[v.key] if v.how == "grid" else draws[v.key][r]
-        vals = [int(x) if v.integer else float(x) for x in vals]
+        vals = _typed(v, chosen[v.key] if v.how == "grid" else draws[v.key][r])
         values.update(zip(v.names, vals))
         value = vals[0] if len(vals) == 1 and "[" not in v.names[0] else vals
         if v.target == "parameter":
@@ -454,29 +486,26 @@ def run_one(spec: dict) -> dict:
 
 
 def _run_one(spec: dict) -> dict:
-    from .run import run_scenario
+    from .run import Interrupted, run_scenario
     row = _blank_row(spec)
     t0 = time.perf_counter()
     tmp = tempfile.mkdtemp(prefix="cmgsim-run-")
-    saved = tempfile.tempdir
     try:
-        # fmpy unpacks every FMU it instantiates into tempfile.mkdtemp() and never removes it
-        # (0.8 MB per FMU); pointed at this run's folder, the unpacked copies go with it.
-        tempfile.tempdir = tmp
         res = run_scenario(spec["scenario"], spec["overrides"], out_dir=Path(tmp) / "run", step=spec["step"],
                            master=spec["master"], fmu_dir=spec["fmu_dir"], progress=False, figures=False,
                            compare_reference=False, stop_time=spec["stop_time"], inputs=spec["inputs"])
         row.update(outcome(res.columns, res.data, res.summary))
+    except Interrupted:          # SIGTERM or Ctrl-C in the worker: not a finished run, no row
+        raise
     except Exception as exc:     # a failed run is a row
         text = " ".join(str(exc).split()) or type(exc).__name__
         row["outcome"] = f"failed: {text}"
     finally:
-        tempfile.tempdir = saved
         shutil.rmtree(tmp, ignore_errors=True)
-        # pythonfmu appends each unpacked FMU's resources folder to sys.path: drop the deleted ones
-        sys.path[:] = [p for p in sys.path if not p.startswith(tmp)]
-        for p in [p for p in sys.path_importer_cache if p.startswith(tmp)]:
-            del sys.path_importer_cache[p]
+        # pythonfmu appends the FMU's resources folder to sys.path at every instantiation: keep one
+        # entry of each, so a worker that runs thousands of co-simulations stays as it started
+        seen = set()
+        sys.path[:] = [p for p in sys.path if not (p in seen or seen.add(p))]
     row["wall_time_s"] = round(time.perf_counter() - t0, 4)
     return row
 
@@ -492,6 +521,7 @@ def settling_time(t: np.ndarray, att_error: np.ndarray, band_rad: float = math.r
 
     0.0 if it never exceeds the band, None if it has not settled at the end.
     """
+    import numpy as np
     above = np.flatnonzero(~(np.asarray(att_error) <= band_rad))     # NaN counts as outside
     if above.size == 0:
         return 0.0
@@ -502,12 +532,57 @@ def settling_time(t: np.ndarray, att_error: np.ndarray, band_rad: float = math.r
 
 def envelope_array(applied: dict, cmg: str):
     """The CmgArray's geometry from the parameters it applied."""
+    from cmgphysics.kinematics import pyramid
     hw = [float(applied[f"{cmg}.h_wheel[{i}]"]) for i in range(1, 5)]
     return pyramid(hw, math.degrees(float(applied[f"{cmg}.skew_angle"])))
 
 
+def support(array, u) -> float:
+    """The envelope's extent along the unit vector u: envelope_extent, also where u is along a gimbal
+    axis (there envelope_extent refuses; sum_i h_i |g_i x u| is still the extent, that gimbal's term 0).
+    Saturation on a flat face of the envelope has its singular direction exactly along an axis."""
+    import numpy as np
+    from cmgphysics.singularity import envelope_extent
+    try:
+        return envelope_extent(array, u)
+    except ValueError:
+        u = np.asarray(u, dtype=float) / np.linalg.norm(u)
+        return float(np.sum(array.w * np.linalg.norm(np.cross(array.axes.T, u), axis=1)))
+
+
+def radial_extent(array, direction) -> float:
+    """Distance from the origin to the saturation envelope along ``direction``.
+
+    The envelope bounds the sum of the elements' discs, a convex body whose support value along a
+    unit u is envelope_extent(u), so the distance is min over u of envelope_extent(u) / (u . d)
+    (Nelder-Mead over u near d).
+    """
+    import numpy as np
+    from scipy.optimize import minimize
+    d = np.asarray(direction, dtype=float)
+    d = d / np.linalg.norm(d)
+
+    def ratio(x):
+        u = d + x[0] * e1 + x[1] * e2
+        u = u / np.linalg.norm(u)
+        return support(array, u) / float(u @ d)
+
+    e1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d, e1)
+    res = minimize(ratio, np.zeros(2), method="Nelder-Mead",
+                   options={"xatol": 1e-10, "fatol": 1e-12, "initial_simplex": [[0, 0], [0.2, 0], [0, 0.2]]})
+    return float(min(res.fun, ratio(np.zeros(2))))
+
+
 def outcome(columns: list[str], data: np.ndarray, summary: dict) -> dict:
-    """The outcome columns of a run from its result (see the module docstring)."""
+    """The outcome columns of a run from its result (see the module docstring).
+
+    Assumes every gimbal works (the envelope is that of the whole array).
+    """
+    import numpy as np
+    from cmgphysics.measures import singular_direction
+
     from .reference import roles
     from .run import column
     r = roles(summary["fmus"])
@@ -515,18 +590,29 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict) -> dict:
     m = column(columns, data, f"{r['steering']}.m")
     h = column(columns, data, f"{r['cmg']}.h")
     array = envelope_array(summary["parameters"], r["cmg"])
+    sigma = column(columns, data, f"{r['cmg']}.gimbal_angle")
     hn = np.linalg.norm(h, axis=1)
-    ext = np.array([envelope_extent(array, x) if n > 1e-12 else np.inf for x, n in zip(h, hn)])
-    out = {"outcome": "ok", "min_m": float(np.min(m)), "max_h": float(np.max(hn)),
-           "max_h_frac": float(np.max(hn / ext))}
+    out = {"outcome": "ok", "min_m": float(np.min(m)), "max_h": float(np.max(hn))}
+    k = int(np.argmax(hn))
+    if hn[k] > 1e-12:
+        out["max_h_frac"] = float(hn[k] / radial_extent(array, h[k]))
+    tq = column(columns, data, f"{r['cmg']}.torque")
+    req = column(columns, data, f"{r['steering']}.torque_cmd")
+    reqn = np.linalg.norm(req, axis=1)
+    missed = ~(np.linalg.norm(tq - req, axis=1) <= TORQUE_LOST * reqn + 1e-3 * np.max(reqn))
+    out["torque_lost_time"] = float(np.sum(np.diff(t)[missed[1:]]))
+    if missed.any():
+        out["t_torque_lost"] = float(t[np.argmax(missed)])
+    if missed[-1]:
+        out["outcome"] = "stalled"
     sing = np.flatnonzero(m < SINGULAR_M)
     if sing.size:
         i = int(sing[0])
-        env = float(ext[i]) if math.isfinite(ext[i]) else None      # h = 0: no direction, but inside
-        out.update(t_first_singular=float(t[i]), h_at_first_singular=float(hn[i]),
+        u = singular_direction(array.jacobian(sigma[i]), h[i])
+        hu, env = float(u @ h[i]), support(array, u)
+        out.update(t_first_singular=float(t[i]), h_at_first_singular=float(hn[i]), hu_at_first_singular=hu,
                    envelope_at_first_singular=env,
-                   outcome="internal_singularity" if env is None or hn[i] < INTERNAL_FRACTION * env
-                   else "saturation")
+                   outcome="internal_singularity" if hu < INTERNAL_FRACTION * env else "saturation")
     if "spacecraft" in r:
         att = column(columns, data, f"{r['spacecraft']}.att_error")
         out["final_att_error"] = float(att[-1])
@@ -642,49 +728,132 @@ def _failed_row(spec: dict, message: str) -> dict:
     return row
 
 
-def _run_pool(specs: list[dict], workers: int, emit):
-    """Run specs in a process pool, at most `workers` at a time; emit(row) as each finishes.
+def _worker_main(conn):
+    """A worker process: run the specs that arrive on conn, one at a time, and send back each row."""
+    from .run import Interrupted
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError, KeyboardInterrupt):
+            return
+        if msg is None:
+            return
+        if msg == "ping":
+            conn.send(("pong", os.getpid()))
+            continue
+        try:
+            conn.send(("row", run_one(msg)))
+        except Interrupted as exc:         # SIGTERM or Ctrl-C during a run: no row, stop
+            conn.send(("interrupted", str(exc)))
+            return
+        except KeyboardInterrupt:
+            return
+        except Exception as exc:            # run_one keeps failures as rows; this is e.g. a pickling error
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
 
-    A worker process that dies (a crash inside an FMU) breaks the pool: the runs that were in
-    flight are then run again one at a time in a new pool, and one that kills its worker alone
-    becomes a failed row.
+
+class _Worker:
+    """One worker process and the run it is busy with (each worker has its own pipe, so a worker that
+    dies, however it dies, leaves no lock held: concurrent.futures.ProcessPoolExecutor can hang for
+    good when a worker is killed while taking work from its shared queue)."""
+
+    def __init__(self, ctx):
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_worker_main, args=(child,), daemon=True, name="cmgsim-sweep-worker")
+        self.proc.start()
+        child.close()
+        self.spec = None
+
+    def stop(self, wait: float = 5.0):
+        try:
+            self.conn.send(None)
+        except (OSError, ValueError):
+            pass
+        self.proc.join(wait)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(5.0)
+        self.conn.close()
+
+
+def _workers_start(ctx) -> bool:
+    """Whether a fresh worker process can answer a ping."""
+    w = _Worker(ctx)
+    try:
+        w.conn.send("ping")
+        return w.conn.poll(300) and w.conn.recv()[0] == "pong"
+    except (EOFError, OSError):
+        return False
+    finally:
+        w.stop(wait=1.0)
+
+
+def _run_pool(specs: list[dict], workers: int, emit):
+    """Run specs in `workers` worker processes (spawned), one run each at a time; emit(row) as each ends.
+
+    A run whose worker dies (a crash inside an FMU, or killed) is run once more in a fresh worker;
+    if that one dies too, the run becomes a failed row, unless a fresh worker cannot even answer a
+    ping (then workers cannot start at all and SweepError is raised, with no row written for it).
     """
     import multiprocessing
-    from collections import deque
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
+    from collections import Counter, deque
+    from multiprocessing.connection import wait
 
     ctx = multiprocessing.get_context("spawn")     # fresh interpreters: no FMU state inherited
-    pending, suspects = deque(specs), deque()
-    while pending or suspects:
-        solo = bool(suspects)
-        source, limit = (suspects, 1) if solo else (pending, workers)
-        pool = ProcessPoolExecutor(max_workers=limit, mp_context=ctx)
-        inflight = {}
-        try:
-            while source or inflight:
-                while source and len(inflight) < limit:
-                    spec = source.popleft()
-                    inflight[pool.submit(run_one, spec)] = spec
-                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    if isinstance(fut.exception(), BrokenProcessPool):
-                        raise BrokenProcessPool
-                    spec = inflight.pop(fut)
-                    emit(fut.result() if fut.exception() is None else _failed_row(spec, repr(fut.exception())))
-                if solo:
-                    break          # back to the outer loop: the next suspect gets a fresh pool too
-        except BrokenProcessPool:
-            for fut, spec in inflight.items():
-                if fut.done() and fut.exception() is None:
-                    emit(fut.result())
-                elif solo:
-                    emit(_failed_row(spec, "the worker process died during this run (a crash inside an FMU?)"))
+    pending, deaths = deque(specs), Counter()
+    pool = [_Worker(ctx) for _ in range(workers)]
+    try:
+        while True:
+            for w in pool:
+                if w.spec is None and pending:
+                    w.spec = pending.popleft()
+                    try:
+                        w.conn.send(w.spec)
+                    except (OSError, ValueError):
+                        pass                    # a dead worker: its sentinel tells below
+            busy = [w for w in pool if w.spec is not None]
+            if not busy:
+                break
+            ready = set(wait([w.conn for w in busy] + [w.proc.sentinel for w in busy]))
+            for k, w in enumerate(pool):
+                if w.spec is None or not (w.conn in ready or w.proc.sentinel in ready):
+                    continue
+                msg = None
+                try:
+                    if w.conn.poll():
+                        msg = w.conn.recv()
+                except (EOFError, OSError):
+                    msg = None
+                if msg is not None:
+                    kind, payload = msg
+                    if kind == "interrupted":
+                        raise KeyboardInterrupt(payload)
+                    emit(payload if kind == "row" else _failed_row(w.spec, payload))
+                    w.spec = None
+                    continue
+                if w.proc.is_alive():
+                    continue
+                spec, w.spec = w.spec, None       # the worker died during this run
+                w.conn.close()
+                pool[k] = _Worker(ctx)
+                deaths[spec["run_id"]] += 1
+                if deaths[spec["run_id"]] < 2:
+                    pending.appendleft(spec)
+                elif not _workers_start(ctx):
+                    raise SweepError("the worker processes die before running anything (a script that "
+                                     "starts a sweep must guard it with `if __name__ == \"__main__\":`, "
+                                     "since each worker imports the main module)")
                 else:
-                    suspects.append(spec)
-            inflight = {}
-        finally:
-            pool.shutdown(wait=not inflight, cancel_futures=True)
+                    emit(_failed_row(spec, f"the worker process died during this run, twice (exit code "
+                                           f"{w.proc.exitcode}; a crash inside an FMU?)"))
+    except BaseException:
+        for w in pool:
+            if w.proc.is_alive():
+                w.proc.terminate()
+        raise
+    finally:
+        for w in pool:
+            w.stop(wait=5.0 if w.proc.is_alive() else 0.1)
 
 
 def _run_dask(specs: list[dict], scheduler, emit):
@@ -694,6 +863,7 @@ def _run_dask(specs: list[dict], scheduler, emit):
     except ImportError:
         raise SweepError("--scheduler needs dask.distributed: pip install 'dask[distributed]' "
                          "(or the project's [sweep] extra)") from None
+    from .run import Interrupted
     own = not isinstance(scheduler, Client)
     if own:
         try:
@@ -709,6 +879,8 @@ def _run_dask(specs: list[dict], scheduler, emit):
         for fut in as_completed(futures):
             try:
                 row = fut.result()
+            except Interrupted as exc:
+                raise KeyboardInterrupt(str(exc)) from None
             except Exception as exc:       # e.g. KilledWorker: a run that kept killing its workers
                 row = _failed_row(by_key[fut.key], f"{type(exc).__name__}: {exc}")
             emit(row)
@@ -725,10 +897,8 @@ def _sha256(*parts: bytes) -> str:
     return h.hexdigest()
 
 
-def _physics_hash() -> str:
-    from .build import ROOT
-    files = sorted((ROOT / "cmgphysics").glob("*.py")) + sorted((ROOT / "fmus").rglob("*.py"))
-    return _sha256(*(str(f.relative_to(ROOT)).encode() + b"\0" + f.read_bytes() for f in files))
+def _fmu_hashes(folder: Path) -> dict[str, str]:
+    return {f.name: _sha256(f.read_bytes()) for f in sorted(Path(folder).glob("*.fmu"))}
 
 
 #: modification time given to a sweep's FMU copies: run_scenario's rebuild check (ensure_fmus) then
@@ -748,12 +918,14 @@ def _snapshot_fmus(fmu_dir, dest: Path) -> Path:
 
 
 def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=None, resume: bool = False,
-              limit: int | None = None, fmu_dir="build/fmus", progress: bool | None = None) -> SweepResult:
+              limit: int | None = None, fmu_dir="build/fmus", progress: bool | None = None,
+              retry_failed: bool = False) -> SweepResult:
     """Run (or continue) a sweep; see the module docstring and `cmgsim sweep --help`.
 
     ``scheduler``: None for a local process pool of ``workers`` (default os.cpu_count()) processes,
     else a Dask scheduler address (or a dask.distributed.Client).  ``limit``: run at most this many
-    of the runs not yet in runs.csv (the rest is left for ``resume``).
+    of the runs not yet in runs.csv (the rest is left for ``resume``).  ``retry_failed`` (with
+    ``resume``): drop the rows whose outcome is failed from runs.csv and run them again.
     Raises SweepError for a mistake in the sweep file or the request, before anything runs.
     """
     sw = load_sweep(sweep_path, fmu_dir)
@@ -762,23 +934,31 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
     meta = {"sweep": str(Path(sweep_path).resolve()), "description": sw.description,
             "scenario": str(sw.scenario), "runs": sw.total, "seed": sw.seed,
             "sweep_sha256": _sha256(sw.text.encode()),
-            "scenario_sha256": _sha256(sw.scenario.read_bytes()), "physics_sha256": _physics_hash(),
-            "columns": sw.columns, "internal_fraction": INTERNAL_FRACTION, "singular_m": SINGULAR_M,
+            "scenario_sha256": _sha256(sw.scenario.read_bytes()), "columns": sw.columns,
+            "singular_m": SINGULAR_M, "internal_fraction": INTERNAL_FRACTION, "torque_lost": TORQUE_LOST,
             "settle_deg": SETTLE_DEG}
     done: set[int] = set()
     if csv_path.is_file() and csv_path.stat().st_size > 0:
         if not resume:
             raise SweepError(f"{csv_path} exists: pass --resume to continue that sweep, or choose another --out")
         old = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+        meta["fmus"] = _fmu_hashes(out / "fmus")
         for key, what in (("sweep_sha256", f"the sweep file {sweep_path}"), ("scenario_sha256",
-                          f"the scenario {sw.scenario}"), ("physics_sha256", "the physics sources "
-                          "(cmgphysics/, fmus/)")):
+                          f"the scenario {sw.scenario}"), ("fmus", f"the FMUs in {out / 'fmus'}")):
             if old.get(key) != meta[key]:
                 raise SweepError(f"{out}: cannot resume: {what} changed since its rows were written; "
                                  f"start a new --out")
         header, rows = read_rows(csv_path)
         if header != sw.columns:
             raise SweepError(f"{csv_path}: its columns are not this sweep's; start a new --out")
+        if retry_failed:
+            rows = [r for r in rows if not r["outcome"].startswith("failed")]
+            tmp = csv_path.with_suffix(".csv.tmp")
+            with open(tmp, "w", newline="", encoding="utf-8") as fh:
+                w = csv.writer(fh, lineterminator="\n")
+                w.writerow(header)
+                w.writerows([r[c] for c in header] for r in rows)
+            os.replace(tmp, csv_path)
         done = {int(r["run_id"]) for r in rows}
     if scheduler is None:
         workers = (os.cpu_count() or 1) if workers is None else workers
@@ -786,9 +966,9 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
             raise SweepError(f"--workers {workers}: need at least 1")
     out.mkdir(parents=True, exist_ok=True)
     fmus = out / "fmus"
-    if not (resume and all((fmus / f"{m}.fmu").is_file() for m in ("CmgArray", "SteeringLaw", "Spacecraft"))):
+    if not done:                     # a new sweep (or one with no row yet): copy the current FMUs
         _snapshot_fmus(fmu_dir, fmus)
-    meta["fmus"] = {f.name: _sha256(f.read_bytes()) for f in sorted(fmus.glob("*.fmu"))}
+    meta["fmus"] = _fmu_hashes(fmus)
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
 
     todo = [s for s in run_specs(sw, fmus) if s["run_id"] not in done]
@@ -807,6 +987,12 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
         failed += bad
         bar.update(bad)
 
+    def on_term(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    import signal
+    in_main = threading.current_thread() is threading.main_thread()
+    old_term = signal.signal(signal.SIGTERM, on_term) if in_main else None
     t0 = time.perf_counter()
     try:
         if todo:
@@ -815,6 +1001,8 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
             else:
                 _run_dask(todo, scheduler, emit)
     finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, old_term)
         bar.close()
         writer.close()
     label = f"{workers} worker process{'es' if workers != 1 else ''}" if scheduler is None else \
@@ -830,7 +1018,10 @@ def cmd_sweep(args) -> int:
     if args.workers is not None and args.scheduler:
         raise UsageError("give --workers or --scheduler, not both (a Dask cluster has its own workers)")
     try:
-        res = run_sweep(args.sweep, args.out, args.workers, args.scheduler, args.resume, args.limit, args.fmus)
+        if args.retry_failed and not args.resume:
+            raise SweepError("--retry-failed goes with --resume")
+        res = run_sweep(args.sweep, args.out, args.workers, args.scheduler, args.resume, args.limit, args.fmus,
+                        retry_failed=args.retry_failed)
     except SweepError as exc:
         raise UsageError(str(exc)) from None
     except KeyboardInterrupt:
@@ -869,6 +1060,8 @@ def add_commands(subparsers) -> None:
     s.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on an existing Dask distributed cluster instead, e.g. tcp://host:8786")
     s.add_argument("--resume", action="store_true", help="continue OUT/runs.csv, skipping the run_ids in it")
+    s.add_argument("--retry-failed", action="store_true",
+                   help="with --resume: run the runs whose row says failed again (their rows are replaced)")
     s.add_argument("--limit", type=int, metavar="N", help="run at most N of the remaining runs")
     s.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built there if missing)")
     s.set_defaults(func=cmd_sweep)

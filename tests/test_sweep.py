@@ -6,6 +6,7 @@ or an interrupted sweep continued with resume.
 """
 import argparse
 import csv
+import io
 import math
 from pathlib import Path
 
@@ -161,6 +162,22 @@ def test_sweep_file_mistakes_are_one_line_errors_naming_file_and_line(extra, mes
     assert text.startswith(f"{p}:{want}:"), text
 
 
+def test_boolean_inputs_vary_by_grid_or_choice(fmu_dir, tmp_path):
+    text = f"""scenario = "{SIM1}"
+[vary]
+"cmg.failed[1]" = {{grid = [false, true]}}
+"steering.failed[1]" = {{grid = [false, true]}}
+"""
+    specs = run_specs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
+    assert [(s["inputs"]["cmg.failed[1]"], s["inputs"]["steering.failed[1]"]) for s in specs] == \
+        [([False], [False]), ([False], [True]), ([True], [False]), ([True], [True])]
+    bad = text.replace("{grid = [false, true]}", '{distribution = "uniform", low = 0, high = 1}', 1)
+    with pytest.raises(SweepError, match="is a Boolean: vary it with a grid"):
+        load_sweep(write(tmp_path, "runs = 2\n" + bad, "bad.toml"), fmu_dir)
+    with pytest.raises(SweepError, match="is a Boolean, got 0"):
+        load_sweep(write(tmp_path, text.replace("[false, true]", "[0, 1]", 1), "bad2.toml"), fmu_dir)
+
+
 def test_scenario_and_runs_without_random_variables_are_checked(fmu_dir, tmp_path):
     with pytest.raises(SweepError, match="no such file"):
         load_sweep(write(tmp_path, 'scenario = "missing.toml"\n'), fmu_dir)
@@ -192,24 +209,46 @@ step = 0.01
     extent = envelope_extent(pyramid(1.0), [1.0, 0.0, 0.0])
     assert pinv["outcome"] == "internal_singularity"
     assert pinv["h_at_first_singular"] == pytest.approx(ELLIPTIC_H, abs=5e-3)
+    assert pinv["hu_at_first_singular"] == pytest.approx(ELLIPTIC_H, abs=5e-3)     # u = x
     assert pinv["envelope_at_first_singular"] == pytest.approx(extent, rel=1e-3)
     assert pinv["max_h"] < ELLIPTIC_H + 5e-3 and pinv["min_m"] < 0.05
     assert 1.1 < pinv["t_first_singular"] < 1.3
     assert snm["outcome"] == "saturation"
-    assert snm["h_at_first_singular"] >= INTERNAL_FRACTION * snm["envelope_at_first_singular"]
+    assert snm["hu_at_first_singular"] >= INTERNAL_FRACTION * snm["envelope_at_first_singular"]
     assert snm["h_at_first_singular"] == pytest.approx(extent, rel=1e-2)
+    assert snm["envelope_at_first_singular"] == pytest.approx(extent, rel=1e-3)
     assert snm["max_h_frac"] == pytest.approx(1.0, abs=0.01)
     assert snm["t_first_singular"] > 3.0
     assert pinv["final_att_error"] is None and pinv["settling_time"] is None      # open loop
     assert pinv["wall_time_s"] > 0
 
 
+def test_a_stalled_law_is_stalled_not_ok(fmu_dir, tmp_path):
+    """The extended Jacobian law in one direction of the shipped sweep (draw 0): det J_e reaches 0 at
+    t = 0.4 s with m = 1.1, the rates hit their limit and the torque collapses (the extra singularities
+    of J_e the thesis criticises); the array itself never comes near a singular point."""
+    text = f"""scenario = "{SIM1}"
+[experiment]
+stop_time = 1.0
+step = 0.01
+[inputs]
+"steering.torque_cmd" = [0.6040454107506388, 0.7103145252156308, -0.36136189204007807]
+[vary]
+"steering.law" = {{grid = [3, 4]}}
+"""
+    ej, snm = (run_one(s) for s in run_specs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir))
+    assert ej["outcome"] == "stalled" and ej["min_m"] > 1.0 and ej["t_first_singular"] is None
+    assert 0.2 < ej["t_torque_lost"] < 0.6 and ej["max_h"] < 0.7
+    assert ej["torque_lost_time"] == pytest.approx(1.0 - ej["t_torque_lost"], abs=0.02)
+    assert snm["outcome"] == "ok" and snm["t_torque_lost"] is None and snm["torque_lost_time"] == 0.0
+    assert snm["max_h"] == pytest.approx(1.0, abs=0.01)
+
+
 def test_a_failing_run_is_a_row(fmu_dir, tmp_path):
     text = f'scenario = "{SIM1}"\n[experiment]\nstop_time = 0.1\n[vary]\n"steering.rate_norm_max" = {{grid = [-1.0]}}\n'
     sw = load_sweep(write(tmp_path, text), fmu_dir)
     row = run_one(run_specs(sw, fmu_dir)[0])
-    # the steering FMU rejects the parameter and outputs NaN; the master names the FMU that then fails
-    assert row["outcome"].startswith("failed: FMU ") and "is not finite" in row["outcome"]
+    assert row["outcome"].startswith("failed: ") and "rate_norm_max" in row["outcome"]
     assert "\n" not in row["outcome"]
     assert row["run_id"] == 0 and row["min_m"] is None and row["wall_time_s"] >= 0
 
@@ -233,6 +272,36 @@ step = 0.05
         assert row["settling_time"] is None
 
 
+def test_support_is_envelope_extent_and_also_defined_along_a_gimbal_axis():
+    from orchestrator.sweep import support
+    arr = pyramid(1.0)
+    for u in np.random.default_rng(2).standard_normal((10, 3)):
+        assert support(arr, u) == envelope_extent(arr, u)
+    g1 = arr.axes[:, 0]
+    with pytest.raises(ValueError):
+        envelope_extent(arr, g1)
+    near = g1 + 1e-7 * np.cross(g1, [0.0, 1.0, 0.0])
+    assert support(arr, g1) == pytest.approx(envelope_extent(arr, near), abs=1e-6)
+
+
+def test_envelope_distance_along_a_direction():
+    """radial_extent: on the envelope for every saturated configuration, below the support value
+    envelope_extent along the same direction where the envelope's normal is not radial."""
+    from cmgphysics.singularity import singular_angles
+    from orchestrator.sweep import radial_extent
+    arr = pyramid(1.0)
+    assert radial_extent(arr, [1.0, 0.0, 0.0]) == pytest.approx(envelope_extent(arr, [1, 0, 0]), rel=1e-9)
+    rng = np.random.default_rng(5)
+    below = []
+    for u in rng.standard_normal((20, 3)):
+        u /= np.linalg.norm(u)
+        h = arr.momentum(singular_angles(arr, u, np.ones(4)))       # the saturated point with normal u
+        assert radial_extent(arr, h) == pytest.approx(np.linalg.norm(h), rel=1e-6)
+        below.append(np.linalg.norm(h) / envelope_extent(arr, h))
+    # the support value along h is no saturation test: saturated points would pass for internal ones
+    assert max(below) <= 1 + 1e-12 and min(below) < INTERNAL_FRACTION
+
+
 def test_settling_time_definition():
     t = np.arange(6.0)
     deg = math.radians(1.0)
@@ -252,11 +321,14 @@ def test_two_workers_give_the_rows_of_one(one_worker, small, fmu_dir, tmp_path):
     same_rows(rows, one_worker)
     for r in rows.values():
         assert r["law"] == r["steering.law"]
-        assert r["outcome"] in ("ok", "internal_singularity", "saturation")
+        assert r["outcome"] in ("ok", "internal_singularity", "saturation", "stalled")
         assert 0 < float(r["min_m"]) and float(r["max_h"]) < 1.5 + 0.02          # 1.5 s of 1 N.m at most
-    # seed 7, draw 3: the pseudoinverse meets an internal singular point within the 1.5 s
+    # seed 7, draw 3: the pseudoinverse meets an internal singular point within the 1.5 s; the scaled
+    # null motion law (C = 1.43) does not, but passes the gimbal-rate limit and misses the request by
+    # more than 10 % for a moment (t = 1.1-1.3 s)
     assert rows[6]["outcome"] == "internal_singularity" and rows[7]["outcome"] == "ok"
-    assert float(rows[6]["h_at_first_singular"]) < INTERNAL_FRACTION * float(rows[6]["envelope_at_first_singular"])
+    assert 1.0 < float(rows[7]["t_torque_lost"]) < 1.2 and 0 < float(rows[7]["torque_lost_time"]) < 0.3
+    assert float(rows[6]["hu_at_first_singular"]) < INTERNAL_FRACTION * float(rows[6]["envelope_at_first_singular"])
 
 
 def test_dask_cluster_gives_the_rows_of_the_process_pool(one_worker, small, fmu_dir, tmp_path):
@@ -264,6 +336,39 @@ def test_dask_cluster_gives_the_rows_of_the_process_pool(one_worker, small, fmu_
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                   silence_logs=40) as cluster:
         res = run_sweep(small, tmp_path, scheduler=cluster.scheduler_address, fmu_dir=fmu_dir, progress=False)
+    assert res.ran == 8 and res.failed == 0 and res.complete
+    same_rows(by_id(tmp_path), one_worker)
+
+
+def test_a_worker_killed_mid_sweep_loses_no_run(one_worker, small, fmu_dir, tmp_path):
+    """SIGKILL to a worker (as a crash inside an FMU would end it): the runs in flight are run again."""
+    import multiprocessing
+    import os
+    import signal
+    import threading
+    import time
+    killed = []
+
+    def killer():
+        deadline = time.monotonic() + 120
+        while not killed and time.monotonic() < deadline:
+            p = tmp_path / "runs.csv"
+            if p.is_file() and p.read_text().count("\n") >= 3:            # header and two rows
+                kids = [c for c in multiprocessing.active_children()     # the sweep's own workers only,
+                        if c.pid and c.name == "cmgsim-sweep-worker"]     # not a Dask process of another test
+                if kids:
+                    os.kill(kids[0].pid, signal.SIGKILL)
+                    killed.append(kids[0].pid)
+            time.sleep(0.02)
+
+    t = threading.Thread(target=killer)
+    t.start()
+    try:
+        res = run_sweep(small, tmp_path, workers=2, fmu_dir=fmu_dir, progress=False)
+    finally:
+        killed.append(None)
+        t.join()
+    assert killed[0] is not None
     assert res.ran == 8 and res.failed == 0 and res.complete
     same_rows(by_id(tmp_path), one_worker)
 
@@ -288,6 +393,20 @@ def test_resume_keeps_finished_rows_and_completes_the_rest(one_worker, small, fm
     assert text.count("\n") == 9 and "0.12\n" not in text.replace(",0.12", "")
     # nothing left: resume again runs nothing
     assert run_sweep(small, tmp_path, resume=True, fmu_dir=fmu_dir, progress=False).ran == 0
+    # a row that says failed is finished too, unless retry_failed runs it again
+    text = (tmp_path / "runs.csv").read_text().splitlines()
+    k = next(i for i, line in enumerate(text) if line.startswith("5,"))
+    cells = next(csv.reader([text[k]]))
+    header = text[0].split(",")
+    cells[header.index("outcome")] = "failed: an FMU crashed, say"
+    line = io.StringIO()
+    csv.writer(line, lineterminator="").writerow(cells)
+    text[k] = line.getvalue()
+    (tmp_path / "runs.csv").write_text("\n".join(text) + "\n")
+    assert run_sweep(small, tmp_path, resume=True, fmu_dir=fmu_dir, progress=False).ran == 0
+    again = run_sweep(small, tmp_path, resume=True, retry_failed=True, fmu_dir=fmu_dir, progress=False)
+    assert (again.skipped, again.ran, again.complete) == (7, 1, True)
+    same_rows(by_id(tmp_path), one_worker)
     # a changed sweep file cannot continue these rows
     changed = write(small.parent, SMALL.replace("low = 0.5", "low = 0.6"), "changed.toml")
     with pytest.raises(SweepError, match="cannot resume: the sweep file"):
@@ -298,7 +417,9 @@ def test_resume_keeps_finished_rows_and_completes_the_rest(one_worker, small, fm
 
 def _runs_csv(folder: Path, rows: list[dict]):
     cols = ["run_id", "draw", "law", "outcome", "min_m", "t_first_singular", "h_at_first_singular",
-            "envelope_at_first_singular", "max_h", "max_h_frac", "final_att_error", "settling_time", "wall_time_s"]
+            "hu_at_first_singular", "envelope_at_first_singular", "t_torque_lost", "torque_lost_time", "max_h",
+            "max_h_frac",
+            "final_att_error", "settling_time", "wall_time_s"]
     with open(folder / "runs.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, cols, lineterminator="\n")
         w.writeheader()
@@ -307,38 +428,52 @@ def _runs_csv(folder: Path, rows: list[dict]):
 
 
 def test_report_table_has_the_right_fractions_and_medians(tmp_path):
-    I, S, O = "internal_singularity", "saturation", "ok"
+    I, S, O, L = "internal_singularity", "saturation", "ok", "stalled"
     rows = (
         # law 0: 3 internal, 1 saturation
         [{"law": 0, "outcome": I, "min_m": 1e-3, "t_first_singular": t, "h_at_first_singular": h,
-          "envelope_at_first_singular": 3.2, "max_h": h, "max_h_frac": h / 3.2}
+          "hu_at_first_singular": h, "envelope_at_first_singular": 3.2, "max_h": h, "max_h_frac": h / 3.2}
          for t, h in ((1.0, 1.1), (1.2, 1.2), (1.4, 1.6))]
         + [{"law": 0, "outcome": S, "min_m": 0.01, "t_first_singular": 3.2, "h_at_first_singular": 3.2,
-            "envelope_at_first_singular": 3.2, "max_h": 3.2, "max_h_frac": 1.0}]
+            "hu_at_first_singular": 3.2, "envelope_at_first_singular": 3.2, "max_h": 3.2, "max_h_frac": 1.0}]
         # law 4: 2 saturation, 1 never singular, 1 failed
         + [{"law": 4, "outcome": S, "min_m": 0.02, "t_first_singular": 3.1, "h_at_first_singular": 3.1,
-            "envelope_at_first_singular": 3.15, "max_h": 3.1, "max_h_frac": 0.984} for _ in range(2)]
+            "hu_at_first_singular": 3.1, "envelope_at_first_singular": 3.15, "max_h": 3.1, "max_h_frac": 0.984}
+           for _ in range(2)]
         + [{"law": 4, "outcome": O, "min_m": 0.3, "max_h": 2.5, "max_h_frac": 0.8},
            {"law": 4, "outcome": "failed: FMU steering failed"}]
+        # law 3: stalled twice, 1 internal
+        + [{"law": 3, "outcome": L, "min_m": 1.0, "t_torque_lost": 0.4, "torque_lost_time": 3.6, "max_h": 0.7,
+            "max_h_frac": 0.2}] * 2
+        + [{"law": 3, "outcome": I, "min_m": 0.01, "t_first_singular": 1.2, "h_at_first_singular": 1.15,
+            "hu_at_first_singular": 1.1, "envelope_at_first_singular": 3.15, "t_torque_lost": 1.1,
+            "torque_lost_time": 2.9, "max_h": 1.15, "max_h_frac": 0.37}]
     )
     _runs_csv(tmp_path, rows)
     stats = {s.law: s for s in law_stats(load_runs(tmp_path))}
     s0, s4 = stats[0], stats[4]
-    assert (s0.runs, s0.failed, s0.internal, s0.saturation, s0.clear) == (4, 0, 3, 1, 0)
+    assert (s0.runs, s0.failed, s0.internal, s0.saturation, s0.stalled, s0.clear) == (4, 0, 3, 1, 0, 0)
     assert s0.fraction(s0.internal) == 0.75
+    assert s0.far == 3                                   # max |h| / envelope 0.34, 0.38, 0.5 (and 1.0)
     assert s0.median_max_h == pytest.approx(np.median([1.1, 1.2, 1.6, 3.2]))
     assert s0.median_t_first_singular == pytest.approx(1.3)
-    assert (s4.runs, s4.failed, s4.completed, s4.internal, s4.saturation, s4.clear) == (4, 1, 3, 0, 2, 1)
+    assert (s4.runs, s4.failed, s4.completed, s4.internal, s4.saturation, s4.stalled, s4.clear) == (4, 1, 3, 0, 2, 0, 1)
     assert s4.fraction(s4.saturation) == pytest.approx(2 / 3)
     assert s4.median_max_h == pytest.approx(3.1) and s4.median_t_first_singular == pytest.approx(3.1)
     assert s4.median_settling_time is None and s4.closed_loop == 0
+    s3 = stats[3]
+    assert (s3.internal, s3.stalled, s3.clear) == (1, 2, 0) and s3.median_max_h == pytest.approx(0.7)
+    assert s3.median_torque_lost_time == pytest.approx(3.6)
 
     table, figures = write_report(tmp_path)
     lines = table.splitlines()
     row0 = next(x for x in lines if x.startswith("| 0 pseudoinverse"))
     row4 = next(x for x in lines if x.startswith("| 4 scaled_null_motion"))
-    assert "| 0.750 (3/4) | 0.250 (1/4) | 0.000 (0/4) | 0 |" in row0
-    assert "| 0.000 (0/3) | 0.667 (2/3) | 0.333 (1/3) | 1 |" in row4
+    row3 = next(x for x in lines if x.startswith("| 3 extended_jacobian"))
+    assert [x.startswith("| 0 ") for x in lines[2:]] == [True, False, False]      # in law order
+    assert "| 0.750 (3/4) | 0.250 (1/4) | 0.000 (0/4) | 0.000 (0/4) | 0 | 0.750 (3/4) | 1.400 |" in row0
+    assert "| 0.333 (1/3) | 0.000 (0/3) | 0.667 (2/3) | 0.000 (0/3) | 0 |" in row3
+    assert "| 0.000 (0/3) | 0.667 (2/3) | 0.000 (0/3) | 0.333 (1/3) | 1 |" in row4
     assert "settling" not in lines[0]                                   # open loop: no settling column
     assert table in (tmp_path / "report.md").read_text()
     for p in figures:
@@ -359,6 +494,17 @@ def parser():
     p = argparse.ArgumentParser(prog="cmgsim")
     add_commands(p.add_subparsers(dest="command", required=True))
     return p
+
+
+def test_the_commands_import_nothing_heavy_and_share_the_singular_threshold():
+    import subprocess
+    import sys
+    from orchestrator import run, sweep
+    assert sweep.SINGULAR_M == run.SINGULAR_M
+    code = "import sys, orchestrator.sweep, orchestrator.report; print(sorted({'numpy', 'cmgphysics', " \
+           "'fmpy'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip() == "[]"          # `cmgsim --help` stays instant
 
 
 def test_sweep_and_report_commands(small, fmu_dir, tmp_path, capsys):
