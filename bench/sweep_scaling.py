@@ -35,6 +35,25 @@ step = 0.005
 """
 
 
+def _spin(n: int) -> float:
+    t = time.perf_counter()
+    s = 0
+    for i in range(n):
+        s += i * i
+    return time.perf_counter() - t
+
+
+def machine_scaling(n: int = 10_000_000) -> float:
+    """Throughput of two pure-Python loops in two processes over one loop alone: what the cores give."""
+    import multiprocessing
+    one = _spin(n)
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        t0 = time.perf_counter()
+        pool.map(_spin, [n, n])
+        two = time.perf_counter() - t0
+    return 2 * one / two
+
+
 def main(argv=None) -> int:
     from orchestrator.run import ensure_fmus
     from orchestrator.sweep import read_rows, run_sweep
@@ -66,6 +85,7 @@ def main(argv=None) -> int:
     for n in counts[1:]:
         same = "identical rows" if rows[n] == rows[base] else "ROWS DIFFER"
         print(f"  speed-up {base} -> {n} workers: {times[base] / times[n]:.2f} ({same})")
+    print(f"  for comparison, two pure-Python loops in two processes: {machine_scaling():.2f} x one alone")
     if args.check and 2 in times and base == 1:
         return 0 if times[1] / times[2] >= GOAL else 1
     return 0

@@ -489,7 +489,8 @@ def _run_one(spec: dict) -> dict:
     from .run import Interrupted, run_scenario
     row = _blank_row(spec)
     t0 = time.perf_counter()
-    tmp = tempfile.mkdtemp(prefix="cmgsim-run-")
+    root = spec.get("tmp_root")          # the sweep's scratch folder, removed by the sweep at its end
+    tmp = tempfile.mkdtemp(prefix="cmgsim-run-", dir=root if root and os.path.isdir(root) else None)
     try:
         res = run_scenario(spec["scenario"], spec["overrides"], out_dir=Path(tmp) / "run", step=spec["step"],
                            master=spec["master"], fmu_dir=spec["fmu_dir"], progress=False, figures=False,
@@ -730,6 +731,9 @@ def _failed_row(spec: dict, message: str) -> dict:
 
 def _worker_main(conn):
     """A worker process: run the specs that arrive on conn, one at a time, and send back each row."""
+    # one worker per core: BLAS threads inside a worker would only compete with the other workers
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     from .run import Interrupted
     while True:
         try:
@@ -794,13 +798,15 @@ def _run_pool(specs: list[dict], workers: int, emit):
     A run whose worker dies (a crash inside an FMU, or killed) is run once more in a fresh worker;
     if that one dies too, the run becomes a failed row, unless a fresh worker cannot even answer a
     ping (then workers cannot start at all and SweepError is raised, with no row written for it).
+    A worker stopped by SIGTERM or SIGINT of its own (not the sweep's) is replaced and its run
+    started again; only a signal to the sweep's own process stops the sweep.
     """
     import multiprocessing
     from collections import Counter, deque
     from multiprocessing.connection import wait
 
     ctx = multiprocessing.get_context("spawn")     # fresh interpreters: no FMU state inherited
-    pending, deaths = deque(specs), Counter()
+    pending, deaths, interrupted = deque(specs), Counter(), 0
     pool = [_Worker(ctx) for _ in range(workers)]
     try:
         while True:
@@ -824,12 +830,22 @@ def _run_pool(specs: list[dict], workers: int, emit):
                         msg = w.conn.recv()
                 except (EOFError, OSError):
                     msg = None
-                if msg is not None:
+                if msg is not None and msg[0] != "interrupted":
                     kind, payload = msg
-                    if kind == "interrupted":
-                        raise KeyboardInterrupt(payload)
                     emit(payload if kind == "row" else _failed_row(w.spec, payload))
                     w.spec = None
+                    continue
+                if msg is not None:                # the worker was signalled during the run and stops
+                    interrupted += 1
+                    if interrupted > 10 * workers:
+                        raise KeyboardInterrupt(f"the workers keep being stopped by signals ({msg[1]})")
+                    w.proc.join(10.0)
+                    if w.proc.is_alive():
+                        w.proc.terminate()
+                    pending.appendleft(w.spec)
+                    w.spec = None
+                    w.conn.close()
+                    pool[k] = _Worker(ctx)
                     continue
                 if w.proc.is_alive():
                     continue
@@ -974,6 +990,10 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
     todo = [s for s in run_specs(sw, fmus) if s["run_id"] not in done]
     if limit is not None:
         todo = todo[:max(limit, 0)]
+    # the runs' temporary folders go in here, so that one left by a killed worker goes too
+    scratch = tempfile.mkdtemp(prefix="cmgsim-sweep-")
+    for s in todo:
+        s["tmp_root"] = scratch
     writer = RowWriter(csv_path, sw.columns)
     bar = Bar(sw.total, len(done), progress)
     failed = 0
@@ -1005,6 +1025,7 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
             signal.signal(signal.SIGTERM, old_term)
         bar.close()
         writer.close()
+        shutil.rmtree(scratch, ignore_errors=True)
     label = f"{workers} worker process{'es' if workers != 1 else ''}" if scheduler is None else \
         f"Dask scheduler {scheduler if isinstance(scheduler, str) else 'client'}"
     return SweepResult(out, sw.total, len(done), ran, failed, round(time.perf_counter() - t0, 3), label,
@@ -1024,9 +1045,10 @@ def cmd_sweep(args) -> int:
                         retry_failed=args.retry_failed)
     except SweepError as exc:
         raise UsageError(str(exc)) from None
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         out = Path(args.out) if args.out else Path("out") / Path(args.sweep).stem
-        print(f"cmgsim: interrupted; the finished runs are in {out}/runs.csv: continue with --resume",
+        why = f" ({exc})" if str(exc) else ""
+        print(f"cmgsim: interrupted{why}; the finished runs are in {out}/runs.csv: continue with --resume",
               file=sys.stderr)
         return 130
     print(f"{args.sweep}: {res.ran} run(s) in {res.wall_time_s:.1f} s on {res.workers}"

@@ -340,8 +340,10 @@ def test_dask_cluster_gives_the_rows_of_the_process_pool(one_worker, small, fmu_
     same_rows(by_id(tmp_path), one_worker)
 
 
-def test_a_worker_killed_mid_sweep_loses_no_run(one_worker, small, fmu_dir, tmp_path):
-    """SIGKILL to a worker (as a crash inside an FMU would end it): the runs in flight are run again."""
+@pytest.mark.parametrize("signame", ["SIGKILL", "SIGTERM"])
+def test_a_worker_killed_mid_sweep_loses_no_run(signame, one_worker, small, fmu_dir, tmp_path):
+    """SIGKILL to a worker (as a crash inside an FMU would end it) or SIGTERM to it alone (the sweep
+    is not stopped): the run in flight is run again in a new worker."""
     import multiprocessing
     import os
     import signal
@@ -357,7 +359,7 @@ def test_a_worker_killed_mid_sweep_loses_no_run(one_worker, small, fmu_dir, tmp_
                 kids = [c for c in multiprocessing.active_children()     # the sweep's own workers only,
                         if c.pid and c.name == "cmgsim-sweep-worker"]     # not a Dask process of another test
                 if kids:
-                    os.kill(kids[0].pid, signal.SIGKILL)
+                    os.kill(kids[0].pid, getattr(signal, signame))
                     killed.append(kids[0].pid)
             time.sleep(0.02)
 
