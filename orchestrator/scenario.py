@@ -100,17 +100,25 @@ def _number(value, what: str, scen: Scenario) -> float:
     return float(value)
 
 
+def read_toml(path: Path, error_cls: type[Exception], kind: str) -> tuple[str, dict]:
+    """The text of the TOML file at path and what it parses to.
+
+    Raises error_cls("<path>: no such <kind> file") or error_cls("<path>: not valid TOML: <where and
+    why>", tomllib's message naming the line and column).  Scenarios and sweep files both read this way.
+    """
+    if not path.is_file():
+        raise error_cls(f"{path}: no such {kind} file")
+    text = path.read_text(encoding="utf-8")
+    try:
+        return text, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error_cls(f"{path}: not valid TOML: {exc}") from None
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and check the structure of a scenario file (names are checked against the FMUs later)."""
     path = Path(path)
-    if not path.is_file():
-        raise ScenarioError(f"{path}: no such scenario file")
-    text = path.read_text(encoding="utf-8")
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-
+    text, data = read_toml(path, ScenarioError, "scenario")
     scen = Scenario(path, text, "", {}, {}, [], {}, 0.0, 0.0, 0.0, "gauss-seidel")
     known = {"description", "connections", "record", "experiment", "fmus", "parameters", "inputs"}
     for key in data:

@@ -87,7 +87,6 @@ import sys
 import tempfile
 import threading
 import time
-import tomllib
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -204,16 +203,10 @@ def load_sweep(path, fmu_dir="build/fmus") -> Sweep:
     """
     from .master import CoSimulation
     from .run import ensure_fmus
-    from .scenario import ScenarioError, check_experiment, load_scenario
+    from .scenario import ScenarioError, check_experiment, load_scenario, read_toml
 
     path = Path(path)
-    if not path.is_file():
-        raise SweepError(f"{path}: no such sweep file")
-    text = path.read_text(encoding="utf-8")
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{path}: not valid TOML: {exc}") from None
+    text, data = read_toml(path, SweepError, "sweep")
     sw = Sweep(path, text, "", Path(), 1, 0, {}, {}, {}, [])
     for key in data:
         if key not in TOP_KEYS:
