@@ -71,8 +71,19 @@ def singular_momenta(array: RotorArray, u) -> tuple[np.ndarray, np.ndarray]:
 
 
 def envelope_extent(array: RotorArray, u) -> float:
-    """Saturation envelope extent along u: sum_i w_i |g_i x u| (u . h of the all-plus pattern)."""
+    """Saturation envelope extent along u: sum_i w_i |g_i x u| (u . h of the all-plus pattern).
+
+    This is max over sigma of u . h: element i's momentum turns in the plane normal to g_i, where
+    u . hhat_i is at most |g_i x u|.  Also defined where u lies along a gimbal axis g_k (eq. 3.5
+    excludes that direction, and singular_directions refuses it): h_k is then normal to u for every
+    sigma_k, its term is 0 and the others keep theirs.  Saturation on a flat face of the envelope
+    has its singular direction exactly along an axis.
+    """
     u = np.asarray(u, dtype=float) / np.linalg.norm(u)
+    if array.axes is not None:
+        gxu = np.linalg.norm(np.cross(array.axes.T, u), axis=1)
+        if np.any(gxu < 1e-12):                    # where singular_directions raises
+            return float(np.sum(array.w * gxu))
     return float(u @ (singular_directions(array, u) @ array.w))
 
 

@@ -77,6 +77,31 @@ def test_reference_numbers_of_theory_md():
     assert PYRAMID_SKEW_DEG == 54.74
 
 
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+@pytest.mark.parametrize("k", range(4))
+def test_envelope_extent_along_a_gimbal_axis_is_the_largest_u_dot_h(k, sign):
+    """u = +-g_k, where eq. 3.5 (and singular_directions) has no singular configuration: the extent
+    is still max over sigma of u . h, found here by brute force on the array's own kinematics.
+    Unequal wheels, so that leaving out the wrong element's term would show."""
+    arr = pyramid([1.0, 1.3, 0.7, 2.1])
+    u = sign * arr.axes[:, k]
+    extent = envelope_extent(arr, u)
+    # u . h_i(sigma_i) of every element on a dense grid of its angle (3e-4 rad apart): u . h is a sum
+    # of one term per gimbal, so its maximum over the 4-D grid is the sum of the terms' maxima
+    s = np.linspace(-np.pi, np.pi, 20001)
+    terms = u @ (arr.element_directions(np.repeat(s[:, None, None], 4, axis=2)) * arr.w)   # (20001, 4)
+    np.testing.assert_allclose(terms[:, k], 0.0, atol=1e-12)          # h_k is normal to u at every angle
+    assert extent == pytest.approx(np.sum(terms.max(axis=0)), abs=1e-7)
+    assert extent < np.sum(arr.w) - 0.5 * arr.w[k]
+    # and no configuration at all (random ones, whole 4-vectors of angles) exceeds it
+    sigma = np.random.default_rng(k).uniform(-np.pi, np.pi, (20000, 4))
+    H = (arr.element_directions(sigma[:, None, :]) * arr.w).sum(axis=2)     # (20000, 3)
+    assert np.max(H @ u) <= extent + 1e-12
+    # continuous with the directions around it
+    near = u + 1e-7 * np.cross(u, [0.0, 1.0, 0.0])
+    assert envelope_extent(arr, near) == pytest.approx(extent, abs=1e-6)
+
+
 def test_sign_patterns():
     pats = sign_patterns(4)
     assert pats.shape == (16, 4)
