@@ -49,8 +49,8 @@ Outcome of a run (columns of runs.csv):
 * ``t_first_singular``: first communication point with m < SINGULAR_M = 0.05 (empty if none),
   ``h_at_first_singular`` = |h| there, ``hu_at_first_singular`` = u . h with u the singular
   direction there (the left singular vector of J's smallest singular value, u . h >= 0), and
-  ``envelope_at_first_singular`` = the saturation envelope's extent along u (:func:`support`:
-  :func:`cmgphysics.singularity.envelope_extent`, sum_i h_i |g_i x u|).  At a singular point
+  ``envelope_at_first_singular`` = the saturation envelope's extent along u
+  (:func:`cmgphysics.singularity.envelope_extent`, sum_i h_i |g_i x u|).  At a singular point
   every h_i lies in the plane of g_i and u, so u . h = sum_i eps_i h_i |g_i x u| with eps_i = +-1:
   it equals the envelope extent exactly when all signs are +1 (saturation) and falls short by
   2 h_i |g_i x u| for each element with eps_i = -1 (an internal singular surface).  Along h itself
@@ -531,19 +531,6 @@ def envelope_array(applied: dict, cmg: str):
     return pyramid(hw, math.degrees(float(applied[f"{cmg}.skew_angle"])))
 
 
-def support(array, u) -> float:
-    """The envelope's extent along the unit vector u: envelope_extent, also where u is along a gimbal
-    axis (there envelope_extent refuses; sum_i h_i |g_i x u| is still the extent, that gimbal's term 0).
-    Saturation on a flat face of the envelope has its singular direction exactly along an axis."""
-    import numpy as np
-    from cmgphysics.singularity import envelope_extent
-    try:
-        return envelope_extent(array, u)
-    except ValueError:
-        u = np.asarray(u, dtype=float) / np.linalg.norm(u)
-        return float(np.sum(array.w * np.linalg.norm(np.cross(array.axes.T, u), axis=1)))
-
-
 def radial_extent(array, direction) -> float:
     """Distance from the origin to the saturation envelope along ``direction``.
 
@@ -553,13 +540,15 @@ def radial_extent(array, direction) -> float:
     """
     import numpy as np
     from scipy.optimize import minimize
+
+    from cmgphysics.singularity import envelope_extent
     d = np.asarray(direction, dtype=float)
     d = d / np.linalg.norm(d)
 
     def ratio(x):
         u = d + x[0] * e1 + x[1] * e2
         u = u / np.linalg.norm(u)
-        return support(array, u) / float(u @ d)
+        return envelope_extent(array, u) / float(u @ d)
 
     e1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
@@ -576,6 +565,7 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict) -> dict:
     """
     import numpy as np
     from cmgphysics.measures import singular_direction
+    from cmgphysics.singularity import envelope_extent
 
     from .reference import roles
     from .run import column
@@ -603,7 +593,7 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict) -> dict:
     if sing.size:
         i = int(sing[0])
         u = singular_direction(array.jacobian(sigma[i]), h[i])
-        hu, env = float(u @ h[i]), support(array, u)
+        hu, env = float(u @ h[i]), envelope_extent(array, u)
         out.update(t_first_singular=float(t[i]), h_at_first_singular=float(hn[i]), hu_at_first_singular=hu,
                    envelope_at_first_singular=env,
                    outcome="internal_singularity" if hu < INTERNAL_FRACTION * env else "saturation")

@@ -272,16 +272,15 @@ step = 0.05
         assert row["settling_time"] is None
 
 
-def test_support_is_envelope_extent_and_also_defined_along_a_gimbal_axis():
-    from orchestrator.sweep import support
+def test_envelope_distance_along_a_gimbal_axis():
+    """radial_extent along g1: the ray meets the envelope's flat face normal to g1 (the disc CMG 1 sweeps
+    with the others saturated), so the distance is envelope_extent along g1 (checked in test_singularity)."""
+    from orchestrator.sweep import radial_extent
     arr = pyramid(1.0)
-    for u in np.random.default_rng(2).standard_normal((10, 3)):
-        assert support(arr, u) == envelope_extent(arr, u)
     g1 = arr.axes[:, 0]
-    with pytest.raises(ValueError):
-        envelope_extent(arr, g1)
+    assert radial_extent(arr, g1) == pytest.approx(envelope_extent(arr, g1), rel=1e-9)
     near = g1 + 1e-7 * np.cross(g1, [0.0, 1.0, 0.0])
-    assert support(arr, g1) == pytest.approx(envelope_extent(arr, near), abs=1e-6)
+    assert radial_extent(arr, g1) == pytest.approx(radial_extent(arr, near), abs=1e-6)
 
 
 def test_envelope_distance_along_a_direction():
