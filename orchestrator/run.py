@@ -80,12 +80,15 @@ def _prepared(path, step=None, master=None, stop_time=None, inputs=None):
 
 def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_dir="build/fmus",
                  progress=None, figures=True, compare_reference=True, stop_time=None,
-                 inputs: dict | None = None, checkpoint_every: float | None = None) -> RunResult:
+                 inputs: dict | None = None, checkpoint_every: float | None = None,
+                 rebuild: bool = True) -> RunResult:
     """Co-simulate a scenario file; see `cmgsim run --help`.
 
     ``overrides``: (instance.variable, value) parameter settings on top of the scenario's;
     ``inputs``: {instance.input: value or table} replacing or adding scenario [inputs] entries;
-    ``checkpoint_every``: simulated seconds between checkpoints (out_dir/checkpoint.json).
+    ``checkpoint_every``: simulated seconds between checkpoints (out_dir/checkpoint.json);
+    ``rebuild``: False uses the FMUs in fmu_dir as they are (no check against the sources, no build;
+    a missing one is a ScenarioError naming it).
 
     Raises ScenarioError for a mistake in the scenario or the overrides (before
     anything is simulated), SimulationError if an FMU fails mid-run and
@@ -95,7 +98,7 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
         raise ScenarioError(f"--checkpoint-every {checkpoint_every!r} must be positive (simulated seconds)")
     scen = _prepared(path, step, master, stop_time, inputs)
     out = Path(out_dir) if out_dir is not None else Path("out") / Path(path).stem
-    fmu_dir = ensure_fmus(Path(fmu_dir))
+    fmu_dir = ensure_fmus(Path(fmu_dir)) if rebuild else Path(fmu_dir)
     sim = CoSimulation(scen, fmu_dir, list(overrides))
     out.mkdir(parents=True, exist_ok=True)
     plan = {"scenario": str(Path(path).resolve()), "overrides": list(overrides), "step": scen.step,

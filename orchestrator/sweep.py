@@ -487,7 +487,8 @@ def _run_one(spec: dict) -> dict:
     try:
         res = run_scenario(spec["scenario"], spec["overrides"], out_dir=Path(tmp) / "run", step=spec["step"],
                            master=spec["master"], fmu_dir=spec["fmu_dir"], progress=False, figures=False,
-                           compare_reference=False, stop_time=spec["stop_time"], inputs=spec["inputs"])
+                           compare_reference=False, stop_time=spec["stop_time"], inputs=spec["inputs"],
+                           rebuild=False)    # the sweep's snapshot as it is: never rebuilt under the runs
         row.update(outcome(res.columns, res.data, res.summary))
     except Interrupted:          # SIGTERM or Ctrl-C in the worker: not a finished run, no row
         raise
@@ -900,19 +901,18 @@ def _fmu_hashes(folder: Path) -> dict[str, str]:
     return {f.name: _sha256(f.read_bytes()) for f in sorted(Path(folder).glob("*.fmu"))}
 
 
-#: modification time given to a sweep's FMU copies: run_scenario's rebuild check (ensure_fmus) then
-#: leaves them alone even when a source file is saved while the sweep runs (workers rebuilding one
-#: folder at once would corrupt it, and the runs would no longer all use the same FMUs)
-_FROZEN_MTIME = 4102444800     # 2100-01-01
-
-
 def _snapshot_fmus(fmu_dir, dest: Path) -> Path:
+    """Copy the current FMUs of fmu_dir (rebuilt first if stale) to dest, the folder every run uses.
+
+    The runs use dest with run_scenario(rebuild=False): a source file saved while the sweep runs
+    rebuilds nothing under them (workers rebuilding one folder at once would corrupt it, and the runs
+    would no longer all use the same FMUs).
+    """
     from .run import ensure_fmus
     src = ensure_fmus(Path(fmu_dir))
     dest.mkdir(parents=True, exist_ok=True)
     for f in sorted(Path(src).glob("*.fmu")):
         shutil.copy2(f, dest / f.name)
-        os.utime(dest / f.name, (_FROZEN_MTIME, _FROZEN_MTIME))
     return dest
 
 

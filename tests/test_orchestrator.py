@@ -201,3 +201,28 @@ def test_result_files_and_summary_keys(runs):
         assert key in s
     assert s["parameters"]["steering.C"] == 1.25 and s["parameters"]["cmg.h_wheel[4]"] == 1.0
     assert s["parameters"]["cmg.gimbal_bandwidth"] == 0.0          # defaults are listed too
+
+
+def test_rebuild_false_uses_the_fmus_as_they_are(tmp_path, fmu_dir):
+    """run_scenario(rebuild=False) neither checks the FMUs against the sources nor builds a missing one
+    (a sweep's FMU snapshot must stay as it is while its runs use it)."""
+    import os
+    import shutil
+    from orchestrator.scenario import ScenarioError
+    stale = tmp_path / "stale"
+    stale.mkdir()
+    for f in Path(fmu_dir).glob("*.fmu"):
+        shutil.copy2(f, stale / f.name)
+        os.utime(stale / f.name, (1.0, 1.0))                 # older than every source: ensure_fmus would rebuild
+    before = {f.name: f.read_bytes() for f in stale.glob("*.fmu")}
+    res = run_scenario(SCEN / "sim1_constant_torque.toml", out_dir=tmp_path / "out", fmu_dir=stale,
+                       stop_time=0.1, figures=False, compare_reference=False, progress=False, rebuild=False)
+    assert res.data[-1, 0] == pytest.approx(0.1)
+    assert {f.name: f.read_bytes() for f in stale.glob("*.fmu")} == before
+    assert all(f.stat().st_mtime == 1.0 for f in stale.glob("*.fmu"))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ScenarioError, match=r"sim1_constant_torque\.toml:\d+: instance \w+: no FMU at .*empty"):
+        run_scenario(SCEN / "sim1_constant_torque.toml", out_dir=tmp_path / "out2", fmu_dir=empty,
+                     stop_time=0.1, figures=False, compare_reference=False, progress=False, rebuild=False)
+    assert not any(empty.iterdir())
