@@ -18,6 +18,7 @@ Units: SI, radians.  Momentum in N.m.s, torque in N.m.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,6 +62,8 @@ class RotorArray:
         object.__setattr__(self, "w", w)
         if self.axes is not None:
             object.__setattr__(self, "axes", np.asarray(self.axes, dtype=float))
+        # (w_i, a_i, b_i) as plain floats, for momentum_jacobian
+        object.__setattr__(self, "_elements", tuple(zip(w.tolist(), a.T.tolist(), b.T.tolist())))
 
     @property
     def n(self) -> int:
@@ -89,6 +92,34 @@ class RotorArray:
     def jacobian(self, sigma) -> np.ndarray:
         """J = df/dsigma, shape (m, n) (eq. 2.5b / 2.11b); column i is w_i t_i."""
         return self.torque_axes(sigma) * self.w
+
+    def momentum_jacobian(self, sigma) -> tuple[list[float], list[list[float]]]:
+        """f(sigma) and J(sigma) of one configuration as plain floats (a list, and a list of rows).
+
+        The same quantities as :meth:`momentum` and :meth:`jacobian`, for the per-step paths of
+        the FMUs, where numpy's per-call overhead would cost more than the arithmetic.
+        """
+        m = self.a.shape[0]
+        if m == 3:      # the CMG array, written out
+            h0 = h1 = h2 = 0.0
+            J0, J1, J2 = [], [], []
+            for (w, (a0, a1, a2), (b0, b1, b2)), s in zip(self._elements, sigma):
+                c, sn = w * math.cos(s), w * math.sin(s)
+                h0 += a0 * c + b0 * sn
+                h1 += a1 * c + b1 * sn
+                h2 += a2 * c + b2 * sn
+                J0.append(b0 * c - a0 * sn)
+                J1.append(b1 * c - a1 * sn)
+                J2.append(b2 * c - a2 * sn)
+            return [h0, h1, h2], [J0, J1, J2]
+        h = [0.0] * m
+        J = [[0.0] * len(self._elements) for _ in range(m)]
+        for i, ((w, a, b), s) in enumerate(zip(self._elements, sigma)):
+            c, sn = math.cos(s), math.sin(s)
+            for r in range(m):
+                h[r] += w * (a[r] * c + b[r] * sn)
+                J[r][i] = w * (b[r] * c - a[r] * sn)
+        return h, J
 
     def output(self, sigma, sigma_dot) -> np.ndarray:
         """Output rate J(sigma) sigma_dot: the CMG output torque h_dot (N.m), eq. 2.5b."""

@@ -8,15 +8,23 @@ Units: inertia kg.m2, rates rad/s, momentum N.m.s, torque N.m.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
 # --------------------------------------------------------------------------- quaternions
 
+def _floats(x) -> list:
+    """x as a list of plain floats (the small-vector functions below compute in floats: on 3- and
+    4-vectors numpy's per-call overhead costs more than the arithmetic, bench/kernels.py)."""
+    return x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
+
+
 def quat_multiply(p, q) -> np.ndarray:
     """Hamilton product p (x) q, scalar first."""
-    p0, p1, p2, p3 = (float(x) for x in p)
-    q0, q1, q2, q3 = (float(x) for x in q)
+    p0, p1, p2, p3 = _floats(p)
+    q0, q1, q2, q3 = _floats(q)
     return np.array([p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
                      p0 * q1 + q0 * p1 + p2 * q3 - p3 * q2,
                      p0 * q2 + q0 * p2 + p3 * q1 - p1 * q3,
@@ -70,12 +78,14 @@ def error_quaternion(beta, beta_target) -> np.ndarray:
     the Lyapunov law of eq. 6.5 applies to it unchanged.  No sign flip is made
     (V stays smooth); with b0 < 0 the law takes the long way round.
     """
-    return quat_multiply(quat_conjugate(beta_target), beta)
+    t0, t1, t2, t3 = _floats(beta_target)
+    return quat_multiply((t0, -t1, -t2, -t3), beta)
 
 
 def principal_angle(beta_err) -> float:
     """Principal rotation angle of an error quaternion, rad, in [0, pi]."""
-    return float(2.0 * np.arccos(min(1.0, abs(float(beta_err[0])) / float(np.linalg.norm(beta_err)))))
+    b = _floats(beta_err)
+    return 2.0 * math.acos(min(1.0, abs(b[0]) / math.hypot(*b)))
 
 
 # --------------------------------------------------------------------------- dynamics
@@ -108,15 +118,19 @@ def body_momentum(I, omega, h_cmg) -> np.ndarray:
 
 def lyapunov(beta_err, omega, I, k: float = 1.0) -> float:
     """V = k[(b0 - 1)^2 + bv . bv] + 1/2 omega^T I omega, eq. 6.4 (the thesis has k = 1)."""
-    b0, bv = beta_err[0], beta_err[1:]
-    return float(k * ((b0 - 1.0) ** 2 + bv @ bv) + 0.5 * omega @ I @ omega)
+    b0, b1, b2, b3 = _floats(beta_err)
+    w = _floats(omega)
+    Iw = [sum(a * x for a, x in zip(row, w)) for row in _floats(I)]
+    return k * ((b0 - 1.0) ** 2 + b1 * b1 + b2 * b2 + b3 * b3) + 0.5 * sum(a * x for a, x in zip(w, Iw))
 
 
 def control_torque(beta_err, omega, k: float, K) -> np.ndarray:
     """Requested CMG output torque h_dot = k bv + K omega, eq. 6.5 (V_dot = -omega^T K omega)."""
     K = np.asarray(K, dtype=float)
-    Kw = K @ omega if K.ndim == 2 else K * omega
-    return k * np.asarray(beta_err[1:]) + Kw
+    if K.ndim == 2:
+        return k * np.asarray(beta_err[1:], dtype=float) + K @ omega
+    bv, w = _floats(beta_err)[1:], _floats(omega)
+    return np.array([k * b + Ki * wi for b, Ki, wi in zip(bv, K.tolist(), w)])
 
 
 def rigid_body_rhs(I, I_inv, beta, omega, h_cmg, h_dot_cmg):
@@ -138,8 +152,8 @@ def propagate_momentum(I_inv, beta, H_body, h_cmg0, h_dot_cmg, dt: float, subste
     than the arithmetic (bench/kernels.py measures both forms).
     """
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = np.asarray(I_inv, dtype=float).tolist()
-    g0, g1, g2 = (float(x) for x in h_cmg0)
-    d0, d1, d2 = (float(x) for x in h_dot_cmg)
+    g0, g1, g2 = _floats(h_cmg0)
+    d0, d1, d2 = _floats(h_dot_cmg)
 
     def f(t, b0, b1, b2, b3, H0, H1, H2):
         u0, u1, u2 = H0 - g0 - d0 * t, H1 - g1 - d1 * t, H2 - g2 - d2 * t
@@ -150,17 +164,28 @@ def propagate_momentum(I_inv, beta, H_body, h_cmg0, h_dot_cmg, dt: float, subste
                 0.5 * (b3 * w0 + b0 * w1 - b1 * w2), 0.5 * (-b2 * w0 + b1 * w1 + b0 * w2),
                 -(w1 * H2 - w2 * H1), -(w2 * H0 - w0 * H2), -(w0 * H1 - w1 * H0))            # -omega x H
 
-    y = [float(x) for x in beta] + [float(x) for x in H_body]
+    b0, b1, b2, b3 = _floats(beta)
+    H0, H1, H2 = _floats(H_body)
     h = dt / substeps
-    for k in range(substeps):
-        t = k * h
-        k1 = f(t, *y)
-        k2 = f(t + 0.5 * h, *[yi + 0.5 * h * ki for yi, ki in zip(y, k1)])
-        k3 = f(t + 0.5 * h, *[yi + 0.5 * h * ki for yi, ki in zip(y, k2)])
-        k4 = f(t + h, *[yi + h * ki for yi, ki in zip(y, k3)])
-        y = [yi + (h / 6.0) * (p1 + 2.0 * p2 + 2.0 * p3 + p4) for yi, p1, p2, p3, p4 in zip(y, k1, k2, k3, k4)]
-    q = np.array(y[:4])
-    return q / np.linalg.norm(q), np.array(y[4:])
+    for k in range(substeps):      # the stages written out: no per-stage lists on this hot path
+        t, c = k * h, 0.5 * h
+        p = f(t, b0, b1, b2, b3, H0, H1, H2)
+        q = f(t + c, b0 + c * p[0], b1 + c * p[1], b2 + c * p[2], b3 + c * p[3],
+              H0 + c * p[4], H1 + c * p[5], H2 + c * p[6])
+        r = f(t + c, b0 + c * q[0], b1 + c * q[1], b2 + c * q[2], b3 + c * q[3],
+              H0 + c * q[4], H1 + c * q[5], H2 + c * q[6])
+        u = f(t + h, b0 + h * r[0], b1 + h * r[1], b2 + h * r[2], b3 + h * r[3],
+              H0 + h * r[4], H1 + h * r[5], H2 + h * r[6])
+        g = h / 6.0
+        b0 += g * (p[0] + 2.0 * q[0] + 2.0 * r[0] + u[0])
+        b1 += g * (p[1] + 2.0 * q[1] + 2.0 * r[1] + u[1])
+        b2 += g * (p[2] + 2.0 * q[2] + 2.0 * r[2] + u[2])
+        b3 += g * (p[3] + 2.0 * q[3] + 2.0 * r[3] + u[3])
+        H0 += g * (p[4] + 2.0 * q[4] + 2.0 * r[4] + u[4])
+        H1 += g * (p[5] + 2.0 * q[5] + 2.0 * r[5] + u[5])
+        H2 += g * (p[6] + 2.0 * q[6] + 2.0 * r[6] + u[6])
+    n = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2 + b3 * b3)
+    return np.array([b0 / n, b1 / n, b2 / n, b3 / n]), np.array([H0, H1, H2])
 
 
 def propagate(I, I_inv, beta, omega, h_cmg0, h_dot_cmg, dt: float, substeps: int):

@@ -1,8 +1,10 @@
 """Steering laws: gimbal rates sigma_dot from a torque request tau (thesis chapters IV-V).
 
 Every law is a function ``law(J, tau, state) -> sigma_dot`` where ``state`` is a
-:class:`SteeringState` (the array geometry, the gimbal angles, the time and the
-law parameters).  :func:`steer` evaluates a law by its code or name and applies
+:class:`SteeringState` (the array geometry, the gimbal angles, the time, the
+law parameters and J J^T).  J (a list of rows), tau and sigma_dot are plain
+floats: on one 3 x 4 Jacobian the arithmetic is cheaper than numpy's per-call
+overhead (:mod:`cmgphysics.small`).  :func:`steer` evaluates a law by its code or name and applies
 the common gimbal-rate limit: when |sigma_dot|_2 > rate_norm_max the whole vector
 is scaled down, its direction kept (thesis: 4 rad/s).
 
@@ -22,11 +24,12 @@ code name                  source
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+import math
 from typing import Callable
 
 import numpy as np
 
-from . import measures
+from . import measures, small
 from .kinematics import RotorArray
 
 
@@ -58,7 +61,7 @@ class SteeringParams:
         return replace(self, **changes)
 
 
-@dataclass
+@dataclass(slots=True)
 class SteeringState:
     """What a law may need besides J and tau."""
 
@@ -70,11 +73,13 @@ class SteeringState:
     je_singular: bool = False
     #: det(J_e) of the law's own extended Jacobian (eq. 4.12 or 5.3b)
     det_je: float = float("nan")
+    #: J J^T, computed once per call (plain floats)
+    gram: list = None
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SteeringResult:
-    """Output of :func:`steer`."""
+    """Output of :func:`steer` (slots, not frozen: made once per call on the FMUs' per-step path)."""
 
     rate: np.ndarray        #: gimbal rates after the limit, rad/s
     rate_unlimited: np.ndarray
@@ -85,13 +90,18 @@ class SteeringResult:
 
 
 # --------------------------------------------------------------------------- helpers
+# The laws work on plain floats (cmgphysics.small): J is a list of m rows, tau and the rates are
+# lists.  Laws 3 and 5, whose gradients are batched numpy computations, convert to arrays.
 
-def pseudoinverse_solution(J: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """J+ tau = J^T (J J^T)^-1 tau (eq. 2.6); minimum-norm least squares if J J^T is singular."""
+def pseudoinverse_solution(J, tau, M=None) -> list:
+    """J+ tau = J^T (J J^T)^-1 tau (eq. 2.6); minimum-norm least squares if J J^T is singular.
+
+    ``M``: J J^T when the caller has it already.
+    """
     try:
-        return J.T @ np.linalg.solve(J @ J.T, tau)
+        return small.tmatvec(J, small.solve(small.gram(J) if M is None else M, tau))
     except np.linalg.LinAlgError:
-        return np.linalg.lstsq(J, tau, rcond=None)[0]
+        return np.linalg.lstsq(np.array(J), np.array(tau), rcond=None)[0].tolist()
 
 
 def null_projector(J: np.ndarray) -> np.ndarray:
@@ -104,26 +114,33 @@ def null_projector(J: np.ndarray) -> np.ndarray:
     return np.eye(n) - Jp @ J
 
 
-def limit_rate(rate: np.ndarray, rate_norm_max: float) -> tuple[np.ndarray, bool]:
+def limit_rate(rate, rate_norm_max: float) -> tuple[list, bool]:
     """Scale rate down so that |rate|_2 <= rate_norm_max, keeping its direction."""
-    norm = float(np.linalg.norm(rate))
-    if not np.isfinite(norm):
-        raise FloatingPointError(f"steering produced a non-finite gimbal rate {rate!r}")
+    norm = small.norm(rate)
+    if not math.isfinite(norm):
+        raise FloatingPointError(f"steering produced a non-finite gimbal rate {list(rate)!r}")
     if norm > rate_norm_max:
-        return rate * (rate_norm_max / norm), True
-    return rate, False
+        k = rate_norm_max / norm
+        return [x * k for x in rate], True
+    return list(rate), False
+
+
+def _shifted(M, lam: float, E=None):
+    """M + lam E (E = identity by default)."""
+    return [[x + lam * (E[i][j] if E is not None else float(i == j)) for j, x in enumerate(row)]
+            for i, row in enumerate(M)]
 
 
 # --------------------------------------------------------------------------- laws
 
 def pseudoinverse(J, tau, state: SteeringState):
     """Moore-Penrose pseudoinverse, eq. 2.6: sigma_dot = J^T (J J^T)^-1 tau."""
-    return pseudoinverse_solution(J, tau)
+    return pseudoinverse_solution(J, tau, state.gram)
 
 
-def sr_weight(J, params: SteeringParams) -> float:
-    """alpha = alpha0 exp(-mu det(J J^T)), eq. 4.5 (also lambda of the GSR inverse)."""
-    return params.alpha0 * np.exp(-params.mu * np.linalg.det(J @ J.T))
+def sr_weight(M, params: SteeringParams) -> float:
+    """alpha = alpha0 exp(-mu det(J J^T)), eq. 4.5 (also lambda of the GSR inverse); M = J J^T."""
+    return params.alpha0 * math.exp(-params.mu * small.det(M))
 
 
 def sr_inverse(J, tau, state: SteeringState):
@@ -132,16 +149,15 @@ def sr_inverse(J, tau, state: SteeringState):
     Torque error bound: tau - J sigma_dot = alpha (J J^T + alpha I)^-1 tau, so
     |J sigma_dot - tau| <= alpha / (lambda_min(J J^T) + alpha) |tau|.
     """
-    alpha = sr_weight(J, state.params)
-    m = J.shape[0]
-    return J.T @ np.linalg.solve(J @ J.T + alpha * np.eye(m), tau)
+    alpha = sr_weight(state.gram, state.params)
+    return small.tmatvec(J, small.solve(_shifted(state.gram, alpha), tau))
 
 
-def gsr_dither(t: float, params: SteeringParams, m: int = 3) -> np.ndarray:
+def gsr_dither(t: float, params: SteeringParams, m: int = 3) -> list:
     """Wie's dither matrix E = [[1, e3, e2], [e3, 1, e1], [e2, e1, 1]] (top-left m x m block)."""
-    e1, e2, e3 = (params.gsr_eps0 * np.sin(params.gsr_omega * t + ph) for ph in params.gsr_phase)
-    E = np.array([[1.0, e3, e2], [e3, 1.0, e1], [e2, e1, 1.0]])
-    return E[:m, :m]
+    e1, e2, e3 = (params.gsr_eps0 * math.sin(params.gsr_omega * t + ph) for ph in params.gsr_phase)
+    E = [[1.0, e3, e2], [e3, 1.0, e1], [e2, e1, 1.0]]
+    return [row[:m] for row in E[:m]]
 
 
 def gsr_inverse(J, tau, state: SteeringState):
@@ -151,9 +167,9 @@ def gsr_inverse(J, tau, state: SteeringState):
     |E - I| <= 2 eps0, |J sigma_dot - tau| <= lambda (1 + 2 eps0) /
     (lambda_min(J J^T) + lambda (1 - 2 eps0)) |tau|.
     """
-    lam = sr_weight(J, state.params)
-    E = gsr_dither(state.t, state.params, J.shape[0])
-    return J.T @ np.linalg.solve(J @ J.T + lam * E, tau)
+    lam = sr_weight(state.gram, state.params)
+    E = gsr_dither(state.t, state.params, len(J))
+    return small.tmatvec(J, small.solve(_shifted(state.gram, lam, E), tau))
 
 
 def optimality_condition(array: RotorArray, sigma) -> np.ndarray:
@@ -206,9 +222,10 @@ def extended_jacobian(J, tau, state: SteeringState):
     (n = m) it is the plain inverse J^-1.
     """
     array, sigma, params = state.array, state.sigma, state.params
+    J = np.array(J)
     if J.shape[1] <= J.shape[0]:     # no redundancy (e.g. a failed gimbal): G is vacuous, J_e = J
         state.det_je = float(np.linalg.det(J)) if J.shape[1] == J.shape[0] else 0.0
-        return pseudoinverse_solution(J, tau)
+        return pseudoinverse_solution(J.tolist(), tau, state.gram)
     G = optimality_condition(array, sigma)
     Je = np.vstack([J, optimality_gradient(array, sigma)])
     rhs = np.append(tau, -params.ej_gain * G)
@@ -236,27 +253,28 @@ def scaled_null_motion(J, tau, state: SteeringState):
     with none (n = m, e.g. one gimbal of four failed) it is the plain inverse J^-1.
     """
     params = state.params
-    rate_mp = pseudoinverse_solution(J, tau)
-    if J.shape[1] <= J.shape[0]:     # no null space (e.g. a failed gimbal): the pseudoinverse, J^-1
-        state.det_je = float(np.linalg.det(J)) if J.shape[1] == J.shape[0] else 0.0
+    rate_mp = pseudoinverse_solution(J, tau, state.gram)
+    n, m = len(J[0]), len(J)
+    if n <= m:     # no null space (e.g. a failed gimbal): the pseudoinverse, J^-1
+        state.det_je = small.det(J) if n == m else 0.0
         return rate_mp
-    N = measures.null_vector(J)
-    norm = np.linalg.norm(N)
+    N = small.null_vector(J)
+    norm = small.norm(N)
     if norm == 0.0:
         state.det_je = 0.0
         return rate_mp
-    Nhat = N / norm
     # det([J; Nhat^T]) by expansion along the last row: (-1)^(n+1) |N| (measures.det_extended_jacobian)
-    det_je = (-1.0) ** (J.shape[1] + 1) * float(norm)
+    det_je = (-1.0) ** (n + 1) * norm
     state.det_je = det_je
-    psi = params.C * det_je * np.linalg.norm(rate_mp) ** params.p
-    return rate_mp + psi * Nhat
+    k = params.C * det_je * small.norm(rate_mp) ** params.p / norm      # psi / |N|
+    return [r + k * x for r, x in zip(rate_mp, N)]
 
 
 def local_gradient(J, tau, state: SteeringState):
     """Pseudoinverse plus null motion up the gradient of m: J+ tau + k (I - J+ J) grad m."""
-    _, grad_m = measures.manipulability_gradient(state.array, state.sigma, J)
-    return pseudoinverse_solution(J, tau) + state.params.gradient_gain * (null_projector(J) @ grad_m)
+    Jn = np.array(J)
+    _, grad_m = measures.manipulability_gradient(state.array, state.sigma, Jn)
+    return np.add(pseudoinverse_solution(J, tau, state.gram), state.params.gradient_gain * (null_projector(Jn) @ grad_m))
 
 
 @dataclass(frozen=True)
@@ -293,7 +311,7 @@ def resolve_law(law) -> Law:
 
 
 def steer(law, array: RotorArray, sigma, tau, t: float = 0.0,
-          params: SteeringParams = SteeringParams(), J: np.ndarray | None = None) -> SteeringResult:
+          params: SteeringParams = SteeringParams(), J=None) -> SteeringResult:
     """Evaluate a steering law and apply the common rate limit.
 
     Parameters
@@ -308,17 +326,20 @@ def steer(law, array: RotorArray, sigma, tau, t: float = 0.0,
         Requested output torque h_dot, N.m.
     t : float
         Time, s (used by the GSR dither).
+    J : ndarray or list of rows, optional
+        J(sigma), when the caller has it already.
     """
     spec = resolve_law(law)
     sigma = np.asarray(sigma, dtype=float)
-    tau = np.asarray(tau, dtype=float)
-    if J is None:
-        J = array.jacobian(sigma)
-    state = SteeringState(array, sigma, t, params)
-    raw = np.asarray(spec.fn(J, tau, state), dtype=float)
+    tau = np.asarray(tau, dtype=float).tolist()
+    J = array.momentum_jacobian(sigma.tolist())[1] if J is None else \
+        J.tolist() if isinstance(J, np.ndarray) else J
+    state = SteeringState(array, sigma, t, params, gram=small.gram(J))
+    raw = spec.fn(J, tau, state)
     rate, limited = limit_rate(raw, params.rate_norm_max)
-    if np.isnan(state.det_je):
-        n, m = J.shape[1], J.shape[0]
-        state.det_je = measures.det_extended_jacobian(J) if n == m + 1 else \
-            float(np.linalg.det(J)) if n == m else 0.0 if n < m else float("nan")
-    return SteeringResult(rate, raw, limited, measures.manipulability(J), state.det_je, state.je_singular)
+    n, m = len(J[0]), len(J)
+    if math.isnan(state.det_je):
+        state.det_je = ((-1.0) ** (n + 1) * small.norm(small.null_vector(J))) if n == m + 1 else \
+            small.det(J) if n == m else 0.0 if n < m else float("nan")
+    return SteeringResult(np.array(rate), np.array(raw, dtype=float), limited,
+                          math.sqrt(max(small.det(state.gram), 0.0)), state.det_je, state.je_singular)
