@@ -28,6 +28,9 @@ What this base adds to pythonfmu, once for every slave:
   was set (what a Gauss-Seidel master needs);
 * full state save and restore, internal integrator state included, and its
   JSON serialization (floats round-trip exactly);
+* fast ``get_*``/``set_*`` that read and write the arrays through tables made
+  at registration (pythonfmu's own call one getter per scalar), and log a value
+  reference of the wrong type or of no variable instead of raising;
 * input checks: a NaN or infinite input, or a parameter ``configure`` rejects,
   is logged through the FMI logger (category logStatusError) naming the
   variable and the value; the outputs become NaN and every later do_step
@@ -128,6 +131,11 @@ class CmgSlave(Fmi2Slave):
         self._stale_params = True
         self._stale_outputs = True
         self._failure: str | None = None
+        self._suspect_inputs = False       # a non-finite value was set into a Real input: check_inputs looks
+        self._get_table = {"Real": {}, "Integer": {}, "Boolean": {}}     # vr -> (flat.item, index)
+        self._set_table = {"Real": {}, "Integer": {}, "Boolean": {}}     # vr -> (flat.__setitem__, index)
+        self._output_vrs: set[int] = set()
+        self._parameter_vrs: set[int] = set()
         for var in self.INTERFACE:
             dtype = {"Real": float, "Integer": np.int64, "Boolean": bool}[var.kind]
             self.v[var.name] = np.array(var.start, dtype=dtype).reshape(var.shape)
@@ -157,9 +165,20 @@ class CmgSlave(Fmi2Slave):
             if param:
                 self._stale_params = True
 
-        self.register_variable(cls(name, causality=CAUSALITY[var.causality], variability=variability,
-                                   description=var.description, getter=getter,
-                                   setter=None if var.causality == "output" else setter))
+        sv = cls(name, causality=CAUSALITY[var.causality], variability=variability,
+                 description=var.description, getter=getter, setter=None if var.causality == "output" else setter)
+        self.register_variable(sv)
+        # the fast paths of get_*/set_* below: one flat view of the array and the element's index in it
+        flat = arr.reshape(-1)
+        pos = int(np.ravel_multi_index(idx, var.shape)) if var.shape else 0
+        vr = sv.value_reference
+        self._get_table[var.kind][vr] = (flat.item, pos)
+        if var.causality == "output":
+            self._output_vrs.add(vr)
+        else:
+            self._set_table[var.kind][vr] = (flat.__setitem__, pos)
+        if var.causality == "parameter":
+            self._parameter_vrs.add(vr)
 
     # ------------------------------------------------------------------ hooks
     def configure(self):
@@ -207,9 +226,12 @@ class CmgSlave(Fmi2Slave):
         return arr
 
     def check_inputs(self):
-        for var in self.INTERFACE:
-            if var.causality == "input" and var.kind == "Real" and not math.isfinite(self.v[var.name].sum()):
-                self.finite(var.name)      # names the element (or passes: a finite sum that overflowed)
+        """ModelError naming the first non-finite Real input (set_real flags when one may be)."""
+        if self._suspect_inputs:
+            for var in self.INTERFACE:
+                if var.causality == "input" and var.kind == "Real":
+                    self.finite(var.name)
+            self._suspect_inputs = False
 
     # ------------------------------------------------------------------ FMI entry points
     def _guarded(self, what: str, fn, *args) -> bool:
@@ -241,16 +263,19 @@ class CmgSlave(Fmi2Slave):
 
     def _sync(self):
         """Bring the outputs up to date with the parameters, the inputs and the state."""
-        if not (self._stale_outputs or self._stale_params):
-            return
+        if self._stale_outputs or self._stale_params:
+            self._guarded("evaluating outputs", self._evaluate_outputs)
 
-        def run():
-            self._configure_if_needed()
-            if self._stale_outputs:
-                self.check_inputs()
-                self.compute_outputs()
-                self._stale_outputs = False
-        self._guarded("evaluating outputs", run)
+    def _evaluate_outputs(self):
+        self._configure_if_needed()
+        if self._stale_outputs:
+            self.check_inputs()
+            self.compute_outputs()
+            self._stale_outputs = False
+
+    def _prepare_step(self):
+        self._configure_if_needed()
+        self.check_inputs()
 
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
         self._time = float(start_time)
@@ -265,7 +290,7 @@ class CmgSlave(Fmi2Slave):
         """Step, then evaluate the outputs at the end of the step, so that a failure in either is
         reported by this call.  False (fmi2Discard) once the instance has failed; the log says why."""
         if self._stale_params or self._stale_outputs:
-            self._guarded("do_step", lambda: (self._configure_if_needed(), self.check_inputs()))
+            self._guarded("do_step", self._prepare_step)
         if self._failure is not None:
             self.log(f"{self._failure} (no step possible)", Fmi2Status.error)
             return False
@@ -274,16 +299,75 @@ class CmgSlave(Fmi2Slave):
         return self._failure is None
 
     def _step(self, t: float, dt: float):
-        if not (np.isfinite(dt) and dt > 0):
+        if not (math.isfinite(dt) and dt > 0):
             raise ModelError(f"communication step size {dt!r} must be positive")
         self.advance(t, dt)
         for name, value in self.state().items():
-            if not np.all(np.isfinite(value)):
+            # a sum of plain floats is cheap next to numpy's reductions on 4 elements; only a non-finite
+            # element or an overflowing sum of finite ones makes it non-finite, and the second check decides
+            if not math.isfinite(sum(np.ravel(value).tolist())) and not np.all(np.isfinite(value)):
                 inputs = ", ".join(f"{v.name} = {self.v[v.name].tolist()}" for v in self.INTERFACE
                                    if v.causality == "input")
                 raise ModelError(f"the state {name} became non-finite over [{t:g}, {t + dt:g}] s with {inputs}")
         self._time = t + dt
         self._stale_outputs = True
+
+    # ------------------------------------------------------------------ get/set (pythonfmu's, made fast and safe)
+    # pythonfmu's own get_real & co. look each reference up, check its type and call one getter per
+    # scalar (tens of us per call for a dozen outputs), and raise TypeError on a reference of another
+    # type -- which corrupts the instance (module docstring).  These read and write the arrays directly
+    # and turn a bad reference into a logged failure.
+    def _get(self, vrs, kind: str, bad):
+        if (self._stale_outputs or self._stale_params) and not self._output_vrs.isdisjoint(vrs):
+            self._sync()
+        try:
+            return [item(i) for item, i in map(self._get_table[kind].__getitem__, vrs)]
+        except KeyError as exc:
+            self._bad_reference("get", kind, exc.args[0])
+            return [bad] * len(vrs)
+
+    def _set(self, vrs, values, kind: str):
+        try:
+            for vr, value in zip(vrs, values):
+                setitem, i = self._set_table[kind][vr]
+                setitem(i, value)
+        except KeyError as exc:
+            self._bad_reference("set", kind, exc.args[0])
+            return
+        self._stale_outputs = True
+        if not self._parameter_vrs.isdisjoint(vrs):
+            self._stale_params = True
+        if kind == "Real" and not all(map(math.isfinite, values)):
+            self._suspect_inputs = True
+
+    def _bad_reference(self, what: str, kind: str, vr):
+        var = self.vars.get(vr)
+        why = ("no variable of this FMU" if var is None else
+               f"{var.name} is an output and cannot be set" if what == "set" and vr in self._output_vrs else
+               f"{var.name} is not of type {kind}")
+        self._guarded(f"{what}{kind}", self._raise, ModelError(f"valueReference {vr}: {why}"))
+
+    @staticmethod
+    def _raise(exc):
+        raise exc
+
+    def get_real(self, vrs):
+        return self._get(vrs, "Real", math.nan)
+
+    def get_integer(self, vrs):
+        return self._get(vrs, "Integer", 0)
+
+    def get_boolean(self, vrs):
+        return self._get(vrs, "Boolean", False)
+
+    def set_real(self, vrs, values):
+        self._set(vrs, values, "Real")
+
+    def set_integer(self, vrs, values):
+        self._set(vrs, values, "Integer")
+
+    def set_boolean(self, vrs, values):
+        self._set(vrs, values, "Boolean")
 
     # ------------------------------------------------------------------ state
     def _get_fmu_state(self) -> dict:
@@ -301,6 +385,7 @@ class CmgSlave(Fmi2Slave):
             self.configure()
         self.restore_internal_state(state["internal"])
         self._stale_outputs = True
+        self._suspect_inputs = True
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict) -> bytes:

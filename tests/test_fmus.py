@@ -271,3 +271,38 @@ def test_after_a_failure_outputs_are_nan_and_every_step_is_refused(fmu_paths):
         assert s.fmu.getBooleanStatus(3)     # fmi2Terminated: the slave asks the master to stop
     assert np.all(np.isnan(s.get(["h[1]", "torque[2]"])))
     s.close()
+
+
+@pytest.mark.parametrize("call,expect", [
+    (lambda s: s.fmu.getReal([s.vr["failed[1]"]]), "failed[1] is not of type Real"),
+    (lambda s: s.fmu.setReal([s.vr["h[2]"]], [1.0]), "h[2] is an output and cannot be set"),
+    (lambda s: s.fmu.getBoolean([s.vr["h_wheel[1]"]]), "h_wheel[1] is not of type Boolean"),
+    (lambda s: s.fmu.getReal([9999]), "valueReference 9999: no variable of this FMU"),
+])
+def test_a_bad_value_reference_is_logged_and_fails_the_instance(fmu_paths, call, expect):
+    """pythonfmu's own getters raise TypeError/KeyError here, which corrupts the instance (fmus/base.py)."""
+    s = Slave(fmu_paths["CmgArray"])
+    s.fmu.enterInitializationMode()
+    s.fmu.exitInitializationMode()
+    call(s)
+    assert any(status == 3 and expect in m for status, m in s.log), s.log
+    with pytest.raises(FMICallException) as info:
+        s.fmu.doStep(0.0, 0.1)
+    assert info.value.status == 2
+    s.close()
+
+
+def test_set_and_get_keep_element_order_and_types(fmu_paths):
+    """The fast get/set tables (fmus/base.py) map every structured element to its own array slot."""
+    s = Slave(fmu_paths["Spacecraft"], {f"I[{r},{c}]": 10.0 * r + c if r == c else 0.5
+                                        for r in (1, 2, 3) for c in (1, 2, 3)})
+    s.fmu.enterInitializationMode()
+    s.fmu.exitInitializationMode()
+    got = s.get([f"I[{r},{c}]" for r in (1, 2, 3) for c in (1, 2, 3)])
+    assert got.tolist() == [11.0, 0.5, 0.5, 0.5, 22.0, 0.5, 0.5, 0.5, 33.0]
+    st = Slave(fmu_paths["SteeringLaw"], {"law": 2})
+    assert st.fmu.getInteger([st.vr["law"]]) == [2]
+    st.fmu.setBoolean([st.vr["failed[3]"]], [True])
+    assert st.fmu.getBoolean([st.vr[f"failed[{i}]"] for i in range(1, 5)]) == [False, False, True, False]
+    s.close()
+    st.close()

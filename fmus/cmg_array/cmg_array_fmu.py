@@ -21,6 +21,7 @@ CMG output torque); the torque it exerts on the spacecraft is -torque.
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
+from cmgphysics import small
 from cmgphysics.kinematics import PYRAMID_SKEW_DEG, pyramid
 from fmus.base import CmgSlave, Var
 
@@ -56,18 +57,20 @@ class CmgArray(CmgSlave):
             self.v["gimbal_angle"][:] = self.finite("gimbal_angle0")
             self.v["gimbal_rate"][:] = 0.0
 
-    def _commanded(self):
+    def _commanded(self) -> list[float]:
         lim = float(self.v["gimbal_rate_max"])
-        return np.where(self.v["failed"], 0.0, np.clip(self.v["gimbal_rate_cmd"], -lim, lim))
+        return [0.0 if f else min(max(c, -lim), lim)
+                for c, f in zip(self.v["gimbal_rate_cmd"].tolist(), self.v["failed"].tolist())]
 
     def compute_outputs(self):
-        sigma = self.v["gimbal_angle"]
+        rate = self.v["gimbal_rate"]
         if self.v["gimbal_bandwidth"] == 0:
-            self.v["gimbal_rate"][:] = self._commanded()
+            rate[:] = self._commanded()
         else:
-            self.v["gimbal_rate"][self.v["failed"]] = 0.0
-        self.v["h"][:] = self.array.momentum(sigma)
-        self.v["torque"][:] = self.array.jacobian(sigma) @ self.v["gimbal_rate"]
+            rate[self.v["failed"]] = 0.0
+        h, J = self.array.momentum_jacobian(self.v["gimbal_angle"].tolist())
+        self.v["h"][:] = h
+        self.v["torque"][:] = small.matvec(J, rate.tolist())
 
     def state(self):
         return {"gimbal_angle": self.v["gimbal_angle"], "gimbal_rate": self.v["gimbal_rate"]}
@@ -76,9 +79,11 @@ class CmgArray(CmgSlave):
         c = self._commanded()
         b = float(self.v["gimbal_bandwidth"])
         if b == 0:
-            self.v["gimbal_angle"] += c * dt
+            angle = self.v["gimbal_angle"]
+            angle[:] = [a + r * dt for a, r in zip(angle.tolist(), c)]
             self.v["gimbal_rate"][:] = c
         else:
+            c = np.array(c)
             r0 = np.where(self.v["failed"], 0.0, self.v["gimbal_rate"])
             decay = np.exp(-b * dt)
             self.v["gimbal_angle"] += c * dt + (r0 - c) * (1.0 - decay) / b

@@ -28,7 +28,7 @@ import math
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
-from cmgphysics import spacecraft as sc
+from cmgphysics import small, spacecraft as sc
 from cmgphysics.reference import SpacecraftModel
 from fmus.base import CmgSlave, Var
 
@@ -65,6 +65,7 @@ class Spacecraft(CmgSlave):
         self.body = SpacecraftModel(self.finite("I").copy(), float(self.v["k"]), self.v["K"].copy(),
                                     self.finite("q_target").copy())
         self.inertia_inv = np.linalg.inv(self.body.inertia)
+        self._inertia_inv_rows = self.inertia_inv.tolist()
         self.q0 = sc.normalize_quaternion(self.finite("q0"), "q0")
         self.omega0 = self.finite("omega0").copy()
         if not self._initialized:
@@ -85,7 +86,11 @@ class Spacecraft(CmgSlave):
 
     def compute_outputs(self):
         q, w = self.v["q"], self.v["omega"]
-        w[:] = self.omega0 if self.H is None else self.inertia_inv @ (self.H - self.v["h_cmg"])
+        if self.H is None:
+            w[:] = self.omega0
+        else:
+            w[:] = small.matvec(self._inertia_inv_rows, [H - h for H, h in zip(self.H.tolist(),
+                                                                              self.v["h_cmg"].tolist())])
         body = self.body
         qe = sc.error_quaternion(q, body.q_target)
         self.v["torque_cmd"][:] = sc.control_torque(qe, w, body.k, body.K)

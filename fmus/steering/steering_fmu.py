@@ -29,6 +29,7 @@ torque on the spacecraft is their negative.
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
+from cmgphysics import small
 from cmgphysics.kinematics import PYRAMID_SKEW_DEG, pyramid
 from cmgphysics.steering import SteeringParams, resolve_law, steer
 from fmus.base import CmgSlave, ModelError, Var
@@ -78,14 +79,18 @@ class SteeringLaw(CmgSlave):
                                      p=float(self.v["p"]), alpha0=float(self.v["alpha0"]), mu=float(self.v["mu"]))
 
     def compute_outputs(self):
-        working = ~self.v["failed"]
-        array = self.array if working.all() else self.array.subset(working)
-        sigma = self.v["gimbal_angle"][working]
-        J = array.jacobian(sigma)
+        failed = self.v["failed"]
+        if failed.any():
+            working = ~failed
+            array, sigma = self.array.subset(working), self.v["gimbal_angle"][working]
+        else:
+            working, array, sigma = slice(None), self.array, self.v["gimbal_angle"]
+        J = array.momentum_jacobian(sigma.tolist())[1]
         res = steer(self.law, array, sigma, self.v["torque_cmd"], self._time, self.params, J)
-        self.v["gimbal_rate_cmd"][:] = 0.0
-        self.v["gimbal_rate_cmd"][working] = res.rate
-        self.v["torque_out"][:] = J @ res.rate
+        cmd = self.v["gimbal_rate_cmd"]
+        cmd[:] = 0.0
+        cmd[working] = res.rate
+        self.v["torque_out"][:] = small.matvec(J, res.rate.tolist())
         self.v["m"][...] = res.m
         self.v["det_Je"][...] = res.det_je
 
