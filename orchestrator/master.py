@@ -45,6 +45,15 @@ class Instance:
     variables: dict = field(default_factory=dict)       # scalar name -> ScalarVariable
     log: list = field(default_factory=list)
     fmu: object = None
+    #: counts the changes of what its outputs depend on (steps, new input values, state restores)
+    version: int = 0
+    #: the value each input (by position in names("input")) was last set to; None: not known
+    sent: list = None
+
+    def forget_inputs(self):
+        """The master no longer knows what the inputs hold (after instantiation or a state restore)."""
+        self.sent = [None] * len(self.names("input"))
+        self.version += 1
 
     def names(self, causality: str) -> list[str]:
         """Scalar names of one causality, in modelDescription order (cached)."""
@@ -113,7 +122,16 @@ class CoSimulation:
         self._plan()
         self.columns = ["time"] + [f"{i.name}.{n}" for i in self.instances.values()
                                    for n in i.names("input") + i.names("output")]
-        self.values: dict[tuple[str, str], float] = {}
+        #: the latest value of every output, one flat vector; self.index says where each one is
+        self.index = {(i.name, n): k for k, (i, n) in enumerate(
+            (i, n) for i in self.instances.values() for n in i.names("output"))}
+        self.V: list[float] = [0.0] * len(self.index)
+        self._ops: dict = {}
+
+    @property
+    def values(self) -> dict[tuple[str, str], float]:
+        """{(instance, output): latest value}."""
+        return dict(zip(self.index, self.V))
 
     @property
     def models(self) -> dict[str, str]:
@@ -214,7 +232,7 @@ class CoSimulation:
         self.step_order = list(dict.fromkeys(i for i, _ in self.order))
         self.step_order += [i for i in self.instances if i not in self.step_order]
         self.direct = deps
-        self._full_plan = self._groups(set(self.order))
+        self._plans = {}        # targets -> compiled evaluation plan (see _evaluate)
 
     # ------------------------------------------------------------------ FMI calls
     def _call(self, inst: Instance, what: str, fn, *args):
@@ -239,18 +257,46 @@ class CoSimulation:
         for setter, convert, idx, vrs in plan:
             self._call(inst, "set", setter, vrs, [convert(values[i]) for i in idx])
 
-    def _input_value(self, key, t: float) -> float:
-        return self.values[self.links[key]] if key in self.links else self.signals[key].at(t)
+    def _check(self, inst: Instance, what: str, status: int):
+        if status > 1:      # above fmi2Warning; what fmpy's wrapper would raise as FMICallException
+            from fmpy.fmi1 import FMICallException
+            self._call(inst, what, self._raise, FMICallException(what, status))
+
+    @staticmethod
+    def _raise(exc):
+        raise exc
+
+    def _setter(self, inst: Instance, names: tuple):
+        """A compiled fmi2Set* of these inputs from their sources (cached per instance and names).
+
+        The FMI calls go straight to the FMU's functions with value-reference and value
+        arrays made once, one call per type, and only for values that changed (_Setter);
+        linked inputs are gathered from self.V, a list: numpy's per-call overhead would
+        cost more than these few values.
+        """
+        key = ("set", inst.name, names)
+        op = self._ops.get(key)
+        if op is None:
+            op = self._ops[key] = _Setter(self, inst, names)
+        return op
+
+    def _reader(self, inst: Instance):
+        """The compiled fmi2GetReal of all of an instance's outputs (_Reader).
+
+        An evaluation plan may need only some of them, but one call for all costs less than
+        a call per group, and an output read before its inputs were set is read again after
+        they are (the set changes the instance's version) before anything uses it.
+        """
+        key = ("get", inst.name)
+        op = self._ops.get(key)
+        if op is None:
+            op = self._ops[key] = _Reader(self, inst, tuple(inst.names("output")))
+        return op
 
     def _set_inputs(self, inst: Instance, t: float, names=None):
-        names = inst.names("input") if names is None else names
+        names = tuple(inst.names("input") if names is None else names)
         if names:
-            self._set(inst, names, [self._input_value((inst.name, n), t) for n in names])
-
-    def _read(self, inst: Instance, names: list[str]):
-        vals = self._call(inst, "getReal", inst.fmu.getReal, [inst.vr(n) for n in names])
-        for n, v in zip(names, vals):
-            self.values[(inst.name, n)] = v
+            self._setter(inst, names)(t)
 
     def _groups(self, keys) -> list[tuple[Instance, list[str], list[str]]]:
         """(instance, inputs to set, outputs to read) in dependency order, one group per instance and level.
@@ -275,20 +321,21 @@ class CoSimulation:
 
         ``targets``: only the outputs these keys need (default: all outputs).
         """
-        if targets is None:
-            plan = self._full_plan
-        else:
-            needed, stack = set(), list(targets)
+        key = None if targets is None else tuple(targets)
+        plan = self._plans.get(key)
+        if plan is None:
+            needed, stack = set(), list(self.order if targets is None else targets)
             while stack:
                 k = stack.pop()
                 if k not in needed:
                     needed.add(k)
                     stack.extend(self.direct[k])
-            plan = self._groups(needed)
-        for inst, feeds, outs in plan:
-            if feeds:
-                self._set_inputs(inst, t, feeds)
-            self._read(inst, outs)
+            plan = self._plans[key] = [(self._setter(inst, tuple(feeds)) if feeds else None,
+                                        self._reader(inst)) for inst, feeds, outs in self._groups(needed)]
+        for setter, reader in plan:
+            if setter is not None:
+                setter(t)
+            reader()
 
     # ------------------------------------------------------------------ lifecycle
     def setup(self):
@@ -297,6 +344,7 @@ class CoSimulation:
         self.t = self.scen.start_time
         for inst in self.instances.values():
             inst.fmu, inst.log = self._call(inst, "instantiate", instantiate, inst.path, inst.name, inst.md)
+            inst.forget_inputs()
             self._call(inst, "setupExperiment", inst.fmu.setupExperiment, None, self.scen.start_time,
                        self.scen.stop_time)
             mine = [(n, v) for (i, n), v in self.params.items() if i == inst.name]
@@ -307,6 +355,7 @@ class CoSimulation:
         for inst in self.instances.values():
             self._set_inputs(inst, self.t)
             self._call(inst, "exitInitializationMode", inst.fmu.exitInitializationMode)
+            inst.version += 1       # its outputs may change on leaving initialization
         self._evaluate(self.t)
         for inst in self.instances.values():
             rejected = [m for status, m in inst.log if status >= 3]
@@ -325,27 +374,45 @@ class CoSimulation:
                 out[f"{inst.name}.{n}"] = getter([inst.vr(n)])[0]
         return out
 
+    def _stepping(self):
+        """Per instance, in stepping order: (instance, sources of its inputs, setter, fmi2DoStep, reader)."""
+        plan = self._ops.get("stepping")
+        if plan is None:
+            order = self.instances if self.scen.master == "jacobi" else self.step_order
+            plan = self._ops["stepping"] = []
+            for name in order:
+                inst = self.instances[name]
+                ins, outs = tuple(inst.names("input")), tuple(inst.names("output"))
+                sources = tuple(self.links[(name, n)] for n in ins if (name, n) in self.links)
+                plan.append((inst, sources, self._setter(inst, ins) if ins else None, inst.fmu.dll.fmi2DoStep,
+                             self._reader(inst) if outs else None))
+        return plan
+
     def step(self, h: float):
         """One communication step from self.t to self.t + h."""
         t = self.t
+        plan = self._stepping()
         if self.scen.master == "jacobi":
-            for inst in self.instances.values():
-                self._set_inputs(inst, t)
-            for inst in self.instances.values():
-                self._call(inst, "doStep", inst.fmu.doStep, t, h)
+            for _, _, setter, _, _ in plan:
+                if setter is not None:
+                    setter(t)
+            for inst, _, _, do_step, _ in plan:
+                self._check(inst, "doStep", do_step(inst.fmu.component, t, h, 1))
+                inst.version += 1
             self.t = t + h
-            for inst in self.instances.values():      # one exchange, as fmpy's SSP runner and Ecos do
-                self._read(inst, inst.names("output"))
+            for _, _, _, _, reader in plan:      # one exchange, as fmpy's SSP runner and Ecos do
+                if reader is not None:
+                    reader()
             return
-        else:
-            for name in self.step_order:
-                inst = self.instances[name]
-                sources = [self.links[(name, n)] for n in inst.names("input") if (name, n) in self.links]
-                if sources:   # newest values: outputs already at t + h, feedthrough chains re-evaluated
-                    self._evaluate(t, sources)
-                self._set_inputs(inst, t)
-                self._call(inst, "doStep", inst.fmu.doStep, t, h)
-                self._read(inst, inst.names("output"))
+        for inst, sources, setter, do_step, reader in plan:
+            if sources:   # newest values: outputs already at t + h, feedthrough chains re-evaluated
+                self._evaluate(t, sources)
+            if setter is not None:
+                setter(t)
+            self._check(inst, "doStep", do_step(inst.fmu.component, t, h, 1))
+            inst.version += 1
+            if reader is not None:
+                reader()
         self.t = t + h
         self._evaluate(self.t)
 
@@ -374,23 +441,56 @@ class CoSimulation:
             self._call(inst, "setFMUstate", inst.fmu.setFMUstate, st)
             self._call(inst, "freeFMUstate", inst.fmu.freeFMUstate, st)
         self.t = state["t"]
-        self.values = {(i, n): v for i, n, v in state["values"]}
+        for i, n, v in state["values"]:
+            self.V[self.index[(i, n)]] = v
+        for inst in self.instances.values():     # set every input again at the next exchange
+            inst.forget_inputs()
 
-    def row(self) -> list[float]:
-        """time, then every input and output in the order of self.columns."""
-        plan = self.__dict__.get("_row_plan")
-        if plan is None:    # (key into self.values, or the input signal) per column
-            plan = self._row_plan = []
+    def _row_plan(self):
+        """Where each column of a row comes from: time, a value of self.V, a constant, a signal."""
+        plan = self.__dict__.get("_row")
+        if plan is None:
+            nv = len(self.index)
+            src, consts, varying = [0], [], []         # src: positions in [t, *V, *constants, *varying]
             for inst in self.instances.values():
                 for n in inst.names("input"):
                     key = (inst.name, n)
-                    plan.append((self.links[key], None) if key in self.links else (None, self.signals[key]))
-                plan.extend(((inst.name, n), None) for n in inst.names("output"))
-        t, values = self.t, self.values
-        return [t] + [values[key] if sig is None else sig.at(t) for key, sig in plan]
+                    if key in self.links:
+                        src.append(1 + self.index[self.links[key]])
+                    elif self.signals[key].time.size == 1:
+                        consts.append(self.signals[key].at(0.0))
+                        src.append(1 + nv + len(consts) - 1)
+                    else:
+                        varying.append(self.signals[key])
+                        src.append(-len(varying))
+                src.extend(1 + self.index[(inst.name, n)] for n in inst.names("output"))
+            src = [k if k >= 0 else 1 + nv + len(consts) + (-k - 1) for k in src]
+            plan = self._row = (src, consts, varying)
+        return plan
+
+    def row(self) -> list[float]:
+        """time, then every input and output in the order of self.columns."""
+        src, consts, varying = self._row_plan()
+        values = [float(self.t)] + self.V + consts + [sig.at(self.t) for sig in varying]
+        return [values[k] for k in src]
+
+    def row_text(self) -> str:
+        """:meth:`row` as one CSV line, each distinct value formatted once (repr: exact round trip).
+
+        A connected input repeats its source output, so formatting each value of self.V once
+        and reusing the text halves the cost of the recorder, the largest part of the master.
+        """
+        src, consts, varying = self._row_plan()
+        if "_row_const_text" not in self.__dict__:
+            self._row_const_text = [repr(float(c)) for c in consts]
+        text = [repr(float(self.t)), *map(repr, self.V), *self._row_const_text,
+                *(repr(float(sig.at(self.t))) for sig in varying)]
+        return ",".join([text[k] for k in src]) + "\n"
 
     def close(self):
         from .fmi import release
+        self._ops.clear()       # they call into the instances freed below
+        self._plans.clear()
         for inst in self.instances.values():
             release(inst.name)
             if inst.fmu is not None:
@@ -412,3 +512,76 @@ def communication_points(start: float, stop: float, h: float) -> np.ndarray:
     if stop - pts[-1] > 1e-9 * max(1.0, abs(stop)):
         pts = np.append(pts, stop)
     return pts
+
+
+class _Setter:
+    """fmi2SetReal/Integer/Boolean of some inputs of one instance, compiled (CoSimulation._setter).
+
+    A type's values are sent only if one differs from what the instance's inputs were last set
+    to (an input keeps its value until set again); a change, like a step, advances
+    ``Instance.version``, which tells the readers whether the instance's outputs can have changed.
+    """
+
+    def __init__(self, sim: CoSimulation, inst: Instance, names: tuple):
+        from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
+        self.sim, self.inst = sim, inst
+        inputs = inst.names("input")
+        self.groups = []
+        for typ, ctype, fn in (("Real", fmi2Real, "fmi2SetReal"), ("Integer", fmi2Integer, "fmi2SetInteger"),
+                               ("Boolean", fmi2Boolean, "fmi2SetBoolean")):
+            mine = [n for n in names if inst.variables[n].type == typ]
+            if not mine:
+                continue
+            conv = float if typ == "Real" else bool if typ == "Boolean" else int
+            keys = [(inst.name, n) for n in mine]
+            linked = [(k, sim.index[sim.links[key]]) for k, key in enumerate(keys) if key in sim.links]
+            sigs = [(k, sim.signals[key]) for k, key in enumerate(keys) if key in sim.signals]
+            values = [conv(0)] * len(mine)
+            for k, sig in sigs:     # constant signals once; the others at every call
+                values[k] = conv(sig.at(0.0))
+            varying = [(k, sig) for k, sig in sigs if sig.time.size > 1]
+            self.groups.append((values, conv, linked, varying, getattr(inst.fmu.dll, fn),
+                                (fmi2ValueReference * len(mine))(*(inst.vr(n) for n in mine)),
+                                (ctype * len(mine))(), len(mine), [inputs.index(n) for n in mine]))
+
+    def __call__(self, t: float):
+        V, inst = self.sim.V, self.inst
+        for values, conv, linked, varying, fn, vr, val, n, slots in self.groups:
+            for k, j in linked:
+                values[k] = conv(V[j])
+            for k, sig in varying:
+                values[k] = conv(sig.at(t))
+            sent = inst.sent
+            if values == [sent[i] for i in slots]:
+                continue
+            val[:] = values
+            self.sim._check(inst, "set" + fn.__name__[7:], fn(inst.fmu.component, vr, n, val))
+            for i, x in zip(slots, values):
+                sent[i] = x
+            inst.version += 1
+
+
+class _Reader:
+    """fmi2GetReal of some outputs of one instance into CoSimulation.V, compiled (CoSimulation._reader).
+
+    Skipped when the instance has neither stepped nor received a new input value since this
+    reader last read it: its outputs are then the ones already in V.
+    """
+
+    def __init__(self, sim: CoSimulation, inst: Instance, names: tuple):
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+        self.sim, self.inst, self.n, self.seen = sim, inst, len(names), None
+        self.vr = (fmi2ValueReference * len(names))(*(inst.vr(n) for n in names))
+        self.val = (fmi2Real * len(names))()
+        self.dest = [sim.index[(inst.name, n)] for n in names]
+        self.fn = inst.fmu.dll.fmi2GetReal
+
+    def __call__(self):
+        inst = self.inst
+        if self.seen == inst.version:
+            return
+        self.sim._check(inst, "getReal", self.fn(inst.fmu.component, self.vr, self.n, self.val))
+        V = self.sim.V
+        for d, x in zip(self.dest, self.val):
+            V[d] = x
+        self.seen = inst.version

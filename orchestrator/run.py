@@ -156,8 +156,9 @@ class _Rows:
     def __init__(self, fh):
         self.fh, self.pending = fh, []
 
-    def add(self, row):
-        self.pending.append(_line(_fmt(row)))
+    def add(self, line: str):
+        """One row, formatted (CoSimulation.row_text)."""
+        self.pending.append(line.encode())
         if len(self.pending) >= self.ROWS_PER_WRITE:
             self.flush()
 
@@ -203,7 +204,7 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, resume: dict | 
             try:
                 if resume is None:
                     fh.seek(0, os.SEEK_END)
-                    rows.add(sim.row())
+                    rows.add(sim.row_text())
                     k0 = 0
                 else:
                     sim.set_state(resume["master_state"])
@@ -219,7 +220,7 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, resume: dict | 
                                           + (f"; continue with `cmgsim resume {out}`" if every else ""))
                     sim.step(points[k] - points[k - 1])
                     sim.t = points[k]
-                    rows.add(sim.row())
+                    rows.add(sim.row_text())
                     bar.update(k)
                     if every and points[k] >= next_ck - 1e-9 * scen.step:
                         _write_checkpoint(out, plan, sim, k, rows.tell(), time.perf_counter() - t_wall)
@@ -256,10 +257,6 @@ def _read_result(path: Path, ncols: int) -> np.ndarray:
         lines = fh.read().splitlines()[1:]
     data = np.array([[float(x) for x in line.split(",")] for line in lines if line]) if len(lines) else None
     return data if data is not None and data.size else np.empty((0, ncols))
-
-
-def _fmt(row):
-    return map(repr, map(float, row))
 
 
 def column(columns: list[str], data: np.ndarray, name: str) -> np.ndarray | None:
