@@ -8,7 +8,7 @@ import timeit
 
 import numpy as np
 
-from cmgphysics import pyramid, spacecraft as sc
+from cmgphysics import measures, pyramid, spacecraft as sc
 from cmgphysics.steering import SteeringParams, steer
 
 
@@ -29,6 +29,16 @@ def propagate_numpy(I_inv, beta, H_body, h0, hdot, dt, substeps):
     return y[:4] / np.linalg.norm(y[:4]), y[4:]
 
 
+def snm_numpy(J, tau, C=1.0, p=1.0):
+    """The numpy form of the scaled null motion law (eqs. 5.3-5.5; what steering.py had before it
+    moved to plain floats), kept for comparison."""
+    rate_mp = J.T @ np.linalg.solve(J @ J.T, tau)
+    N = measures.null_vector(J)
+    norm = np.linalg.norm(N)
+    det_je = (-1.0) ** (J.shape[1] + 1) * norm
+    return rate_mp + C * det_je * np.linalg.norm(rate_mp) ** p * N / norm
+
+
 def best_of(fn, number, repeat=7):
     return min(timeit.repeat(fn, number=number, repeat=repeat)) / number
 
@@ -47,6 +57,17 @@ def main():
     print(f"spacecraft step (10 ms, 2 RK4 substeps): numpy {t_np * 1e6:7.1f} us, plain floats {t_pf * 1e6:7.1f} us, "
           f"ratio {t_np / t_pf:.1f}")
     arr, sigma, tau = pyramid(1.15), np.array([0.3, -0.2, 0.5, 0.1]), np.array([0.2, -0.1, 0.3])
+    t_np = best_of(lambda: (arr.momentum(sigma), arr.jacobian(sigma)), 2000)
+    t_pf = best_of(lambda: arr.momentum_jacobian(sigma.tolist()), 2000)
+    print(f"array momentum and Jacobian: numpy {t_np * 1e6:7.1f} us, plain floats {t_pf * 1e6:7.1f} us, "
+          f"ratio {t_np / t_pf:.1f}")
+    J = arr.jacobian(sigma)
+    assert np.allclose(snm_numpy(J, tau), steer(4, arr, sigma, tau, 0.0, SteeringParams(rate_norm_max=1e9)).rate,
+                       atol=1e-13)
+    t_np = best_of(lambda: snm_numpy(J, tau), 2000)
+    t_pf = best_of(lambda: steer(4, arr, sigma, tau, 0.0, SteeringParams(), J), 2000)
+    print(f"scaled null motion law: numpy {t_np * 1e6:7.1f} us (law only), steer() in plain floats "
+          f"{t_pf * 1e6:7.1f} us (law, rate limit, m, det J_e), ratio {t_np / t_pf:.1f}")
     for code in (0, 1, 2, 3, 4, 5):
         t = best_of(lambda: steer(code, arr, sigma, tau, 0.0, SteeringParams()), 200)
         print(f"steering law {code}: {t * 1e6:7.1f} us per call")
