@@ -66,23 +66,28 @@ def det(M: Matrix) -> float:
     return float(np.linalg.det(np.array(M)))
 
 
+def adjugate(M: Matrix) -> Matrix:
+    """Adjugate (transposed cofactor matrix) of a 1 x 1, 2 x 2 or 3 x 3 matrix: adj(M) M = det(M) I."""
+    k = len(M)
+    if k == 1:
+        return [[1.0]]
+    if k == 2:
+        (a, b), (c, d) = M
+        return [[d, -b], [-c, a]]
+    (a, b, c), (d, e, f), (g, h, i) = M
+    return [[e * i - f * h, c * h - b * i, b * f - c * e],
+            [f * g - d * i, a * i - c * g, c * d - a * f],
+            [d * h - e * g, b * g - a * h, a * e - b * d]]
+
+
 def solve(M: Matrix, b: Vector) -> Vector:
     """x with M x = b; LinAlgError if M is exactly singular."""
-    k = len(M)
-    if k > 3:
+    if len(M) > 3:
         return np.linalg.solve(np.array(M), np.array(b)).tolist()
     d = det(M)
     if d == 0.0 or not math.isfinite(d):
         raise np.linalg.LinAlgError("Singular matrix")
-    if k == 1:
-        return [b[0] / d]
-    if k == 2:
-        return [(M[1][1] * b[0] - M[0][1] * b[1]) / d, (M[0][0] * b[1] - M[1][0] * b[0]) / d]
-    (a, bb, c), (dd, e, f), (g, h, i) = M
-    adj = ((e * i - f * h, c * h - bb * i, bb * f - c * e),
-           (f * g - dd * i, a * i - c * g, c * dd - a * f),
-           (dd * h - e * g, bb * g - a * h, a * e - bb * dd))
-    return [(r[0] * b[0] + r[1] * b[1] + r[2] * b[2]) / d for r in adj]
+    return [sum(map(mul, row, b)) / d for row in adjugate(M)]
 
 
 def null_vector(J: Matrix) -> Vector:

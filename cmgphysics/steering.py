@@ -192,12 +192,17 @@ def optimality_condition(array: RotorArray, sigma) -> np.ndarray:
     return G if np.ndim(sigma) == 2 else G[0]
 
 
-def optimality_gradient(array: RotorArray, sigma, step: float = 1e-6) -> np.ndarray:
-    """dG/dsigma by central differences (the last row of J_e, eq. 4.12), one batched call."""
+def optimality_gradient(array: RotorArray, sigma, step: float = 1e-6, with_value: bool = False):
+    """dG/dsigma by central differences (the last row of J_e, eq. 4.12), one batched call.
+
+    ``with_value``: return (G(sigma), dG/dsigma), G evaluated in the same call.
+    """
     sigma = np.asarray(sigma, dtype=float)
-    d = step * np.eye(sigma.size)
-    G = optimality_condition(array, np.vstack([sigma + d, sigma - d]))
-    return (G[: sigma.size] - G[sigma.size:]) / (2 * step)
+    n = sigma.size
+    d = step * np.eye(n)
+    G = optimality_condition(array, np.vstack([sigma + d, sigma - d, sigma]))
+    grad = (G[:n] - G[n:2 * n]) / (2 * step)
+    return (float(G[-1]), grad) if with_value else grad
 
 
 #: transversality |N . dG/dsigma| / |dG/dsigma| = |det J_e| / (m |dG/dsigma|) below which J_e counts
@@ -226,8 +231,8 @@ def extended_jacobian(J, tau, state: SteeringState):
     if J.shape[1] <= J.shape[0]:     # no redundancy (e.g. a failed gimbal): G is vacuous, J_e = J
         state.det_je = float(np.linalg.det(J)) if J.shape[1] == J.shape[0] else 0.0
         return pseudoinverse_solution(J.tolist(), tau, state.gram)
-    G = optimality_condition(array, sigma)
-    Je = np.vstack([J, optimality_gradient(array, sigma)])
+    G, dG = optimality_gradient(array, sigma, with_value=True)
+    Je = np.vstack([J, dG])
     rhs = np.append(tau, -params.ej_gain * G)
     state.det_je = float(np.linalg.det(Je))
     m = measures.manipulability(J)
