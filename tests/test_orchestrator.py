@@ -226,3 +226,36 @@ def test_rebuild_false_uses_the_fmus_as_they_are(tmp_path, fmu_dir):
         run_scenario(SCEN / "sim1_constant_torque.toml", out_dir=tmp_path / "out2", fmu_dir=empty,
                      stop_time=0.1, figures=False, compare_reference=False, progress=False, rebuild=False)
     assert not any(empty.iterdir())
+
+
+@pytest.mark.parametrize("master", ["gauss-seidel", "jacobi"])
+def test_skipped_exchanges_do_not_change_the_result(fmu_dir, tmp_path, monkeypatch, master):
+    """The master sends an input only when its value changed and reads an instance only when it
+    stepped or got a new input (orchestrator/master.py, _Setter and _Reader).  Doing every call
+    instead must give the same result.csv, byte for byte, in the failure scenario (a Boolean
+    input that changes mid-run) as in the others."""
+    from orchestrator import master as m
+
+    def run(out):
+        return (run_scenario(SCEN / "cmg_failure.toml", [], out, master=master, fmu_dir=fmu_dir, figures=False,
+                             compare_reference=False, stop_time=6.0).out_dir / "result.csv").read_bytes()
+
+    lean = run(tmp_path / "lean")
+    calls = {"set": 0, "get": 0}
+    setter_call, reader_call = m._Setter.__call__, m._Reader.__call__
+
+    def every_set(self, t):
+        self.inst.sent = [None] * len(self.inst.sent)       # forget: every value is sent
+        calls["set"] += 1
+        setter_call(self, t)
+
+    def every_get(self):
+        self.seen = None                                    # never skip
+        calls["get"] += 1
+        reader_call(self)
+
+    monkeypatch.setattr(m._Setter, "__call__", every_set)
+    monkeypatch.setattr(m._Reader, "__call__", every_get)
+    full = run(tmp_path / "full")
+    assert calls["set"] > 0 and calls["get"] > 0
+    assert lean == full
