@@ -80,16 +80,42 @@ class Scenario:
     record: list[str] = field(default_factory=lambda: ["*"])
 
     def line_of(self, needle: str) -> int | None:
-        """1-based line of the first occurrence of needle in the file, if any."""
-        for i, line in enumerate(self.text.splitlines(), start=1):
-            if needle in line:
-                return i
-        return None
+        return line_of(self.text, needle)
 
     def error(self, message: str, needle: str | None = None) -> ScenarioError:
-        line = self.line_of(needle) if needle else None
-        where = f"{self.path}:{line}" if line else str(self.path)
-        return ScenarioError(f"{where}: {message}")
+        return located(ScenarioError, self.path, self.text, message, needle)
+
+
+def _code(line: str) -> str:
+    """A TOML line without its comment (a # outside quotes starts one)."""
+    quote = None
+    for i, ch in enumerate(line):
+        if quote:
+            if ch == quote:
+                quote = None
+        elif ch in "\"'":
+            quote = ch
+        elif ch == "#":
+            return line[:i]
+    return line
+
+
+def line_of(text: str, needle: str) -> int | None:
+    """1-based line of needle in a TOML text: the line whose key it is, else the first line that has
+    it outside a comment; None if there is none."""
+    lines = [_code(line) for line in text.splitlines()]
+    key = re.compile(r'^\s*["\']?' + re.escape(needle) + r'["\']?\s*=')
+    for pick in (lambda code: key.match(code), lambda code: needle in code):
+        for i, code in enumerate(lines, start=1):
+            if pick(code):
+                return i
+    return None
+
+
+def located(error_cls: type[Exception], path: Path, text: str, message: str, needle: str | None = None):
+    """error_cls("path:line: message"), the line found by :func:`line_of` (just the path without one)."""
+    line = line_of(text, needle) if needle else None
+    return error_cls(f"{path}:{line}: {message}" if line else f"{path}: {message}")
 
 
 def _number(value, what: str, scen: Scenario) -> float:

@@ -162,14 +162,8 @@ class Sweep:
     base_law: int | None = None
 
     def error(self, message: str, needle: str | None = None) -> SweepError:
-        line = None
-        if needle:
-            for i, text in enumerate(self.text.splitlines(), start=1):
-                if needle in text:
-                    line = i
-                    break
-        where = f"{self.path}:{line}" if line else str(self.path)
-        return SweepError(f"{where}: {message}")
+        from .scenario import located
+        return located(SweepError, self.path, self.text, message, needle)
 
     @property
     def grid(self) -> list[Variable]:

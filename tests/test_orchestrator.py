@@ -125,6 +125,9 @@ GOOD = (SCEN / "sim1_constant_torque.toml").read_text()
     (lambda s: s.replace('"steering.C" = 1.25', '"steering.Cx" = 1.25'), ["bad.toml:", "steering has no variable 'Cx'"]),
     (lambda s: s.replace('step = 0.005', 'step = -0.005'), ["bad.toml:", "step = -0.005 must be positive"]),
     (lambda s: s.replace('[fmus]', '[fmus'), ["not valid TOML"]),
+    # the line is that of the key, not the first comment or string that mentions the name
+    (lambda s: s.replace('steering = "SteeringLaw"', 'steering = "SteeringLawX"'),
+     ["bad.toml:18:", "instance steering: no FMU at"]),
 ])
 def test_scenario_mistakes_are_one_line_errors_with_exit_status_2(tmp_path, fmu_dir, edit, expect):
     p = write(tmp_path, edit(GOOD))
