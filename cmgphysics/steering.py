@@ -4,9 +4,9 @@ Every law is a function ``law(J, tau, state) -> sigma_dot`` where ``state`` is a
 :class:`SteeringState` (the array geometry, the gimbal angles, the time, the
 law parameters and J J^T).  J (a list of rows), tau and sigma_dot are plain
 floats: on one 3 x 4 Jacobian the arithmetic is cheaper than numpy's per-call
-overhead (:mod:`cmgphysics.small`).  :func:`steer` evaluates a law by its code or name and applies
-the common gimbal-rate limit: when |sigma_dot|_2 > rate_norm_max the whole vector
-is scaled down, its direction kept (thesis: 4 rad/s).
+overhead (:mod:`cmgphysics.small`).  :func:`steer` evaluates a law by its code
+or name and applies the common gimbal-rate limit: when |sigma_dot|_2 >
+rate_norm_max the whole vector is scaled down, its direction kept (thesis: 4 rad/s).
 
 Codes (the public contract of the SteeringLaw FMU's ``law`` parameter):
 
@@ -23,8 +23,8 @@ code name                  source
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
 import math
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np

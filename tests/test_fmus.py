@@ -231,6 +231,7 @@ def _fails_with_message(path, start, inp, expect):
     ("SteeringLaw", {}, vec("torque_cmd", [np.inf, 0, 0]), ["torque_cmd[1] = inf"]),
     ("SteeringLaw", {"law": 7}, None, ["law = 7", "unknown steering law"]),
     ("SteeringLaw", {"h_wheel[1]": -1.0}, None, ["h_wheel[1] = -1.0"]),
+    ("SteeringLaw", {"mu": -1000.0}, None, ["mu = -1000.0 must be >= 0"]),
     ("Spacecraft", {"q0[1]": 0.0}, None, ["q0", "cannot be normalized"]),
     ("Spacecraft", {"q_target[1]": np.nan}, None, ["q_target[1] = nan"]),
     ("Spacecraft", {"I[1,2]": 2.0}, None, ["inertia I", "not symmetric"]),

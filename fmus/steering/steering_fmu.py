@@ -72,7 +72,9 @@ class SteeringLaw(CmgSlave):
             raise ModelError(f"law = {code}: {exc}") from None
         hw = self.positive("h_wheel")
         self.positive("rate_norm_max")
-        for name in ("C", "p", "alpha0", "mu", "skew_angle"):
+        for name in ("alpha0", "mu"):       # alpha = alpha0 exp(-mu det(J J^T)) >= 0, largest at a singularity
+            self.positive(name, allow_zero=True, why=" (SR/GSR weight alpha0 exp(-mu det(J J^T)))")
+        for name in ("C", "p", "skew_angle"):
             self.finite(name)
         self.array = pyramid(hw.copy(), float(np.rad2deg(self.v["skew_angle"])))
         self.params = SteeringParams(rate_norm_max=float(self.v["rate_norm_max"]), C=float(self.v["C"]),
