@@ -50,34 +50,35 @@ class CmgArray(CmgSlave):
 
     def configure(self):
         hw = self.positive("h_wheel")
-        self.positive("gimbal_rate_max")
-        self.positive("gimbal_bandwidth", allow_zero=True, why=" (0 = ideal rate tracking)")
+        self._rate_max = float(self.positive("gimbal_rate_max"))
+        self._bandwidth = float(self.positive("gimbal_bandwidth", allow_zero=True, why=" (0 = ideal rate tracking)"))
         self.array = pyramid(hw.copy(), float(np.rad2deg(self.finite("skew_angle"))))
         if not self._initialized:
             self.v["gimbal_angle"][:] = self.finite("gimbal_angle0")
             self.v["gimbal_rate"][:] = 0.0
 
     def _commanded(self) -> list[float]:
-        lim = float(self.v["gimbal_rate_max"])
+        lim = self._rate_max
         return [0.0 if f else min(max(c, -lim), lim)
                 for c, f in zip(self.v["gimbal_rate_cmd"].tolist(), self.v["failed"].tolist())]
 
     def compute_outputs(self):
-        rate = self.v["gimbal_rate"]
-        if self.v["gimbal_bandwidth"] == 0:
-            rate[:] = self._commanded()
+        if self._bandwidth == 0:
+            rate = self._commanded()
+            self.v["gimbal_rate"][:] = rate
         else:
-            rate[self.v["failed"]] = 0.0
+            self.v["gimbal_rate"][self.v["failed"]] = 0.0
+            rate = self.v["gimbal_rate"].tolist()
         h, J = self.array.momentum_jacobian(self.v["gimbal_angle"].tolist())
         self.v["h"][:] = h
-        self.v["torque"][:] = small.matvec(J, rate.tolist())
+        self.v["torque"][:] = small.matvec(J, rate)
 
     def state(self):
         return {"gimbal_angle": self.v["gimbal_angle"], "gimbal_rate": self.v["gimbal_rate"]}
 
     def advance(self, t, dt):
         c = self._commanded()
-        b = float(self.v["gimbal_bandwidth"])
+        b = self._bandwidth
         if b == 0:
             angle = self.v["gimbal_angle"]
             angle[:] = [a + r * dt for a, r in zip(angle.tolist(), c)]
