@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import spacecraft as sc
+from . import small, spacecraft as sc
 from .kinematics import RotorArray
 from .steering import SteeringParams, resolve_law, steer
 
@@ -108,20 +108,20 @@ def simulate_closed_loop(array: RotorArray, law, body: SpacecraftModel, q0, omeg
         s, beta, w = y[:n], y[n:n + 4], y[n + 4:]
         qe = sc.error_quaternion(beta, body.q_target)
         tau = sc.control_torque(qe, w, body.k, body.K)
-        res = steer(law, array, s, tau, t, params)
-        hdot = array.jacobian(s) @ res.rate
-        return s, beta, w, qe, tau, res, hdot
+        h, J = array.momentum_jacobian(s.tolist())
+        res = steer(law, array, s, tau, t, params, J)
+        hdot = np.array(small.matvec(J, res.rate.tolist()))
+        return s, beta, w, qe, tau, res, hdot, np.array(h)
 
     def f(t, y):
-        s, beta, w, _, _, res, hdot = parts(t, y)
-        bd, wd = sc.rigid_body_rhs(I, I_inv, beta, w, array.momentum(s), hdot)
+        s, beta, w, _, _, res, hdot, h = parts(t, y)
+        bd, wd = sc.rigid_body_rhs(I, I_inv, beta, w, h, hdot)
         return np.concatenate((res.rate, bd, wd))
 
     rows, extra = [], {"q": [], "omega": [], "V": [], "att_error": [], "H_inertial": []}
 
     def record(t, y):
-        s, beta, w, qe, tau, res, hdot = parts(t, y)
-        h = array.momentum(s)
+        s, beta, w, qe, tau, res, hdot, h = parts(t, y)
         rows.append((t, s.copy(), res.rate, tau, hdot, h, res.m, res.det_je))
         extra["q"].append(beta.copy())
         extra["omega"].append(w.copy())

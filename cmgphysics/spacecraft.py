@@ -46,8 +46,11 @@ def kinematics_matrix(beta) -> np.ndarray:
 
 
 def quat_rate(beta, omega) -> np.ndarray:
-    """beta_dot = 1/2 G(beta) omega, eq. 6.1."""
-    return 0.5 * kinematics_matrix(beta) @ omega
+    """beta_dot = 1/2 G(beta) omega, eq. 6.1 (G of kinematics_matrix, written out)."""
+    b0, b1, b2, b3 = _floats(beta)
+    w0, w1, w2 = _floats(omega)
+    return np.array([0.5 * (-b1 * w0 - b2 * w1 - b3 * w2), 0.5 * (b0 * w0 - b3 * w1 + b2 * w2),
+                     0.5 * (b3 * w0 + b0 * w1 - b1 * w2), 0.5 * (-b2 * w0 + b1 * w1 + b0 * w2)])
 
 
 def rotation_matrix(beta) -> np.ndarray:
@@ -105,10 +108,13 @@ def validate_inertia(I, name: str = "I") -> np.ndarray:
 
 def omega_dot(I, I_inv, omega, h_cmg, h_dot_cmg, torque_ext=None) -> np.ndarray:
     """Eq. 6.3b: I omega_dot = -omega x (I omega + h_cmg) - h_dot_cmg (+ external torque)."""
-    rhs = -np.cross(omega, I @ omega + h_cmg) - h_dot_cmg
+    w = _floats(omega)
+    Hb = [sum(a * x for a, x in zip(row, w)) + h for row, h in zip(_floats(I), _floats(h_cmg))]    # I w + h
+    cross = (w[1] * Hb[2] - w[2] * Hb[1], w[2] * Hb[0] - w[0] * Hb[2], w[0] * Hb[1] - w[1] * Hb[0])
+    rhs = [-c - d for c, d in zip(cross, _floats(h_dot_cmg))]
     if torque_ext is not None:
-        rhs = rhs + torque_ext
-    return I_inv @ rhs
+        rhs = [r + e for r, e in zip(rhs, _floats(torque_ext))]
+    return np.array([sum(a * x for a, x in zip(row, rhs)) for row in _floats(I_inv)])
 
 
 def body_momentum(I, omega, h_cmg) -> np.ndarray:
