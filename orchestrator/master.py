@@ -468,17 +468,12 @@ class CoSimulation:
             plan = self._row = (src, consts, varying)
         return plan
 
-    def row(self) -> list[float]:
-        """time, then every input and output in the order of self.columns."""
-        src, consts, varying = self._row_plan()
-        values = [float(self.t)] + self.V + consts + [sig.at(self.t) for sig in varying]
-        return [values[k] for k in src]
-
     def row_text(self) -> str:
-        """:meth:`row` as one CSV line, each distinct value formatted once (repr: exact round trip).
+        """The CSV line of now: time, then every input and output in the order of self.columns.
 
-        A connected input repeats its source output, so formatting each value of self.V once
-        and reusing the text halves the cost of the recorder, the largest part of the master.
+        Each distinct value is formatted once (repr: an exact round trip): a connected input
+        repeats its source output, so formatting each value of self.V once and reusing the text
+        nearly halves the cost of the recorder, the largest part of the master.
         """
         src, consts, varying = self._row_plan()
         if "_row_const_text" not in self.__dict__:
