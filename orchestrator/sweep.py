@@ -526,12 +526,13 @@ def envelope_array(applied: dict, cmg: str):
     return pyramid(hw, math.degrees(float(applied[f"{cmg}.skew_angle"])))
 
 
-def radial_extent(array, direction) -> float:
+def radial_extent(array, direction, offset=None) -> float:
     """Distance from the origin to the saturation envelope along ``direction``.
 
     The envelope bounds the sum of the elements' discs, a convex body whose support value along a
     unit u is envelope_extent(u), so the distance is min over u of envelope_extent(u) / (u . d)
-    (Nelder-Mead over u near d).
+    (Nelder-Mead over u near d).  ``offset``: the body is shifted by it (the momentum of gimbals
+    that have failed and hold their angles), its support value then offset . u + envelope_extent(u).
     """
     import numpy as np
     from scipy.optimize import minimize
@@ -540,10 +541,12 @@ def radial_extent(array, direction) -> float:
     d = np.asarray(direction, dtype=float)
     d = d / np.linalg.norm(d)
 
+    shift = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
+
     def ratio(x):
         u = d + x[0] * e1 + x[1] * e2
         u = u / np.linalg.norm(u)
-        return envelope_extent(array, u) / float(u @ d)
+        return (float(shift @ u) + envelope_extent(array, u)) / float(u @ d)
 
     e1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
@@ -556,7 +559,9 @@ def radial_extent(array, direction) -> float:
 def outcome(columns: list[str], data: np.ndarray, summary: dict) -> dict:
     """The outcome columns of a run from its result (see the module docstring).
 
-    Assumes every gimbal works (the envelope is that of the whole array).
+    Where gimbals have failed (the CmgArray's ``failed`` inputs in the result), the envelope and
+    the singular direction are those of the working gimbals, shifted by the momentum of the failed
+    ones, which hold their angles.
     """
     import numpy as np
     from cmgphysics.measures import singular_direction
@@ -570,11 +575,22 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict) -> dict:
     h = column(columns, data, f"{r['cmg']}.h")
     array = envelope_array(summary["parameters"], r["cmg"])
     sigma = column(columns, data, f"{r['cmg']}.gimbal_angle")
+    failed = column(columns, data, f"{r['cmg']}.failed")
+
+    def geometry(i):
+        """(the array of the gimbals working at row i, the momentum of the failed ones, their mask)."""
+        if failed is None or not np.any(failed[i] != 0):
+            return array, np.zeros(3), slice(None)
+        work = failed[i] == 0
+        sub = array.subset(work)
+        return sub, array.momentum(sigma[i]) - sub.momentum(sigma[i][work]), work
+
     hn = np.linalg.norm(h, axis=1)
     out = {"outcome": "ok", "min_m": float(np.min(m)), "max_h": float(np.max(hn))}
     k = int(np.argmax(hn))
     if hn[k] > 1e-12:
-        out["max_h_frac"] = float(hn[k] / radial_extent(array, h[k]))
+        sub, h_failed, _ = geometry(k)
+        out["max_h_frac"] = float(hn[k] / radial_extent(sub, h[k], h_failed))
     tq = column(columns, data, f"{r['cmg']}.torque")
     req = column(columns, data, f"{r['steering']}.torque_cmd")
     reqn = np.linalg.norm(req, axis=1)
@@ -587,8 +603,9 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict) -> dict:
     sing = np.flatnonzero(m < SINGULAR_M)
     if sing.size:
         i = int(sing[0])
-        u = singular_direction(array.jacobian(sigma[i]), h[i])
-        hu, env = float(u @ h[i]), envelope_extent(array, u)
+        sub, h_failed, work = geometry(i)
+        u = singular_direction(sub.jacobian(sigma[i][work]), h[i])
+        hu, env = float(u @ h[i]), float(u @ h_failed) + envelope_extent(sub, u)
         out.update(t_first_singular=float(t[i]), h_at_first_singular=float(hn[i]), hu_at_first_singular=hu,
                    envelope_at_first_singular=env,
                    outcome="internal_singularity" if hu < INTERNAL_FRACTION * env else "saturation")

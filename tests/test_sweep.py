@@ -534,3 +534,34 @@ def test_sweep_and_report_commands(small, fmu_dir, tmp_path, capsys):
     args = parser().parse_args(["sweep", str(small), "--workers", "2", "--scheduler", "tcp://x:1"])
     with pytest.raises(UsageError, match="not both"):
         args.func(args)
+
+
+def test_outcome_after_a_failure_uses_the_working_gimbals_envelope(fmu_dir, tmp_path):
+    """Gimbal 1 fails at 5 s and the other three meet a singular configuration near 10.9 s
+    (test_reliability): the support value there must be that of the three working gimbals shifted by
+    the failed one's momentum, checked here against a brute-force maximum over their angles."""
+    from orchestrator.run import column, run_scenario
+    from orchestrator.sweep import outcome
+    sig = {"time": [0.0, 5.0], "values": [[False] * 4, [True, False, False, False]]}
+    res = run_scenario(ROOT / "scenarios" / "cmg_failure.toml", [], tmp_path / "run", fmu_dir=fmu_dir,
+                       figures=False, compare_reference=False, stop_time=12.0, progress=False,
+                       inputs={"cmg.failed": sig, "steering.failed": sig})
+    out = outcome(res.columns, res.data, res.summary)
+    assert 10.0 < out["t_first_singular"] < 12.0
+    i = int(np.flatnonzero(res.data[:, 0] == out["t_first_singular"])[0])
+    sigma = column(res.columns, res.data, "cmg.gimbal_angle")[i]
+    h = column(res.columns, res.data, "cmg.h")[i]
+    arr = pyramid(1.15)          # cmg_failure.toml's wheels
+    work = arr.subset([False, True, True, True])
+    U, _, _ = np.linalg.svd(work.jacobian(sigma[1:]))
+    u = U[:, -1] if U[:, -1] @ h >= 0 else -U[:, -1]
+    grid = np.linspace(-np.pi, np.pi, 200001)
+    best = sum(arr.w[k] * np.max(u @ arr.a[:, k:k + 1] * np.cos(grid) + u @ arr.b[:, k:k + 1] * np.sin(grid))
+               for k in (1, 2, 3))
+    h_failed = arr.w[0] * (arr.a[:, 0] * np.cos(sigma[0]) + arr.b[:, 0] * np.sin(sigma[0]))
+    assert out["envelope_at_first_singular"] == pytest.approx(u @ h_failed + best, abs=1e-6)
+    assert out["hu_at_first_singular"] == pytest.approx(u @ h, abs=1e-12)
+    assert out["hu_at_first_singular"] <= out["envelope_at_first_singular"] + 1e-9
+    assert out["max_h_frac"] <= 1.0 + 1e-6
+    # the whole array's envelope would be another, larger one: the test tells them apart
+    assert envelope_extent(arr, u) > out["envelope_at_first_singular"] + 0.1
