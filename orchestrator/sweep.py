@@ -68,6 +68,9 @@ Outcome of a run (columns of runs.csv):
 * ``max_h``: the largest |h| (the momentum the law used), ``max_h_frac``: that |h| over the distance
   from the origin to the envelope along h (:func:`radial_extent`; how close the array came to
   saturation, 1 on the envelope);
+* after a gimbal failure (the CmgArray's ``failed`` inputs), u, the envelope and the radial extent
+  are those of the working gimbals, shifted by the momentum h_f of the failed ones, which hold
+  their angles: the extent along u is then u . h_f + sum over the working i of h_i |g_i x u|;
 * closed loop only (a Spacecraft instance): ``final_att_error`` and ``settling_time``, the first
   communication point (from the start) after which the attitude error stays within
   SETTLE_DEG = 1 deg to the end of the run (0 if it never exceeds it, empty if it has not
