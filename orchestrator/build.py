@@ -1,9 +1,17 @@
 """Build the three FMUs with pythonfmu, bundling the physics core and the shared base.
 
-Each FMU's resources hold its slave script (a distinct module name), the
+Each FMU's resources hold its slave (a distinct module name per FMU), the
 ``cmgphysics`` package and ``fmus/base.py``: the target needs only a Python with
 numpy and scipy.  ``documentation/index.html`` is generated from the slave's
 docstring (equations, sign conventions) and its interface table.
+
+The script pythonfmu is given is a one-line shim, ``<module>.py``, that imports the
+slave from ``<module>_model.py`` (a copy of ``fmus/<folder>/<module>.py``).  pythonfmu 0.7
+compiles and runs the script's text again at every fmi2Instantiate, to find the
+slave class, and never releases what that run defines (it keeps a list of each
+class's MRO): with the slave itself in the script, every instance leaked a whole
+class, its methods and its interface table, about 17 kB.  An import statement run
+again defines nothing new.
 """
 from __future__ import annotations
 
@@ -15,6 +23,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+#: the script given to pythonfmu (see the module docstring)
+SHIM = '''"""pythonfmu entry point of {model}: the slave is in {module}.py (orchestrator/build.py)."""
+from {module} import {model}  # noqa: F401
+
+# pythonfmu 0.7 runs this text again at every fmi2Instantiate and afterwards releases a reference to
+# this module's namespace that it never took (Py_DECREF of PyModule_GetDict's borrowed dict); a
+# script that defines functions leaks enough of them to hide that, one that only imports does not,
+# and the namespace would be freed under the module.  One reference kept per run balances it.
+globals().setdefault("_namespace_refs", []).append(globals())
+'''
 
 
 @dataclass(frozen=True)
@@ -86,9 +106,14 @@ def build_fmus(out_dir: Path | str = "build/fmus") -> dict[str, Path]:
             doc = Path(tmp) / f"doc_{spec.model}"
             doc.mkdir()
             (doc / "index.html").write_text(documentation_html(spec), encoding="utf-8")
+            shim = Path(tmp) / spec.module / f"{spec.module}.py"
+            shim.parent.mkdir()
+            model = shim.parent / f"{spec.module}_model.py"
+            shutil.copy2(spec.script, model)
+            shim.write_text(SHIM.format(model=spec.model, module=model.stem), encoding="utf-8")
             path = FmuBuilder.build_FMU(
-                spec.script, dest=out_dir / f"{spec.model}.fmu",
-                project_files=[stage / "cmgphysics", stage / "fmus"], documentation_folder=doc,
+                shim, dest=out_dir / f"{spec.model}.fmu",
+                project_files=[stage / "cmgphysics", stage / "fmus", model], documentation_folder=doc,
                 canGetAndSetFMUstate=True, canSerializeFMUstate=True)
             record_guid(Path(path))
             built[spec.model] = Path(path)

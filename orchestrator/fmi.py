@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import atexit
 import shutil
+import sys
 from pathlib import Path
 
 from fmpy import calloc, extract, free, read_model_description
@@ -63,7 +64,13 @@ def instantiate(path: Path | str, instance_name: str, md=None, logging_on: bool 
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped(path),
                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
     log = _logs[instance_name] = []
-    fmu.instantiate(False, CALLBACKS, logging_on)
+    try:
+        fmu.instantiate(False, CALLBACKS, logging_on)
+    finally:
+        # pythonfmu inserts the FMU's resources folder into sys.path at every instantiation: keep one
+        # entry of each, so that a process running thousands of co-simulations stays as it started
+        seen = set()
+        sys.path[:] = [p for p in sys.path if not (p in seen or seen.add(p))]
     return fmu, log
 
 

@@ -33,7 +33,8 @@ def ensure_fmus(fmu_dir: Path) -> Path:
     """Build the FMUs into fmu_dir if any is missing or older than the sources."""
     from .build import FMUS, ROOT, build_fmus
     fmu_dir = Path(fmu_dir)
-    sources = list((ROOT / "cmgphysics").glob("*.py")) + list((ROOT / "fmus").rglob("*.py"))
+    sources = list((ROOT / "cmgphysics").glob("*.py")) + list((ROOT / "fmus").rglob("*.py")) + \
+        [ROOT / "orchestrator" / "build.py"]      # the recipe: what goes into the FMUs
     newest = max(p.stat().st_mtime for p in sources)
     paths = [fmu_dir / f"{s.model}.fmu" for s in FMUS]
     if not all(p.is_file() and p.stat().st_mtime >= newest for p in paths):

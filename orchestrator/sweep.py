@@ -494,10 +494,6 @@ def _run_one(spec: dict) -> dict:
         row["outcome"] = f"failed: {text}"
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-        # pythonfmu appends the FMU's resources folder to sys.path at every instantiation: keep one
-        # entry of each, so a worker that runs thousands of co-simulations stays as it started
-        seen = set()
-        sys.path[:] = [p for p in sys.path if not (p in seen or seen.add(p))]
     row["wall_time_s"] = round(time.perf_counter() - t0, 4)
     return row
 

@@ -1,4 +1,6 @@
 """Each FMU as a black box through fmpy: validation, standalone behaviour, state, bad input."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
@@ -307,3 +309,38 @@ def test_set_and_get_keep_element_order_and_types(fmu_paths):
     assert st.fmu.getBoolean([st.vr[f"failed[{i}]"] for i in range(1, 5)]) == [False, False, True, False]
     s.close()
     st.close()
+
+
+def test_instantiating_again_and_again_leaks_no_slave_class(fmu_paths):
+    """pythonfmu 0.7 re-runs the FMU script at every instantiation and keeps what it defines; the
+    build makes that script an import (orchestrator/build.py).  300 instances of each FMU, in a
+    fresh process: no new class objects, one sys.path entry per FMU, and a clean exit (the script's
+    namespace must survive pythonfmu's extra reference release)."""
+    import subprocess
+    import sys
+    code = f"""
+import gc, sys
+sys.path.insert(0, {str(Path(__file__).resolve().parent.parent)!r})
+from orchestrator.fmi import instantiate, release
+paths = {[str(p) for p in fmu_paths.values()]!r}
+before = len(sys.path)
+for k in range(300):
+    for i, p in enumerate(paths):
+        fmu, _ = instantiate(p, f"leak{{i}}_{{k}}")
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.doStep(0.0, 0.01)
+        fmu.terminate()
+        fmu.freeInstance()
+        release(f"leak{{i}}_{{k}}")
+gc.collect()
+names = ("CmgArray", "SteeringLaw", "Spacecraft")
+print("classes", sum(1 for o in gc.get_objects() if isinstance(o, type) and o.__name__ in names))
+print("path_growth", len(sys.path) - before)
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = dict(line.split() for line in r.stdout.splitlines())
+    assert int(out["classes"]) == 3          # one per FMU, however many instances
+    assert int(out["path_growth"]) <= len(fmu_paths)

@@ -10,8 +10,9 @@ from test_orchestrator import SCEN
 
 RUNS = 200
 WARM_UP = 20
-#: allowed growth of the resident set between run WARM_UP and the last run
-RSS_GROWTH_MAX_MB = 20.0
+#: allowed growth of the resident set between run WARM_UP and the last run (measured: 0.6 MB; 10.5 MB
+#: before the FMU scripts became imports, when pythonfmu kept a slave class per instantiation)
+RSS_GROWTH_MAX_MB = 5.0
 
 
 def rss_mb() -> float:
