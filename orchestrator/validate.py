@@ -17,9 +17,13 @@ class Check:
 
 
 def _const_input(values: dict) -> np.ndarray:
+    """fmpy's input table holding every value constant; the FMUs' failed[i] inputs are given too, as
+    working gimbals (fmpy warns about each input the table leaves out)."""
+    values = {**values, **_vec("failed", [False] * 4)}
     names = list(values)
-    row = tuple(float(values[n]) for n in names)
-    return np.array([(0.0,) + row, (1e9,) + row], dtype=[("time", float)] + [(n, float) for n in names])
+    row = tuple(values[n] if isinstance(values[n], bool) else float(values[n]) for n in names)
+    types = [(n, bool if isinstance(values[n], bool) else float) for n in names]
+    return np.array([(0.0,) + row, (1e9,) + row], dtype=[("time", float)] + types)
 
 
 def _vec(name, values):

@@ -344,3 +344,15 @@ print("path_growth", len(sys.path) - before)
     out = dict(line.split() for line in r.stdout.splitlines())
     assert int(out["classes"]) == 3          # one per FMU, however many instances
     assert int(out["path_growth"]) <= len(fmu_paths)
+
+
+def test_cmgsim_validate_runs_every_fmu_quietly(fmu_paths):
+    import subprocess
+    import sys
+    fmu_dir = next(iter(fmu_paths.values())).parent
+    r = subprocess.run([sys.executable, "-m", "orchestrator.cli", "validate", "--fmus", str(fmu_dir)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    rows = [line.split() for line in r.stdout.splitlines() if line.split()[:1] and line.split()[0] in fmu_paths]
+    assert sorted(row[0] for row in rows) == sorted(fmu_paths) and all(row[2:4] == ["0", "ok"] for row in rows)
+    assert "Warning" not in r.stdout + r.stderr      # every input the checks leave out was given
