@@ -79,9 +79,6 @@ class Scenario:
     master: str
     record: list[str] = field(default_factory=lambda: ["*"])
 
-    def line_of(self, needle: str) -> int | None:
-        return line_of(self.text, needle)
-
     def error(self, message: str, needle: str | None = None) -> ScenarioError:
         return located(ScenarioError, self.path, self.text, message, needle)
 
