@@ -128,7 +128,8 @@ def main(argv=None) -> int:
         medians[n] = statistics.median(ratios)
         print(f"  speed-up {base} -> {n} workers: median {medians[n]:.2f} of "
               f"{', '.join(f'{r:.2f}' for r in ratios)} ({same})")
-    print(f"  for comparison, two pure-Python loops in two processes: median {statistics.median(loops):.2f} x one alone")
+    print(f"  for comparison, two pure-Python loops in two processes: median {statistics.median(loops):.2f} "
+          f"x one alone")
     if args.check and 2 in medians and base == 1:
         return 0 if medians[2] >= GOAL else 1
     return 0

@@ -279,7 +279,8 @@ def local_gradient(J, tau, state: SteeringState):
     """Pseudoinverse plus null motion up the gradient of m: J+ tau + k (I - J+ J) grad m."""
     Jn = np.array(J)
     _, grad_m = measures.manipulability_gradient(state.array, state.sigma, Jn)
-    return np.add(pseudoinverse_solution(J, tau, state.gram), state.params.gradient_gain * (null_projector(Jn) @ grad_m))
+    null_motion = state.params.gradient_gain * (null_projector(Jn) @ grad_m)
+    return np.add(pseudoinverse_solution(J, tau, state.gram), null_motion)
 
 
 @dataclass(frozen=True)
