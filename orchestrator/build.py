@@ -27,13 +27,18 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: the script given to pythonfmu (see the module docstring)
 SHIM = '''"""pythonfmu entry point of {model}: the slave is in {module}.py (orchestrator/build.py)."""
+import ctypes
+
 from {module} import {model}  # noqa: F401
 
-# pythonfmu 0.7 runs this text again at every fmi2Instantiate and afterwards releases a reference to
-# this module's namespace that it never took (Py_DECREF of PyModule_GetDict's borrowed dict); a
-# script that defines functions leaks enough of them to hide that, one that only imports does not,
-# and the namespace would be freed under the module.  One reference kept per run balances it.
-globals().setdefault("_namespace_refs", []).append(globals())
+# pythonfmu 0.7 runs this text again at every fmi2Instantiate, with a locals dict of its own, and
+# afterwards releases a reference to this module's namespace that it never took (Py_DECREF of
+# PyModule_GetDict's borrowed dict).  A script that defines functions leaks enough references to hide
+# that; one that only imports does not, and the namespace would be freed under the module.  So each
+# such run takes the reference pythonfmu will release.  (Keeping the namespace in a list instead
+# leaves the count short: freeing that list at interpreter exit freed the namespace twice.)
+if locals() is not globals():
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(globals()))
 '''
 
 

@@ -356,3 +356,33 @@ def test_cmgsim_validate_runs_every_fmu_quietly(fmu_paths):
     rows = [line.split() for line in r.stdout.splitlines() if line.split()[:1] and line.split()[0] in fmu_paths]
     assert sorted(row[0] for row in rows) == sorted(fmu_paths) and all(row[2:4] == ["0", "ok"] for row in rows)
     assert "Warning" not in r.stdout + r.stderr      # every input the checks leave out was given
+
+
+def test_the_fmu_script_namespace_keeps_an_exact_reference_count(fmu_paths):
+    """pythonfmu 0.7 releases a reference to the FMU script's namespace at every instantiation
+    that it never took; the script takes one per run (orchestrator/build.py).  After 30 instances,
+    with the module dropped, the namespace's count must be exactly the references that exist: a
+    shortfall frees it while still in use (glibc's "corrupted double-linked list" at exit)."""
+    import subprocess
+    import sys
+    code = f"""
+import gc, sys
+sys.path.insert(0, {str(Path(__file__).resolve().parent.parent)!r})
+from orchestrator.fmi import instantiate, release
+for k in range(30):
+    fmu, _ = instantiate({str(fmu_paths["CmgArray"])!r}, f"ns{{k}}")
+    fmu.terminate()
+    fmu.freeInstance()
+    release(f"ns{{k}}")
+ns = sys.modules.pop("cmg_array_fmu").__dict__
+gc.collect()
+held = 0         # references to ns that exist: entries of the containers that refer to it
+for r in gc.get_referrers(ns):
+    items = r.values() if isinstance(r, dict) else r if isinstance(r, (list, tuple)) else ()
+    held += sum(1 for x in items if x is ns)
+print(sys.getrefcount(ns) - 1, held)             # - 1: getrefcount's own argument
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    refcount, held = map(int, r.stdout.split())
+    assert held >= 1 and refcount == held       # here: the global name ns, nothing unaccounted for
