@@ -18,7 +18,7 @@ and, where needed, ``start()`` (initialization ends) and ``internal_state()`` /
 What this base adds to pythonfmu, once for every slave:
 
 * vector variables as FMI structured names (``x[1]``, ``I[2,3]``) backed by numpy
-  arrays, with getters and setters generated from the table;
+  arrays, registered from the table;
 * units (``unit`` attributes and ``UnitDefinitions``), ``initial`` attributes,
   ``variability="fixed"`` parameters, and a complete ``ModelStructure``
   (Outputs with their direct dependencies, InitialUnknowns), which pythonfmu
@@ -147,28 +147,12 @@ class CmgSlave(Fmi2Slave):
     def _register(self, var: Var, name: str, idx: tuple):
         arr = self.v[var.name]
         cls = {"Real": Real, "Integer": Integer, "Boolean": Boolean}[var.kind]
-        convert = {"Real": float, "Integer": int, "Boolean": bool}[var.kind]
         variability = (Fmi2Variability.fixed if var.causality == "parameter" else
                        Fmi2Variability.continuous if var.kind == "Real" else Fmi2Variability.discrete)
-
-        if var.causality == "output":
-            def getter(arr=arr, idx=idx):
-                self._sync()
-                return convert(arr[idx])
-        else:
-            def getter(arr=arr, idx=idx):
-                return convert(arr[idx])
-
-        def setter(value, arr=arr, idx=idx, param=var.causality == "parameter"):
-            arr[idx] = value
-            self._stale_outputs = True
-            if param:
-                self._stale_params = True
-
-        sv = cls(name, causality=CAUSALITY[var.causality], variability=variability,
-                 description=var.description, getter=getter, setter=None if var.causality == "output" else setter)
+        sv = cls(name, causality=CAUSALITY[var.causality], variability=variability, description=var.description)
         self.register_variable(sv)
-        # the fast paths of get_*/set_* below: one flat view of the array and the element's index in it
+        # no getter or setter of pythonfmu's kind: get_*/set_* below (which to_xml uses for the start
+        # values too) read and write through one flat view of the array and the element's index in it
         flat = arr.reshape(-1)
         pos = int(np.ravel_multi_index(idx, var.shape)) if var.shape else 0
         vr = sv.value_reference

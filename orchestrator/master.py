@@ -447,40 +447,40 @@ class CoSimulation:
             inst.forget_inputs()
 
     def _row_plan(self):
-        """Where each column of a row comes from: time, a value of self.V, a constant, a signal."""
+        """The distinct values of a row (time, self.V, the constant and the varying input signals)
+        and, for each column of self.columns, its position among them."""
         plan = self.__dict__.get("_row")
         if plan is None:
-            nv = len(self.index)
-            src, consts, varying = [0], [], []         # src: positions in [t, *V, *constants, *varying]
+            cols, consts, varying = [], [], []
             for inst in self.instances.values():
                 for n in inst.names("input"):
                     key = (inst.name, n)
                     if key in self.links:
-                        src.append(1 + self.index[self.links[key]])
+                        cols.append(("V", self.index[self.links[key]]))
                     elif self.signals[key].time.size == 1:
-                        consts.append(self.signals[key].at(0.0))
-                        src.append(1 + nv + len(consts) - 1)
+                        cols.append(("const", len(consts)))
+                        consts.append(float(self.signals[key].at(0.0)))
                     else:
+                        cols.append(("signal", len(varying)))
                         varying.append(self.signals[key])
-                        src.append(-len(varying))
-                src.extend(1 + self.index[(inst.name, n)] for n in inst.names("output"))
-            src = [k if k >= 0 else 1 + nv + len(consts) + (-k - 1) for k in src]
-            plan = self._row = (src, consts, varying)
+                cols.extend(("V", self.index[(inst.name, n)]) for n in inst.names("output"))
+            offset = {"V": 1, "const": 1 + len(self.V), "signal": 1 + len(self.V) + len(consts)}
+            plan = self._row = ([0] + [offset[kind] + i for kind, i in cols], consts, varying)
         return plan
 
-    def row_text(self) -> str:
-        """The CSV line of now: time, then every input and output in the order of self.columns.
+    def row(self) -> tuple[list[float], str]:
+        """Now as a row of result.csv (time, then every input and output in the order of
+        self.columns): its numbers and its CSV line.
 
         Each distinct value is formatted once (repr: an exact round trip): a connected input
         repeats its source output, so formatting each value of self.V once and reusing the text
         nearly halves the cost of the recorder, the largest part of the master.
         """
         src, consts, varying = self._row_plan()
-        if "_row_const_text" not in self.__dict__:
-            self._row_const_text = [repr(float(c)) for c in consts]
-        text = [repr(float(self.t)), *map(repr, self.V), *self._row_const_text,
-                *(repr(float(sig.at(self.t))) for sig in varying)]
-        return ",".join([text[k] for k in src]) + "\n"
+        t = float(self.t)
+        values = [t, *self.V, *consts, *(float(sig.at(t)) for sig in varying)]
+        text = list(map(repr, values))
+        return [values[k] for k in src], ",".join([text[k] for k in src]) + "\n"
 
     def close(self):
         from .fmi import release

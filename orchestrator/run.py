@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .master import CoSimulation, SimulationError, communication_points
-from .scenario import ScenarioError, check_experiment, load_scenario
+from .scenario import ScenarioError, load_scenario
 
 #: m below which the array counts as singular in the summary
 SINGULAR_M = 0.05
@@ -75,8 +75,7 @@ def _prepared(path, step=None, master=None, stop_time=None, inputs=None):
         scen.stop_time = float(stop_time)
     if inputs:
         scen.inputs.update(inputs)
-    check_experiment(scen)
-    return scen
+    return scen         # CoSimulation checks the experiment
 
 
 def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_dir="build/fmus",
@@ -154,11 +153,14 @@ class _Rows:
 
     ROWS_PER_WRITE = 50
 
-    def __init__(self, fh):
+    def __init__(self, fh, numbers: list):
         self.fh, self.pending = fh, []
+        self.numbers = numbers          # each row also as numbers, appended as it is added
 
-    def add(self, line: str):
-        """One row, formatted (CoSimulation.row_text)."""
+    def add(self, row: tuple[list[float], str]):
+        """One row: its numbers and its line (CoSimulation.row)."""
+        numbers, line = row
+        self.numbers.append(numbers)
         self.pending.append(line.encode())
         if len(self.pending) >= self.ROWS_PER_WRITE:
             self.flush()
@@ -198,20 +200,22 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, resume: dict | 
     in_main = threading.current_thread() is threading.main_thread()   # signals can only be caught there
     handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)} if in_main else {}
     t_wall = time.perf_counter() - (resume["wall_time_s"] if resume else 0.0)
+    numbers = []         # the rows of the result as numbers (what summarize and the figures read)
     try:
         sim.setup()
         with open(out / "result.csv", "r+b", buffering=0) as fh:
-            rows = _Rows(fh)
+            rows = _Rows(fh, numbers)
             try:
                 if resume is None:
                     fh.seek(0, os.SEEK_END)
-                    rows.add(sim.row_text())
+                    rows.add(sim.row())
                     k0 = 0
                 else:
                     sim.set_state(resume["master_state"])
                     k0 = resume["index"]
                     fh.truncate(resume["csv_bytes"])
                     fh.seek(0, os.SEEK_END)
+                    numbers.extend(_read_rows(out / "result.csv"))       # the rows before the checkpoint
                 next_ck = (points[k0] + every) if every else None
                 for k in range(k0 + 1, len(points)):
                     if stop["signal"] is not None:
@@ -221,7 +225,7 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, resume: dict | 
                                           + (f"; continue with `cmgsim resume {out}`" if every else ""))
                     sim.step(points[k] - points[k - 1])
                     sim.t = points[k]
-                    rows.add(sim.row_text())
+                    rows.add(sim.row())
                     bar.update(k)
                     if every and points[k] >= next_ck - 1e-9 * scen.step:
                         _write_checkpoint(out, plan, sim, k, rows.tell(), time.perf_counter() - t_wall)
@@ -236,7 +240,7 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, resume: dict | 
         bar.close()
         sim.close()
     wall = time.perf_counter() - t_wall
-    data = _read_result(out / "result.csv", len(sim.columns))
+    data = np.array(numbers) if numbers else np.empty((0, len(sim.columns)))
     summary = summarize(sim, data, wall)
     summary["failed"] = str(failure) if failure else None
     if failure is None and plan.get("compare_reference", True):
@@ -252,12 +256,11 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, resume: dict | 
     return result
 
 
-def _read_result(path: Path, ncols: int) -> np.ndarray:
-    """result.csv back as an array (values are written with repr, so they round-trip exactly)."""
+def _read_rows(path: Path) -> list[list[float]]:
+    """The rows of result.csv as numbers (they are written with repr, so they round-trip exactly)."""
     with open(path) as fh:
         lines = fh.read().splitlines()[1:]
-    data = np.array([[float(x) for x in line.split(",")] for line in lines if line]) if len(lines) else None
-    return data if data is not None and data.size else np.empty((0, ncols))
+    return [[float(x) for x in line.split(",")] for line in lines if line]
 
 
 def column(columns: list[str], data: np.ndarray, name: str) -> np.ndarray | None:
