@@ -14,9 +14,8 @@ import numpy as np
 
 from .master import CoSimulation, SimulationError, communication_points
 from .scenario import ScenarioError, load_scenario
+from .sweep import SINGULAR_M  # m below which the array counts as singular in the summary (one home)
 
-#: m below which the array counts as singular in the summary
-SINGULAR_M = 0.05
 #: attitude error at the stop time below which a maneuver counts as completed, rad (0.057 deg)
 COMPLETED_ATT_ERROR = 1e-3
 

@@ -102,7 +102,8 @@ from pathlib import Path
 # that of its FMU snapshot even when the project's sources are edited while it runs or before it is
 # resumed.
 
-#: m below which the array counts as singular (orchestrator.run.SINGULAR_M)
+#: m below which the array counts as singular, in sweeps and in every run's summary (orchestrator.run
+#: takes it from here: this module imports no numpy, so `cmgsim --help` stays fast)
 SINGULAR_M = 0.05
 
 #: "internal singularity before saturation": at the first m < SINGULAR_M, the momentum along the
@@ -199,8 +200,8 @@ def load_sweep(path, fmu_dir="build/fmus") -> Sweep:
     Raises SweepError (file:line: message) before anything runs.
     """
     from .master import CoSimulation
-    from .run import ensure_fmus
-    from .scenario import ScenarioError, check_experiment, load_scenario, read_toml
+    from .run import _prepared, ensure_fmus
+    from .scenario import MASTERS, ScenarioError, load_scenario, read_toml
 
     path = Path(path)
     text, data = read_toml(path, SweepError, "sweep")
@@ -231,8 +232,8 @@ def load_sweep(path, fmu_dir="build/fmus") -> Sweep:
         if key not in EXPERIMENT_KEYS:
             raise sw.error(f"unknown key {key!r} in [experiment]; expected {', '.join(EXPERIMENT_KEYS)}", key)
         if key == "master":
-            if v not in ("gauss-seidel", "jacobi"):
-                raise sw.error(f"master = {v!r}; choose gauss-seidel or jacobi", key)
+            if v not in MASTERS:
+                raise sw.error(f"master = {v!r}; choose {' or '.join(MASTERS)}", key)
         elif not _is_number(v) or v <= 0:
             raise sw.error(f"{key} = {v!r} must be a positive number", key)
     sw.experiment = dict(exp)
@@ -276,14 +277,10 @@ def load_sweep(path, fmu_dir="build/fmus") -> Sweep:
     draws = _draws(sw)
     for g, point in enumerate(sw.grid_points):
         spec = _spec(sw, g, point, 0, draws, fmu_dir)
-        trial = load_scenario(sw.scenario)
-        trial.inputs.update(spec["inputs"])
-        trial.master = sw.experiment.get("master", trial.master)
-        trial.step = float(sw.experiment.get("step", trial.step))
-        trial.stop_time = float(sw.experiment.get("stop_time", trial.stop_time))
         try:
-            check_experiment(trial)
-            CoSimulation(trial, Path(fmu_dir), spec["overrides"])
+            trial = _prepared(sw.scenario, sw.experiment.get("step"), sw.experiment.get("master"),
+                              sw.experiment.get("stop_time"), spec["inputs"])
+            CoSimulation(trial, Path(fmu_dir), spec["overrides"])      # checks the experiment too
         except ScenarioError as exc:
             raise sw.error(f"run {spec['run_id']} ({', '.join(f'{v.key} = {x}' for v, x in zip(sw.grid, point))}"
                            f"): {exc}") from None
