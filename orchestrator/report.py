@@ -27,9 +27,9 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-NUMERIC = ("min_m", "t_first_singular", "h_at_first_singular", "hu_at_first_singular", "envelope_at_first_singular",
-           "t_torque_lost", "torque_lost_time", "max_h", "max_h_frac", "final_att_error", "settling_time",
-           "wall_time_s")
+from .sweep import OUTCOME_COLUMNS
+
+NUMERIC = tuple(c for c in OUTCOME_COLUMNS if c != "outcome")
 REQUIRED = ("run_id", "law", "outcome") + NUMERIC
 
 #: a run whose largest |h| stays below this fraction of the envelope's distance along h never got near it
@@ -161,23 +161,23 @@ def markdown_table(stats: list[LawStats]) -> str:
 
 
 def _panels(n: int):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .plots import _plt
+    plt = _plt()
     cols = min(3, n)
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows), squeeze=False)
     for ax in axes.flat[n:]:
         ax.set_visible(False)
-    return plt, fig, list(axes.flat[:n])
+    return fig, list(axes.flat[:n])
 
 
 def min_m_figure(rows: list[dict], path: Path) -> Path:
     import numpy as np
+    from .plots import _save
     from .sweep import SINGULAR_M
     good = [r for r in rows if not r["outcome"].startswith("failed") and r["min_m"] is not None]
     laws = sorted({r["law"] for r in good})
-    plt, fig, axes = _panels(max(len(laws), 1))
+    fig, axes = _panels(max(len(laws), 1))
     floor = 1e-8
     top = max([r["min_m"] for r in good] + [1.0])
     bins = np.logspace(math.log10(floor), math.log10(top) + 0.05, 41)
@@ -192,18 +192,16 @@ def min_m_figure(rows: list[dict], path: Path) -> Path:
     if axes:
         axes[0].legend(fontsize=8)
     fig.suptitle("Minimum manipulability per run")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def h_envelope_figure(rows: list[dict], path: Path) -> Path:
     import numpy as np
+    from .plots import _save
     from .sweep import INTERNAL_FRACTION
     good = [r for r in rows if not r["outcome"].startswith("failed")]
     laws = sorted({r["law"] for r in good})
-    plt, fig, axes = _panels(max(len(laws), 1))
+    fig, axes = _panels(max(len(laws), 1))
     pts = [r for r in good if r["hu_at_first_singular"] is not None and r["envelope_at_first_singular"] is not None]
     hi = max([r["envelope_at_first_singular"] for r in pts] + [r["hu_at_first_singular"] for r in pts] + [1.0])
     lo = min([r["envelope_at_first_singular"] for r in pts] + [hi]) * 0.95
@@ -224,10 +222,7 @@ def h_envelope_figure(rows: list[dict], path: Path) -> Path:
         ax.set_ylabel("u.h at first m < 0.05 (N.m.s)")
         ax.legend(fontsize=7, loc="lower right")
     fig.suptitle("Momentum along the singular direction u at the first m < 0.05, against the envelope along u")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def write_report(folder: Path) -> tuple[str, list[Path]]:
