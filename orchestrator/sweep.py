@@ -487,8 +487,7 @@ def _run_one(spec: dict) -> dict:
     except Interrupted:          # SIGTERM or Ctrl-C in the worker: not a finished run, no row
         raise
     except Exception as exc:     # a failed run is a row
-        text = " ".join(str(exc).split()) or type(exc).__name__
-        row["outcome"] = f"failed: {text}"
+        row = _failed_row(spec, " ".join(str(exc).split()) or type(exc).__name__)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     row["wall_time_s"] = round(time.perf_counter() - t0, 4)
@@ -622,12 +621,14 @@ def _cell(x) -> str:
     return str(x)
 
 
+def _whole_lines(text: str) -> str:
+    """text up to and with its last newline: a last line cut off mid-write dropped."""
+    return text[: text.rfind("\n") + 1]
+
+
 def read_rows(path) -> tuple[list[str], list[dict]]:
     """(header, rows as {column: text}) of a runs.csv; a last line cut off mid-write is ignored."""
-    text = Path(path).read_text(encoding="utf-8")
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
-    lines = list(csv.reader(text.splitlines()))
+    lines = list(csv.reader(_whole_lines(Path(path).read_text(encoding="utf-8")).splitlines()))
     if not lines:
         return [], []
     header, rows = lines[0], []
@@ -645,9 +646,10 @@ class RowWriter:
         new = not path.is_file() or path.stat().st_size == 0
         if not new:
             text = path.read_text(encoding="utf-8")
-            if not text.endswith("\n"):            # a row cut off mid-write: drop it (it is run again)
+            whole = _whole_lines(text)
+            if whole != text:                      # a row cut off mid-write: drop it (it is run again)
                 with open(path, "r+", encoding="utf-8") as fh:
-                    fh.truncate(len(text[: text.rfind("\n") + 1].encode("utf-8")))
+                    fh.truncate(len(whole.encode("utf-8")))
         self.fh = open(path, "a", newline="", encoding="utf-8")
         self.writer = csv.writer(self.fh, lineterminator="\n")
         if new:
