@@ -194,9 +194,10 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
-def load_sweep(path, fmu_dir="build/fmus") -> Sweep:
+def load_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
     """Read and check a sweep file; every name is checked against the base scenario's FMUs.
 
+    ``rebuild``: False checks against the FMUs in fmu_dir as they are (a sweep's snapshot).
     Raises SweepError (file:line: message) before anything runs.
     """
     from .master import CoSimulation
@@ -259,7 +260,8 @@ def load_sweep(path, fmu_dir="build/fmus") -> Sweep:
     except ScenarioError as exc:
         raise sw.error(f"base scenario: {exc}", "scenario") from None
     try:
-        sim = CoSimulation(scen, ensure_fmus(Path(fmu_dir)))
+        fmu_dir = ensure_fmus(Path(fmu_dir)) if rebuild else Path(fmu_dir)
+        sim = CoSimulation(scen, fmu_dir)
     except ScenarioError as exc:
         raise sw.error(f"base scenario: {exc}", "scenario") from None
     models = sim.models
@@ -936,9 +938,13 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
     ``resume``): drop the rows whose outcome is failed from runs.csv and run them again.
     Raises SweepError for a mistake in the sweep file or the request, before anything runs.
     """
-    sw = load_sweep(sweep_path, fmu_dir)
     out = Path(out_dir) if out_dir is not None else Path("out") / Path(sweep_path).stem
     csv_path, meta_path = out / "runs.csv", out / "sweep.json"
+    fmus = out / "fmus"
+    existing = read_rows(csv_path) if csv_path.is_file() and csv_path.stat().st_size > 0 else None
+    continuing = resume and existing is not None and bool(existing[1])
+    # a sweep continues on its own snapshot of the FMUs, as it is; a new one on fmu_dir's, built if stale
+    sw = load_sweep(sweep_path, fmus, rebuild=False) if continuing else load_sweep(sweep_path, fmu_dir)
     meta = {"sweep": str(Path(sweep_path).resolve()), "description": sw.description,
             "scenario": str(sw.scenario), "runs": sw.total, "seed": sw.seed,
             "sweep_sha256": _sha256(sw.text.encode()),
@@ -946,17 +952,17 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
             "singular_m": SINGULAR_M, "internal_fraction": INTERNAL_FRACTION, "torque_lost": TORQUE_LOST,
             "settle_deg": SETTLE_DEG}
     done: set[int] = set()
-    if csv_path.is_file() and csv_path.stat().st_size > 0:
+    if existing is not None:
         if not resume:
             raise SweepError(f"{csv_path} exists: pass --resume to continue that sweep, or choose another --out")
         old = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
-        meta["fmus"] = _fmu_hashes(out / "fmus")
+        meta["fmus"] = _fmu_hashes(fmus)
         for key, what in (("sweep_sha256", f"the sweep file {sweep_path}"), ("scenario_sha256",
                           f"the scenario {sw.scenario}"), ("fmus", f"the FMUs in {out / 'fmus'}")):
             if old.get(key) != meta[key]:
                 raise SweepError(f"{out}: cannot resume: {what} changed since its rows were written; "
                                  f"start a new --out")
-        header, rows = read_rows(csv_path)
+        header, rows = existing
         if header != sw.columns:
             raise SweepError(f"{csv_path}: its columns are not this sweep's; start a new --out")
         if retry_failed:
@@ -973,10 +979,9 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
         if workers < 1:
             raise SweepError(f"--workers {workers}: need at least 1")
     out.mkdir(parents=True, exist_ok=True)
-    fmus = out / "fmus"
     if not done:                     # a new sweep (or one with no row yet): copy the current FMUs
         _snapshot_fmus(fmu_dir, fmus)
-    meta["fmus"] = _fmu_hashes(fmus)
+        meta["fmus"] = _fmu_hashes(fmus)
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
 
     todo = [s for s in run_specs(sw, fmus) if s["run_id"] not in done]
