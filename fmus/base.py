@@ -188,19 +188,69 @@ def _package_version() -> str:
         return "unknown"
 
 
-def geometry_parameters(geometry, whose: str = "") -> tuple[Var, Var]:
+def geometry_parameters(geometry, whose: str = "") -> tuple[Var, ...]:
     """The parameters that fix an array of a cmgphysics.kinematics.Geometry: each unit's wheel momentum
-    and the skew angle (``whose``: appended to their descriptions)."""
-    return (Var("h_wheel", "parameter", [1.0] * geometry.n, "N.m.s", f"wheel angular momentum of each unit{whose}",
-                (geometry.n,), low=0.0, strict=True),
-            Var("skew_angle", "parameter", math.radians(geometry.skew_deg), "rad",
-                f"{geometry.name} skew angle theta{whose}", low=0.0, high=math.pi / 2, strict=True))
+    and, for a parametric family (the pyramids, the roofs), the skew angle (``whose``: appended to their
+    descriptions).  A fixed table (the box) has no skew angle to give, so no skew_angle parameter."""
+    h_wheel = Var("h_wheel", "parameter", [1.0] * geometry.n, "N.m.s", f"wheel angular momentum of each unit{whose}",
+                  (geometry.n,), low=0.0, strict=True)
+    if not geometry.parametric:
+        return (h_wheel,)
+    return (h_wheel, Var("skew_angle", "parameter", math.radians(geometry.skew_deg), "rad",
+                         f"{geometry.name} skew angle theta{whose}", low=0.0, high=math.pi / 2, strict=True))
+
+
+def model_name(base: str, geometry) -> str:
+    """The model name (class name, modelIdentifier, FMU file stem) of slave ``base`` built for a
+    cmgphysics.kinematics.Geometry: ``base`` itself for the default geometry (CmgArray), else
+    ``base_<key>`` (CmgArray_roof6): an FMI 2.0 model has fixed vector sizes, so each array is a model."""
+    from cmgphysics.kinematics import DEFAULT_GEOMETRY
+    return base if geometry.key == DEFAULT_GEOMETRY.key else f"{base}_{geometry.key}"
+
+
+def split_model_name(name: str) -> tuple[str, object]:
+    """(base, geometry) of a name :func:`model_name` makes: ("CmgArray", GEOMETRIES["roof6"]) for
+    CmgArray_roof6, (name, None) for a name without a geometry's key (CmgArray, Spacecraft, another's)."""
+    from cmgphysics.kinematics import GEOMETRIES
+    base, _, key = name.rpartition("_")
+    if base and key in GEOMETRIES and model_name(base, GEOMETRIES[key]) == name:
+        return base, GEOMETRIES[key]
+    return name, None
+
+
+#: the tool name under which the model description's VendorAnnotations carry the array's geometry
+ANNOTATION_TOOL = "cmgsim"
+
+
+def geometry_annotation(geometry) -> Element:
+    """<Tool name="cmgsim"><Geometry ...><Unit .../>...</Geometry></Tool>: the geometry an FMU was built
+    for, in its model description (VendorAnnotations), so that a host can compare two FMUs without
+    running them: its key, name, number of gimbals, whether the skew angle is a parameter, its default
+    (deg) and the unit table (gimbal axis, spin axis at sigma = 0, body frame) at that default."""
+    tool = Element("Tool", name=ANNOTATION_TOOL)
+    g = SubElement(tool, "Geometry", key=geometry.key, name=geometry.name, n=str(geometry.n),
+                   parametric=str(geometry.parametric).lower(), skew_deg=_number(geometry.skew_deg),
+                   source=geometry.source)
+    for unit in geometry.units():
+        SubElement(g, "Unit", gimbal_axis=" ".join(repr(x) for x in unit.gimbal_axis),
+                   spin_axis=" ".join(repr(x) for x in unit.spin_axis))
+    return tool
+
+
+def geometry_text(geometry) -> str:
+    """The geometry in words, for descriptions and documentation."""
+    skew = (f"skew angle a parameter, default {_number(geometry.skew_deg)} deg" if geometry.parametric else
+            "a fixed table, no skew angle")
+    return f"{geometry.name} (geometry {geometry.key}: {geometry.n} gimbals, {skew}; {geometry.source})"
 
 
 class CmgSlave(Fmi2Slave):
     """Base of the cmgsim slaves; see the module docstring."""
 
     INTERFACE: ClassVar[tuple[Var, ...]] = ()
+    #: the cmgphysics.kinematics.Geometry of a slave of the CMG array (None: the slave has none); the
+    #: model description records it (geometry_annotation)
+    GEOMETRY: ClassVar[Any] = None
     author = "cmgsim"
     license = "MIT"
 
@@ -294,10 +344,11 @@ class CmgSlave(Fmi2Slave):
         return arr
 
     def geometry_array(self):
-        """The array of the class's GEOMETRY with the h_wheel and skew_angle parameters; ModelError
-        naming a value it cannot take."""
+        """The array of the class's GEOMETRY with the h_wheel and skew_angle parameters (a fixed table has
+        no skew_angle); ModelError naming a value it cannot take."""
         hw = self.checked("h_wheel")
-        return self.GEOMETRY.array(hw.copy(), math.degrees(float(self.checked("skew_angle"))))
+        skew = math.degrees(float(self.checked("skew_angle"))) if "skew_angle" in self.v else None
+        return self.GEOMETRY.array(hw.copy(), skew)
 
     def check_inputs(self):
         """ModelError naming the first non-finite Real input (set_real flags when one may be)."""
@@ -487,6 +538,10 @@ class CmgSlave(Fmi2Slave):
             u = SubElement(units, "Unit", name=name)
             SubElement(u, "BaseUnit", {k: str(v) for k, v in exps.items()})
         root.insert(list(root).index(cosim) + 1, units)
+        if self.GEOMETRY is not None:       # VendorAnnotations: after DefaultExperiment, before ModelVariables
+            annotations = Element("VendorAnnotations")
+            annotations.append(geometry_annotation(self.GEOMETRY))
+            root.insert(list(root).index(root.find("ModelVariables")), annotations)
 
         index_of, kind_of, base_of = {}, {}, {}
         for i, sv in enumerate(root.find("ModelVariables"), start=1):

@@ -83,12 +83,15 @@ if locals() is not globals():
 
 @dataclass(frozen=True)
 class FmuSpec:
-    """Where an FMU's slave lives; the single list of the project's FMUs."""
+    """Where an FMU's slave lives; FMUS is the single list of the project's FMUs, and a slave of the CMG
+    array (one with a GEOMETRY) has a variant per geometry of cmgphysics.kinematics.GEOMETRIES
+    (:meth:`for_geometry`), named by fmus.base.model_name."""
 
     folder: str       #: folder under fmus/
     module: str       #: script module name (distinct per FMU)
     model: str        #: class name = modelIdentifier = FMU file stem
     instance: str     #: default instance name in scenarios
+    geometry: str | None = None     #: the geometry's key of a variant (None: the slave's own, FMUS)
 
     @property
     def script(self) -> Path:
@@ -102,12 +105,55 @@ class FmuSpec:
     def slave_class(self):
         return getattr(importlib.import_module(f"fmus.{self.folder}.{self.module}"), self.model)
 
+    @property
+    def shim(self) -> str:
+        """The name of the script pythonfmu is given (module docstring): the module's, with the geometry's
+        key for a variant (pythonfmu imports it by name, and a build of several keeps each apart)."""
+        return self.module if self.geometry is None else f"{self.module}_{self.geometry}"
+
+    @property
+    def per_geometry(self) -> bool:
+        """The slave models the CMG array: it is built for each geometry."""
+        return self.slave_class().GEOMETRY is not None
+
+    def for_geometry(self, key: str) -> "FmuSpec":
+        """The spec of this slave built for geometry ``key`` (the default geometry: this spec)."""
+        from cmgphysics.kinematics import GEOMETRIES
+        from fmus.base import model_name
+        base = FmuSpec(self.folder, self.module, self.model, self.instance)
+        if self.geometry is not None or not self.per_geometry:
+            raise ValueError(f"{self.model} is not a slave that is built per geometry")
+        name = model_name(self.model, GEOMETRIES[key])
+        return base if name == self.model else FmuSpec(self.folder, self.module, name, self.instance, key)
+
 
 FMUS = (
     FmuSpec("cmg_array", "cmg_array_fmu", "CmgArray", "cmg"),
     FmuSpec("steering", "steering_fmu", "SteeringLaw", "steering"),
     FmuSpec("spacecraft", "spacecraft_fmu", "Spacecraft", "spacecraft"),
 )
+
+
+def array_specs(key: str) -> list[FmuSpec]:
+    """The specs of the FMUs of the array of geometry ``key``: its CmgArray and SteeringLaw (UserError
+    naming the choices for a key that is not in cmgphysics.kinematics.GEOMETRIES)."""
+    from cmgphysics.kinematics import GEOMETRIES
+    if key not in GEOMETRIES:
+        raise UserError(f"no array {key!r}; choose one of {', '.join(GEOMETRIES)} (cmgphysics.kinematics.GEOMETRIES)")
+    return [spec.for_geometry(key) for spec in FMUS if spec.per_geometry]
+
+
+def spec_of(model: str) -> FmuSpec | None:
+    """The spec of a built-in model by name (CmgArray, CmgArray_roof6, Spacecraft); None if it is none."""
+    from fmus.base import split_model_name
+    for spec in FMUS:
+        if spec.model == model:
+            return spec
+    base, geometry = split_model_name(model)
+    for spec in FMUS:
+        if spec.model == base and geometry is not None and spec.per_geometry:
+            return spec.for_geometry(geometry.key)
+    return None
 
 
 #: the FMUs' linux64 binary, in front of pythonfmu's (module docstring), and the name it loads that one by
@@ -159,7 +205,7 @@ def documentation_html(spec: FmuSpec) -> str:
 <style>body{{font-family:sans-serif;max-width:60em;margin:2em auto}} pre{{background:#f4f4f4;padding:1em}}
 table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:.2em .5em;font-size:90%}}</style></head>
 <body><h1>{spec.model}</h1><p>{html.escape(cls.description)}</p>
-<h2>Equations and conventions</h2><pre>{html.escape(module.__doc__ or '')}</pre>
+{geometry_html(cls.GEOMETRY)}<h2>Equations and conventions</h2><pre>{html.escape(module.__doc__ or '')}</pre>
 <h2>Variables</h2><p>Vectors use FMI structured names, 1-based: <code>x[1]</code>, <code>I[2,3]</code>.</p>
 <p>Ranges in interval notation: a round bracket excludes its bound (the modelDescription's min and max cannot).</p>
 <table><tr><th>name</th><th>causality</th><th>type</th><th>unit</th><th>start</th><th>range</th><th>description</th></tr>
@@ -170,9 +216,32 @@ spacecraft attitude control using single gimbal control moment gyroscopes, Texas
 """
 
 
+def geometry_html(geometry) -> str:
+    """The section of index.html that says which array the FMU is built for ("" for an FMU without one):
+    its definition and its table of units, as the model description's VendorAnnotations carry them."""
+    if geometry is None:
+        return ""
+    from fmus.base import geometry_text
+    skew = (f"The table below is at the default skew angle, {geometry.skew_deg:g} deg; the skew_angle parameter "
+            f"turns it (cmgphysics.kinematics, {geometry.key})." if geometry.parametric else
+            "The table is fixed: there is no skew angle, and no skew_angle parameter.")
+    rows = "\n".join(f"<tr><td>{i}</td><td>{' '.join(f'{x:.6f}' for x in u.gimbal_axis)}</td>"
+                     f"<td>{' '.join(f'{x:.6f}' for x in u.spin_axis)}</td></tr>"
+                     for i, u in enumerate(geometry.units(), start=1))
+    return f"""<h2>The array</h2><p>{html.escape(geometry_text(geometry))}.  {html.escape(skew)}  Vectors of
+{geometry.n} elements (one per gimbal) have this order.  The model description carries the same in
+VendorAnnotations (Tool "cmgsim", element Geometry).</p>
+<table><tr><th>unit</th><th>gimbal axis g (body frame)</th><th>spin axis a at sigma = 0</th></tr>
+{rows}</table>
+"""
+
+
 def reference_files(spec: FmuSpec) -> list[Path]:
     """The FMU's reference result (fmus/reference_results.py): input, options, expected output and the
-    fmpy command, from ``fmus/<folder>/reference/``, shipped in its documentation folder."""
+    fmpy command, from ``fmus/<folder>/reference/``, shipped in its documentation folder (a geometry's
+    variant has none: the reference is the default geometry's)."""
+    if spec.geometry is not None:
+        return []
     return sorted(p for p in (ROOT / "fmus" / spec.folder / "reference").glob("*") if p.is_file())
 
 
@@ -192,8 +261,9 @@ def _build_imports():
 
 
 def build_fmus(out_dir: Path | str = "build/fmus", models=None) -> dict[str, Path]:
-    """Build every FMU (or those of ``models``, by name) into out_dir; returns {model name: path}.  Each
-    is built aside and moved into place whole."""
+    """Build the FMUs of FMUS (or those of ``models``, by name: any of FMUS, or a geometry's variant such
+    as CmgArray_roof6, spec_of) into out_dir; returns {model name: path}.  Each is built aside and moved
+    into place whole."""
     from pythonfmu.builder import FmuBuilder
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
@@ -203,13 +273,11 @@ def build_fmus(out_dir: Path | str = "build/fmus", models=None) -> dict[str, Pat
     files = bundle_sources()
     with tempfile.TemporaryDirectory(prefix="cmgsim_build_") as tmp, _build_imports() as created:
         front = compile_front(Path(tmp) / "fmi2_front.so")
-        for spec in FMUS:
-            if models is not None and spec.model not in models:
-                continue
+        for spec in _specs(models):
             # names of this FMU's own: each imports everything from its own resources folder, which
             # a host may remove (fmpy.simulate_fmu does) while another FMU of the build still runs
             tag = bundle_tag({**files, "model": spec.model})
-            folder = Path(tmp) / spec.module      # the shim's folder, where pythonfmu imports from
+            folder = Path(tmp) / spec.shim        # the shim's folder, where pythonfmu imports from
             for name, text in files.items():
                 package, _, module = name.partition("/")
                 if "/" not in module:              # a module of a BUNDLED package (the slaves below)
@@ -218,8 +286,8 @@ def build_fmus(out_dir: Path | str = "build/fmus", models=None) -> dict[str, Pat
             project = [folder / f"{package}_{tag}" for package in BUNDLED]
             model = folder / f"{spec.module}_{tag}.py"
             model.write_text(privatized(files[spec.source], tag), encoding="utf-8")
-            created.update([model.stem, spec.module, *(p.name for p in project)])
-            shim = folder / f"{spec.module}.py"
+            created.update([model.stem, spec.shim, *(p.name for p in project)])
+            shim = folder / f"{spec.shim}.py"
             shim.write_text(SHIM.format(model=spec.model, module=model.stem), encoding="utf-8")
             doc = Path(tmp) / f"doc_{spec.model}"
             doc.mkdir()
@@ -236,6 +304,20 @@ def build_fmus(out_dir: Path | str = "build/fmus", models=None) -> dict[str, Pat
             os.replace(aside, path)
             built[spec.model] = path
     return built
+
+
+def _specs(models) -> list[FmuSpec]:
+    """The specs of FMUS, or of the models named (UserError for a name that is no built-in model)."""
+    if models is None:
+        return list(FMUS)
+    specs = []
+    for model in models:
+        spec = spec_of(model)
+        if spec is None:
+            raise UserError(f"no built-in model {model!r}: the models are {', '.join(s.model for s in FMUS)} and "
+                            f"the arrays' CmgArray_<key>, SteeringLaw_<key> (cmgsim build --array KEY)")
+        specs.append(spec)
+    return specs
 
 
 #: what the FMUs lose without the front
@@ -320,20 +402,23 @@ def stamp_identity(fmu: Path) -> str:
     return guid
 
 
-def missing_and_stale(fmu_dir: Path) -> tuple[list[str], list[str]]:
-    """The models whose FMU is not in fmu_dir, and those whose FMU there is older than the sources."""
+def missing_and_stale(fmu_dir: Path, models=None) -> tuple[list[str], list[str]]:
+    """The models (those of FMUS, or those named) whose FMU is not in fmu_dir, and those whose FMU there
+    is older than the sources."""
     fmu_dir = Path(fmu_dir)
     sources = list((ROOT / "cmgphysics").glob("*.py")) + list((ROOT / "fmus").rglob("*.py")) + \
         [FRONT_SOURCE, ROOT / "orchestrator" / "build.py"] + \
         [f for s in FMUS for f in reference_files(s)]          # the recipe: what goes into the FMUs
     newest = max(p.stat().st_mtime for p in sources)
-    paths = {s.model: fmu_dir / f"{s.model}.fmu" for s in FMUS}
+    paths = {s.model: fmu_dir / f"{s.model}.fmu" for s in _specs(models)}
     missing = [m for m, p in paths.items() if not p.is_file()]
     return missing, [m for m, p in paths.items() if m not in missing and p.stat().st_mtime < newest]
 
 
-def ensure_fmus(fmu_dir: Path) -> Path:
-    """Build the FMUs into fmu_dir if any is missing or older than the sources."""
-    if any(missing_and_stale(fmu_dir)):
-        build_fmus(fmu_dir)
+def ensure_fmus(fmu_dir: Path, models=None) -> Path:
+    """Build the FMUs (those of FMUS, and the models named, such as CmgArray_roof6) into fmu_dir if any is
+    missing or older than the sources."""
+    wanted = list(dict.fromkeys([s.model for s in FMUS] + list(models or ())))
+    if any(missing_and_stale(fmu_dir, wanted)):
+        build_fmus(fmu_dir, wanted)
     return Path(fmu_dir)

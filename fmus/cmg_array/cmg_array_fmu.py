@@ -1,9 +1,12 @@
-"""CmgArray: a 4-CMG pyramid (thesis Fig. 2) driven by gimbal rate commands.
+"""CmgArray: a CMG array driven by gimbal rate commands; CmgArray itself is the 4-CMG pyramid (thesis
+Fig. 2), CmgArray_<key> the array of geometry <key> of cmgphysics.kinematics.GEOMETRIES (slave_for).
 
 Equations (thesis eqs. 2.1-2.5b, cmgphysics.kinematics):
     h(sigma)   = sum_i h_i (a_i cos sigma_i + b_i sin sigma_i)       array momentum, body frame
     torque     = J(sigma) sigma_dot,  J = dh/dsigma                   CMG output torque = dh/dt
-Gimbal i sits at phi_i = (i-1) 90 deg, theta_i = skew_angle.
+The pyramid's gimbal i sits at phi_i = (i-1) 90 deg, theta_i = skew_angle; every geometry's table of
+units (gimbal axis, spin axis at sigma = 0) is in documentation/index.html and in the model
+description's VendorAnnotations (Tool "cmgsim").
 
 Failures: a gimbal with failed[i] true holds its angle; its rate is zero whatever
 is commanded (from the step in which the flag is seen).
@@ -18,37 +21,46 @@ communication step with the command held.
 Sign convention: `torque` is the torque the array produces (dh/dt, the thesis's
 CMG output torque); the torque it exerts on the spacecraft is -torque.
 """
+import functools
+
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
 from cmgphysics import linalg
-from cmgphysics.kinematics import DEFAULT_GEOMETRY
-from fmus.base import CmgSlave, Var, geometry_parameters
-
-GEOMETRY = DEFAULT_GEOMETRY
-N = GEOMETRY.n
+from cmgphysics.kinematics import DEFAULT_GEOMETRY, GEOMETRIES
+from fmus.base import CmgSlave, Var, geometry_parameters, geometry_text, model_name, split_model_name
 
 
-class CmgArray(CmgSlave):
-    GEOMETRY = GEOMETRY
-    description = f"{GEOMETRY.name} array: gimbal angles, momentum and output torque from gimbal rate commands"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=0.01)
-    INTERFACE = (
-        Var("gimbal_rate_cmd", "input", [0.0] * N, "rad/s", "commanded gimbal rates", (N,)),
-        Var("failed", "input", [False] * N, "1", "gimbal i has failed: it holds its angle", (N,), kind="Boolean"),
-        Var("gimbal_angle", "output", [0.0] * N, "rad", "gimbal angles sigma_i", (N,)),
-        Var("gimbal_rate", "output", [0.0] * N, "rad/s", "actual gimbal rates (after limit and rate loop)", (N,),
+def interface(geometry) -> tuple[Var, ...]:
+    """The variables of the array of a cmgphysics.kinematics.Geometry (its n sets the vector sizes)."""
+    n = geometry.n
+    return (
+        Var("gimbal_rate_cmd", "input", [0.0] * n, "rad/s", "commanded gimbal rates", (n,)),
+        Var("failed", "input", [False] * n, "1", "gimbal i has failed: it holds its angle", (n,), kind="Boolean"),
+        Var("gimbal_angle", "output", [0.0] * n, "rad", "gimbal angles sigma_i", (n,)),
+        Var("gimbal_rate", "output", [0.0] * n, "rad/s", "actual gimbal rates (after limit and rate loop)", (n,),
             depends=("gimbal_rate_cmd", "failed")),
         Var("h", "output", [0.0] * 3, "N.m.s", "array angular momentum, body frame (eq. 2.4)", (3,)),
         Var("torque", "output", [0.0] * 3, "N.m",
             "CMG output torque dh/dt = J sigma_dot (eq. 2.5b); the torque on the spacecraft is its negative", (3,),
             depends=("gimbal_rate_cmd", "failed")),
-        *geometry_parameters(GEOMETRY),
-        Var("gimbal_angle0", "parameter", [0.0] * N, "rad", "initial gimbal angles", (N,)),
+        *geometry_parameters(geometry),
+        Var("gimbal_angle0", "parameter", [0.0] * n, "rad", "initial gimbal angles", (n,)),
         Var("gimbal_rate_max", "parameter", 4.0, "rad/s", "per-gimbal rate limit (hardware)", low=0.0, strict=True),
         Var("gimbal_bandwidth", "parameter", 0.0, "rad/s", "bandwidth of the gimbal rate loop; 0 = ideal tracking",
             low=0.0),
     )
+
+
+def _description(geometry) -> str:
+    return f"{geometry_text(geometry)} array: gimbal angles, momentum and output torque from gimbal rate commands"
+
+
+class CmgArray(CmgSlave):
+    GEOMETRY = DEFAULT_GEOMETRY
+    description = _description(DEFAULT_GEOMETRY)
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=0.01)
+    INTERFACE = interface(DEFAULT_GEOMETRY)
 
     def configure(self):
         self.array = self.geometry_array()
@@ -90,3 +102,24 @@ class CmgArray(CmgSlave):
             decay = np.exp(-b * dt)
             self.v["gimbal_angle"] += c * dt + (r0 - c) * (1.0 - decay) / b
             self.v["gimbal_rate"][:] = c + (r0 - c) * decay
+
+
+@functools.cache
+def slave_for(key: str) -> type:
+    """The slave class of the array of geometry ``key`` (GEOMETRIES), named by fmus.base.model_name:
+    CmgArray itself for the default geometry, else a subclass with that geometry's interface (one class
+    per key, made once)."""
+    geometry = GEOMETRIES[key]
+    name = model_name("CmgArray", geometry)
+    if name == "CmgArray":
+        return CmgArray
+    return type(name, (CmgArray,), {"__module__": __name__, "__qualname__": name, "GEOMETRY": geometry,
+                                    "description": _description(geometry), "INTERFACE": interface(geometry)})
+
+
+def __getattr__(name: str):
+    """CmgArray_<key>: the slave of another geometry (slave_for), as the build's shim imports it."""
+    base, geometry = split_model_name(name)
+    if base == "CmgArray" and geometry is not None:
+        return slave_for(geometry.key)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,4 +1,5 @@
-"""SteeringLaw: gimbal rate commands from a torque request (thesis chapters IV-V).
+"""SteeringLaw: gimbal rate commands from a torque request (thesis chapters IV-V), for the 4-CMG pyramid;
+SteeringLaw_<key> steers the array of geometry <key> of cmgphysics.kinematics.GEOMETRIES (slave_for).
 
     gimbal_rate_cmd = law(J(gimbal_angle), torque_cmd, t), then scaled so that
                       |gimbal_rate_cmd|_2 <= rate_norm_max (direction kept)
@@ -23,21 +24,22 @@ every internal singularity of the 3-CMG array is then unavoidable.
 
 The outputs are direct feedthrough: they are computed from the inputs present
 when they are read.  The flight software carries its own model of the hardware
-(h_wheel, skew_angle), which may differ from the CmgArray's.
+(h_wheel, skew_angle), which may differ from the CmgArray's.  A law that cannot steer the array's
+number of gimbals (cmgphysics.steering.Law.max_redundancy) is refused when the parameters are applied.
 
 Sign convention: torque_cmd and torque_out are CMG output torques (dh/dt); the
 torque on the spacecraft is their negative.
 """
+import functools
+
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
 from cmgphysics import linalg
-from cmgphysics.kinematics import DEFAULT_GEOMETRY
-from cmgphysics.steering import LAWS, PARAMETERS, SteeringParams, resolve_law, steer
-from fmus.base import CmgSlave, ModelError, Var, geometry_parameters
+from cmgphysics.kinematics import DEFAULT_GEOMETRY, GEOMETRIES
+from cmgphysics.steering import LAWS, PARAMETERS, SteeringParams, law_refusal, resolve_law, steer
+from fmus.base import CmgSlave, ModelError, Var, geometry_parameters, geometry_text, model_name, split_model_name
 
-GEOMETRY = DEFAULT_GEOMETRY
-N = GEOMETRY.n
 IN = ("torque_cmd", "gimbal_angle", "failed")
 DEFAULTS = SteeringParams()
 #: the FMU's default law: DSEA (with its default sda_sv_min = 0.05), the best of the steering benchmark
@@ -45,26 +47,24 @@ DEFAULTS = SteeringParams()
 DEFAULT_LAW = 8
 
 
-def _parameter_var(par) -> Var:
+def _parameter_var(par, n: int) -> Var:
     default = getattr(DEFAULTS, par.name)
     if par.per_gimbal:
-        default = list(default) or [1.0] * N
+        default = list(default) or [1.0] * n
     uses = "" if not par.laws else f" [{', '.join(par.laws)}]"
-    return Var(par.name, "parameter", default, par.unit, par.description + uses, (N,) if par.per_gimbal else (),
+    return Var(par.name, "parameter", default, par.unit, par.description + uses, (n,) if par.per_gimbal else (),
                low=par.low, strict=par.strict)
 
 
-class SteeringLaw(CmgSlave):
-    GEOMETRY = GEOMETRY
-    _memory = _pending = None      #: a stateful law's memory: committed, and made by the last evaluation
-    description = f"CMG steering law ({', '.join(law.name for law in LAWS.values())})"
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=0.01)
-    INTERFACE = (
+def interface(geometry) -> tuple[Var, ...]:
+    """The variables of the steering law of the array of a cmgphysics.kinematics.Geometry."""
+    n = geometry.n
+    return (
         Var("torque_cmd", "input", [0.0] * 3, "N.m", "requested CMG output torque dh/dt, body frame", (3,)),
-        Var("gimbal_angle", "input", [0.0] * N, "rad", "measured gimbal angles", (N,)),
-        Var("failed", "input", [False] * N, "1", "gimbal i has failed: steer with the others", (N,),
+        Var("gimbal_angle", "input", [0.0] * n, "rad", "measured gimbal angles", (n,)),
+        Var("failed", "input", [False] * n, "1", "gimbal i has failed: steer with the others", (n,),
             kind="Boolean"),
-        Var("gimbal_rate_cmd", "output", [0.0] * N, "rad/s", "commanded gimbal rates", (N,), depends=IN),
+        Var("gimbal_rate_cmd", "output", [0.0] * n, "rad/s", "commanded gimbal rates", (n,), depends=IN),
         Var("m", "output", 0.0, "(N.m.s)3", "manipulability sqrt(det(J J^T)) (eq. 4.3) of the working gimbals, "
             "in (N.m.s)^3; m / h_wheel^3 is the scale-free m_rel", depends=("gimbal_angle", "failed")),
         Var("det_Je", "output", 0.0, "1", "determinant of the law's extended Jacobian (eq. 4.12 or 5.3b)",
@@ -74,9 +74,24 @@ class SteeringLaw(CmgSlave):
         Var("law", "parameter", DEFAULT_LAW, "1", "steering law: " + ", ".join(
             f"{code} {law.name} ({law.reference})" for code, law in LAWS.items()), kind="Integer",
             low=min(LAWS), high=max(LAWS)),
-        *(_parameter_var(par) for par in PARAMETERS),
-        *geometry_parameters(GEOMETRY, " (model of the hardware)"),
+        *(_parameter_var(par, n) for par in PARAMETERS),
+        *geometry_parameters(geometry, " (model of the hardware)"),
     )
+
+
+def _description(geometry) -> str:
+    laws = ", ".join(law.name for law in LAWS.values())
+    if geometry.key == DEFAULT_GEOMETRY.key:
+        return f"CMG steering law ({laws})"
+    return f"CMG steering law ({laws}) for the {geometry_text(geometry)}"
+
+
+class SteeringLaw(CmgSlave):
+    GEOMETRY = DEFAULT_GEOMETRY
+    _memory = _pending = None      #: a stateful law's memory: committed, and made by the last evaluation
+    description = _description(DEFAULT_GEOMETRY)
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=0.01)
+    INTERFACE = interface(DEFAULT_GEOMETRY)
 
     def configure(self):
         code = int(self.v["law"])
@@ -89,6 +104,9 @@ class SteeringLaw(CmgSlave):
             value = self.checked(par.name)
             values[par.name] = tuple(value.tolist()) if par.per_gimbal else float(value)
         self.array = self.geometry_array()
+        refusal = law_refusal(self.law, self.array)
+        if refusal:
+            raise ModelError(f"law = {code}: {refusal}")
         self.params = SteeringParams(**values)
         if not self._initialized:
             self._memory = self._pending = None
@@ -120,3 +138,23 @@ class SteeringLaw(CmgSlave):
 
     def restore_internal_state(self, state):
         self._memory, self._pending = state["memory"], state["pending"]
+
+
+@functools.cache
+def slave_for(key: str) -> type:
+    """The steering law of the array of geometry ``key`` (GEOMETRIES), named by fmus.base.model_name:
+    SteeringLaw itself for the default geometry, else a subclass with that geometry's interface."""
+    geometry = GEOMETRIES[key]
+    name = model_name("SteeringLaw", geometry)
+    if name == "SteeringLaw":
+        return SteeringLaw
+    return type(name, (SteeringLaw,), {"__module__": __name__, "__qualname__": name, "GEOMETRY": geometry,
+                                       "description": _description(geometry), "INTERFACE": interface(geometry)})
+
+
+def __getattr__(name: str):
+    """SteeringLaw_<key>: the steering law of another geometry (slave_for), as the build's shim imports it."""
+    base, geometry = split_model_name(name)
+    if base == "SteeringLaw" and geometry is not None:
+        return slave_for(geometry.key)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
