@@ -82,8 +82,9 @@ def cmd_reference(args) -> int:
 
 
 def cmd_build(args) -> int:
-    from .build import build_fmus
-    for model, path in build_fmus(args.out).items():
+    from .build import array_specs, build_fmus
+    models = None if not args.array else [s.model for key in args.array for s in array_specs(key)]
+    for model, path in build_fmus(args.out, models).items():
         print(f"built {path}")
     return 0
 
@@ -91,13 +92,14 @@ def cmd_build(args) -> int:
 def cmd_validate(args) -> int:
     """Validate the FMUs as they are; without --fmus, build into --out those that are missing first (and
     say so), never replacing one that is there."""
-    from .build import FMUS, build_fmus, missing_and_stale
+    from .build import FMUS, array_specs, build_fmus, missing_and_stale
     from .validate import format_table, validate_all
     folder = Path(args.fmus or args.out)
     if folder.exists() and not folder.is_dir():
         raise UsageError(f"{folder} is a file, not a folder of FMUs")
-    paths = {spec.model: folder / f"{spec.model}.fmu" for spec in FMUS}
-    missing, stale = missing_and_stale(folder) if folder.is_dir() else (list(paths), [])
+    specs = list(FMUS) if not args.array else [s for key in args.array for s in array_specs(key)]
+    paths = {spec.model: folder / f"{spec.model}.fmu" for spec in specs}
+    missing, stale = missing_and_stale(folder, list(paths)) if folder.is_dir() else (list(paths), [])
     if missing and args.fmus:
         raise UsageError(f"no FMU at {', '.join(str(paths[m]) for m in missing)} "
                          f"(build them with `cmgsim build --out {folder}`)")
@@ -389,13 +391,18 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("--skew", type=float, help="skew angle, deg (default: the array's own)")
     cl.set_defaults(func=cmd_singularity_classify)
 
-    b = sub.add_parser("build", help="build the three FMUs with pythonfmu")
+    b = sub.add_parser("build", help="build the three FMUs with pythonfmu (or an array's, --array)")
     b.add_argument("--out", default="build/fmus", help="folder for the .fmu files")
+    b.add_argument("--array", action="append", metavar="KEY",
+                   help="build the CmgArray_KEY and SteeringLaw_KEY of this array instead (a key of "
+                        "cmgphysics.kinematics.GEOMETRIES; repeatable); the default pyramid4 is CmgArray, SteeringLaw")
     b.set_defaults(func=cmd_build)
     v = sub.add_parser("validate", help="fmpy validation and a short standalone run of each FMU, as they are")
     v.add_argument("--fmus", help="folder with built FMUs, all three required (default: --out)")
     v.add_argument("--out", default="build/fmus",
                    help="folder of the FMUs when --fmus is not given; only those missing there are built")
+    v.add_argument("--array", action="append", metavar="KEY",
+                   help="validate the FMUs of this array (CmgArray_KEY, SteeringLaw_KEY) instead; repeatable")
     v.set_defaults(func=cmd_validate)
 
     r = sub.add_parser("run", help="co-simulate a scenario through the FMUs")

@@ -52,6 +52,27 @@ def recorded_guid(path: Path | str) -> str | None:
         return z.read(GUID_RECORD).decode().strip() if GUID_RECORD in z.namelist() else None
 
 
+def recorded_geometry(path: Path | str) -> dict | None:
+    """The array an FMU of cmgsim's was built for, from its model description's VendorAnnotations (Tool
+    "cmgsim", fmus.base.geometry_annotation): {key, name, n, parametric, skew_deg, source, units}, units a
+    tuple of (gimbal axis, spin axis) at the default skew angle; None for an FMU without one."""
+    import zipfile
+    from xml.etree import ElementTree
+
+    from fmus.base import ANNOTATION_TOOL
+    with zipfile.ZipFile(path) as z:
+        root = ElementTree.fromstring(z.read("modelDescription.xml"))
+    for tool in root.iterfind("VendorAnnotations/Tool"):
+        g = tool.find("Geometry")
+        if tool.get("name") == ANNOTATION_TOOL and g is not None:
+            units = tuple((tuple(float(x) for x in u.get("gimbal_axis").split()),
+                           tuple(float(x) for x in u.get("spin_axis").split())) for u in g.iterfind("Unit"))
+            return {"key": g.get("key"), "name": g.get("name"), "n": int(g.get("n")),
+                    "parametric": g.get("parametric") == "true", "skew_deg": float(g.get("skew_deg")),
+                    "source": g.get("source"), "units": units}
+    return None
+
+
 def unzipped(path: Path | str) -> str:
     """One extraction per FMU file (and version) per process, removed at exit.
 

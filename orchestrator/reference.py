@@ -28,11 +28,19 @@ SPACECRAFT_WIRING = {
 ROLES = {"CmgArray": "cmg", "SteeringLaw": "steering", "Spacecraft": "spacecraft"}
 
 
+def base_model(model: str) -> str:
+    """The built-in model a model name is of, whatever the geometry it was built for (CmgArray_roof6:
+    CmgArray; fmus.base.split_model_name); other names as they are."""
+    from fmus.base import split_model_name
+    return split_model_name(model)[0]
+
+
 def roles(models: dict[str, str]) -> dict[str, str]:
-    """{role: instance name} from {instance: model name}, for the first instance of each of our models."""
+    """{role: instance name} from {instance: model name}, for the first instance of each of our models
+    (of any geometry: base_model)."""
     out = {}
     for name, model in models.items():
-        role = ROLES.get(model)
+        role = ROLES.get(base_model(model))
         if role and role not in out:
             out[role] = name
     return out
@@ -72,6 +80,18 @@ def configured_slave(slave_cls, params: dict, instance: str, tag: str = "referen
     return slave
 
 
+def slave_class(default, model: str):
+    """The slave class of a model: ``default`` (CmgArray, SteeringLaw) or its variant for the geometry the
+    model's name carries (fmus.base.split_model_name; CmgArray_roof6)."""
+    import importlib
+
+    from fmus.base import split_model_name
+    geometry = split_model_name(model)[1]
+    if geometry is None:
+        return default
+    return importlib.import_module(default.__module__).slave_for(geometry.key)
+
+
 def reference_run(sim) -> tuple[Trajectory | None, str]:
     """(trajectory, "") or (None, why the scenario has no monolithic reference)."""
     from fmus.cmg_array.cmg_array_fmu import CmgArray
@@ -91,9 +111,10 @@ def reference_run(sim) -> tuple[Trajectory | None, str]:
             sig = sim.signals.get((r[role], n))
             if sig is None or np.any(sig.values != 0):
                 return None, "gimbal failures are not part of the monolithic reference"
-    cmg = configured_slave(CmgArray, sim.applied, r["cmg"])
-    steering = configured_slave(SteeringLaw, sim.applied, r["steering"])
-    if not (np.allclose(cmg.array.a, steering.array.a) and np.allclose(cmg.array.w, steering.array.w)):
+    cmg = configured_slave(slave_class(CmgArray, sim.models[r["cmg"]]), sim.applied, r["cmg"])
+    steering = configured_slave(slave_class(SteeringLaw, sim.models[r["steering"]]), sim.applied, r["steering"])
+    if not (cmg.array.n == steering.array.n and np.allclose(cmg.array.a, steering.array.a)
+            and np.allclose(cmg.array.b, steering.array.b) and np.allclose(cmg.array.w, steering.array.w)):
         return None, "the steering law's model of the array differs from the array"
     if float(cmg.v["gimbal_bandwidth"]) != 0.0:
         return None, "the reference assumes ideal rate tracking (gimbal_bandwidth = 0)"

@@ -16,13 +16,17 @@ def column(columns: list[str], data: np.ndarray, name: str) -> np.ndarray | None
     return data[:, idx] if idx else None
 
 
-def envelope_array(applied: dict, cmg: str):
-    """The CmgArray's geometry (the hardware) from its parameters, {instance.variable[i]: value}."""
+def envelope_array(applied: dict, cmg: str, model: str = "CmgArray"):
+    """The CmgArray's geometry (the hardware) from its parameters, {instance.variable[i]: value}, and its
+    model's name (CmgArray, CmgArray_roof6: the geometry it was built for, fmus.base.split_model_name)."""
     import math
 
     from cmgphysics.kinematics import DEFAULT_GEOMETRY
-    hw = [float(applied[f"{cmg}.h_wheel[{i}]"]) for i in range(1, DEFAULT_GEOMETRY.n + 1)]
-    return DEFAULT_GEOMETRY.array(hw, math.degrees(float(applied[f"{cmg}.skew_angle"])))
+    from fmus.base import split_model_name
+    geometry = split_model_name(model)[1] or DEFAULT_GEOMETRY
+    hw = [float(applied[f"{cmg}.h_wheel[{i}]"]) for i in range(1, geometry.n + 1)]
+    skew = applied.get(f"{cmg}.skew_angle")          # a fixed table (the box) has none
+    return geometry.array(hw, None if skew is None else math.degrees(float(skew)))
 
 
 def score_run(columns: list[str], data: np.ndarray, applied: dict, models: dict):
@@ -40,5 +44,5 @@ def score_run(columns: list[str], data: np.ndarray, applied: dict, models: dict)
     cmg = r["cmg"]
     return score(data[:, 0], column(columns, data, f"{cmg}.gimbal_angle"),
                  column(columns, data, f"{r['steering']}.torque_cmd"), column(columns, data, f"{cmg}.torque"),
-                 column(columns, data, f"{cmg}.h"), envelope_array(applied, cmg),
+                 column(columns, data, f"{cmg}.h"), envelope_array(applied, cmg, models[cmg]),
                  column(columns, data, f"{cmg}.failed"))

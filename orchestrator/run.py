@@ -14,6 +14,7 @@ from .master import CoSimulation, SimulationError, communication_points
 from .recorder import Recorder
 from .results import column, score_run
 from .scenario import ScenarioError, prepare_scenario
+from .wiring import builtin_models
 
 #: attitude error at the stop time below which a maneuver counts as completed, rad (0.057 deg)
 COMPLETED_ATT_ERROR = 1e-3
@@ -59,7 +60,7 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
         raise ScenarioError(f"--checkpoint-every {checkpoint_every!r} must be positive (simulated seconds)")
     scen = prepare_scenario(path, step, master, stop_time, inputs)
     out = Path(out_dir) if out_dir is not None else Path("out") / Path(path).stem
-    fmu_dir = ensure_fmus(Path(fmu_dir)) if rebuild else Path(fmu_dir)
+    fmu_dir = ensure_fmus(Path(fmu_dir), builtin_models(scen, overrides)) if rebuild else Path(fmu_dir)
     sim = CoSimulation(scen, fmu_dir, list(overrides))
     plan = {"scenario": str(Path(path).resolve()), "overrides": list(overrides), "step": scen.step,
             "master": scen.master, "stop_time": scen.stop_time, "inputs": inputs or {},

@@ -43,7 +43,7 @@ def _zero_momentum_draws(sw: Sweep, v: Variable) -> np.ndarray:
     from cmgphysics.kinematics import zero_momentum_angles
 
     from .results import envelope_array
-    array = envelope_array(v.spec["geometry"], v.key.split(".")[0])
+    array = envelope_array(v.spec["geometry"], v.key.split(".")[0], v.spec["model"])
     out = np.empty((sw.runs, v.n))
     for r in range(sw.runs):
         rng = np.random.default_rng([sw.seed, zlib.crc32(v.key.encode("utf-8")), r])
@@ -75,7 +75,7 @@ def designed_slews(sw: Sweep) -> dict:
     angles = rng("slews.angle_deg").uniform(*s["angle_deg"], size=sw.runs)
     ratios = rng("slews.momentum_ratio").uniform(*s["momentum_ratio"], size=sw.runs)
     I, K = np.reshape(s["I"], (3, 3)), np.asarray(s["K"])
-    slews = design_slews(envelope_array(s["geometry"], s["cmg"]), I, s["k"][0], K, s["q_target"], axes,
+    slews = design_slews(envelope_array(s["geometry"], s["cmg"], s["model"]), I, s["k"][0], K, s["q_target"], axes,
                          np.radians(angles), ratios, s["step"], s["duration"])
     sc = s["spacecraft"]
     sw.slew_draws = {

@@ -18,6 +18,10 @@ A scenario looks like this (see scenarios/*.toml)::
     [fmus]                            # instance name = built-in model name or a path to an .fmu
     cmg = "CmgArray"
 
+    [array]                           # optional: the array, given once to the CmgArray and the steering law
+    geometry = "roof6"                # a key of cmgphysics.kinematics.GEOMETRIES: CmgArray -> CmgArray_roof6 ...
+    h_wheel = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+
     [parameters]
     "cmg.h_wheel" = [1.15, 1.15, 1.15, 1.15]   # vector form, or "cmg.h_wheel[1]" = 1.15
 
@@ -71,6 +75,8 @@ class InputSignal:
 #: instance that has them all
 ARRAY_PARAMETERS = ("h_wheel", "skew_angle")
 ARRAY = "array"
+#: the [array] key that picks the geometry (cmgphysics.kinematics.GEOMETRIES) of the built-in models
+GEOMETRY = "geometry"
 
 
 @dataclass
@@ -89,6 +95,9 @@ class Scenario:
     record: list[str] = field(default_factory=lambda: ["*"])
     #: [array]: parameter -> value for every instance that models the CMG array (ARRAY_PARAMETERS)
     array: dict[str, object] = field(default_factory=dict)
+    #: [array] geometry: the key of cmgphysics.kinematics.GEOMETRIES the built-in models of the array are
+    #: built for (None: their default, the 4-CMG pyramid)
+    geometry: str | None = None
     #: experiment fields given on the command line instead of the file: {field: its option, "--step"}
     given: dict[str, str] = field(default_factory=dict)
 
@@ -193,10 +202,18 @@ def load_scenario(path: str | Path) -> Scenario:
 
     array = data.get("array", {})
     if not isinstance(array, dict):
-        raise scen.error("[array] must be a table (h_wheel, skew_angle)", "array")
+        raise scen.error("[array] must be a table (geometry, h_wheel, skew_angle)", "array")
     for key in array:
-        if key not in ARRAY_PARAMETERS:
-            raise scen.error(f"unknown key {key!r} in [array]; expected {' or '.join(ARRAY_PARAMETERS)}", key)
+        if key not in (GEOMETRY, *ARRAY_PARAMETERS):
+            raise scen.error(f"unknown key {key!r} in [array]; expected one of {GEOMETRY}, "
+                             f"{', '.join(ARRAY_PARAMETERS)}", key)
+    if GEOMETRY in array:
+        from cmgphysics.kinematics import GEOMETRIES
+        array = dict(array)
+        scen.geometry = array.pop(GEOMETRY)
+        if scen.geometry not in GEOMETRIES:
+            raise scen.error(f"[array] geometry = {scen.geometry!r} is no array; choose one of "
+                             f"{', '.join(GEOMETRIES)} (cmgphysics.kinematics.GEOMETRIES)", GEOMETRY)
     if array and ARRAY in scen.fmus:
         raise scen.error(f"an instance is called {ARRAY!r}, which [array] and --set {ARRAY}.x address; "
                          f"rename it", ARRAY)

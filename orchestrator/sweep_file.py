@@ -109,7 +109,7 @@ def read_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
     ``rebuild``: False checks against the FMUs in fmu_dir as they are (a sweep's snapshot).
     Raises SweepError (file:line: message) before anything runs.
     """
-    from .wiring import Wiring
+    from .wiring import Wiring, builtin_models
     from .build import ensure_fmus
     from .scenario import MASTERS, ScenarioError, load_scenario, read_toml
 
@@ -169,11 +169,12 @@ def read_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
     except ScenarioError as exc:
         raise sw.error(f"base scenario: {exc}", "scenario") from None
     try:
-        fmu_dir = ensure_fmus(Path(fmu_dir)) if rebuild else Path(fmu_dir)
+        fmu_dir = ensure_fmus(Path(fmu_dir), builtin_models(scen)) if rebuild else Path(fmu_dir)
         sim = Wiring(scen, fmu_dir)
     except ScenarioError as exc:
         raise sw.error(f"base scenario: {exc}", "scenario") from None
-    models = sim.models
+    from .reference import base_model
+    models = {i: base_model(m) for i, m in sim.models.items()}
     steering = [i for i, m in models.items() if m == "SteeringLaw"]
     if not steering or "CmgArray" not in models.values():
         raise sw.error(f"the base scenario {sw.scenario.name} needs a CmgArray and a SteeringLaw instance "
@@ -304,13 +305,15 @@ def _resolve_variable(sw: Sweep, sim, v: Variable):
 
 def _zero_momentum_geometry(sw: Sweep, sim, v: Variable, inst_name: str, base: str):
     """Check a zero_momentum variable; v.spec["geometry"] = the CmgArray's h_wheel and skew_angle."""
-    if sim.models.get(inst_name) != "CmgArray" or base != "gimbal_angle0":
+    from .reference import base_model
+    if base_model(sim.models.get(inst_name, "")) != "CmgArray" or base != "gimbal_angle0":
         raise sw.error(f"[vary] {v.key!r}: zero_momentum draws the initial gimbal angles of a CmgArray "
                        f"(its gimbal_angle0)", v.key)
     varied = [o.key for o in sw.vary if o.key.split("[")[0] in (f"{inst_name}.h_wheel", f"{inst_name}.skew_angle")]
     if varied:
         raise sw.error(f"[vary] {v.key!r}: zero_momentum needs a fixed geometry, but {varied[0]} varies", v.key)
     v.spec["geometry"] = _geometry(sw, sim, inst_name)
+    v.spec["model"] = sim.models[inst_name]
 
 
 def _base_value(sw: Sweep, sim, inst_name: str, name: str) -> list[float]:
@@ -335,8 +338,10 @@ def _base_value(sw: Sweep, sim, inst_name: str, name: str) -> list[float]:
 def _geometry(sw: Sweep, sim, inst_name: str) -> dict:
     """A CmgArray's base geometry as parameters {instance.variable[i]: value} (what
     results.envelope_array maps to the RotorArray)."""
-    return {**{f"{inst_name}.h_wheel[{i}]": x for i, x in enumerate(_base_value(sw, sim, inst_name, "h_wheel"), 1)},
-            f"{inst_name}.skew_angle": _base_value(sw, sim, inst_name, "skew_angle")[0]}
+    out = {f"{inst_name}.h_wheel[{i}]": x for i, x in enumerate(_base_value(sw, sim, inst_name, "h_wheel"), 1)}
+    if sim.instances[inst_name].expand("skew_angle"):           # a fixed table (the box) has none
+        out[f"{inst_name}.skew_angle"] = _base_value(sw, sim, inst_name, "skew_angle")[0]
+    return out
 
 
 def _parse_slews(sw: Sweep, sim, spec):
@@ -354,7 +359,8 @@ def _parse_slews(sw: Sweep, sim, spec):
             raise sw.error(f"[slews] {key} = {v!r} must be [low, high] with 0 < low <= high"
                            + (f" <= {top:g}" if math.isfinite(top) else ""), key)
     craft = [i for i, m in sim.models.items() if m == "Spacecraft"]
-    cmg = [i for i, m in sim.models.items() if m == "CmgArray"]
+    from .reference import base_model
+    cmg = [i for i, m in sim.models.items() if base_model(m) == "CmgArray"]
     if not craft:
         raise sw.error(f"[slews] needs a Spacecraft instance in the base scenario {sw.scenario.name}", "slews")
     sc, arr = craft[0], cmg[0]
@@ -368,7 +374,7 @@ def _parse_slews(sw: Sweep, sim, spec):
                        f"geometry; give that one fixed (I, k, K, q_target) or not at all (q0)", key)
     sw.slews = {"angle_deg": [float(x) for x in spec["angle_deg"]],
                 "momentum_ratio": [float(x) for x in spec["momentum_ratio"]], "spacecraft": sc,
-                "geometry": _geometry(sw, sim, arr), "cmg": arr,
+                "geometry": _geometry(sw, sim, arr), "cmg": arr, "model": sim.models[arr],
                 **{n: _base_value(sw, sim, sc, n) for n in ("I", "k", "K", "q_target")},
                 "step": float(sw.experiment.get("step", sim.scen.step)),
                 "duration": float(sw.experiment.get("stop_time", sim.scen.stop_time)) - sim.scen.start_time}

@@ -53,11 +53,11 @@ def _run_steering(path: Path, md) -> tuple[str, bool]:
     from fmpy import simulate_fmu
     n = _gimbals(md)
     tau, sigma = np.array([0.3, -0.2, 0.25]), np.resize([0.4, -0.9, 1.3, 0.2], n)
-    res = simulate_fmu(str(path), stop_time=0.1, step_size=0.01, start_values={"law": 4},   # an exact law
+    res = simulate_fmu(str(path), stop_time=0.1, step_size=0.01, start_values={"law": 0},   # exact, any n
                        input=_const_input({**_vec("torque_cmd", tau), **_vec("gimbal_angle", sigma)}, n),
                        output=[f"torque_out[{i}]" for i in range(1, 4)])
     err = float(np.max(np.abs(_cols(res, "torque_out", 3) - tau)))
-    return f"law 4 away from singularity: |torque_out - torque_cmd| {err:.1e} N.m", err < 1e-9
+    return f"law 0 away from singularity: |torque_out - torque_cmd| {err:.1e} N.m", err < 1e-9
 
 
 def _run_spacecraft(path: Path, md) -> tuple[str, bool]:
@@ -82,8 +82,9 @@ def validate_all(paths: dict[str, Path]) -> list[Check]:
     for model, path in paths.items():
         problems = validate_fmu(str(path))
         md = read_model_description(str(path))
+        from .reference import base_model
         try:
-            result, ok = RUNS[model](path, md)
+            result, ok = RUNS[base_model(model)](path, md)
         except Exception as exc:   # report, do not crash the table
             result, ok = f"simulation failed: {exc}", False
         checks.append(Check(model, len(md.modelVariables), problems, result, ok and not problems))

@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .scenario import ARRAY, ARRAY_PARAMETERS, ELEMENT, Scenario, check_experiment, input_signal
+from .scenario import ARRAY, ARRAY_PARAMETERS, ELEMENT, GEOMETRY, Scenario, check_experiment, input_signal
+
 
 @dataclass
 class Instance:
@@ -67,6 +68,61 @@ def _fmu_path(scen: Scenario, model: str, fmu_dir: Path) -> Path:
     return fmu_dir / f"{model}.fmu"
 
 
+def scenario_geometry(scen: Scenario, overrides=()) -> str | None:
+    """The geometry key the scenario's built-in array models are built for: [array] geometry, or
+    --set array.geometry=KEY on top (ScenarioError naming the choices for another key)."""
+    from cmgphysics.kinematics import GEOMETRIES
+    key = scen.geometry
+    for name, value in overrides:
+        if name == f"{ARRAY}.{GEOMETRY}" and ARRAY not in scen.fmus:
+            if value not in GEOMETRIES:
+                raise scen.error(f"--set {name}={value}: no such array; choose one of {', '.join(GEOMETRIES)}")
+            key = value
+    return key
+
+
+def scenario_models(scen: Scenario, overrides=()) -> dict[str, str]:
+    """{instance: model} of [fmus], each built-in model of the array (CmgArray, SteeringLaw) replaced by
+    its variant for the scenario's geometry (scenario_geometry: CmgArray_roof6); .fmu paths as given."""
+    from .build import FMUS, spec_of
+    key = scenario_geometry(scen, overrides)
+    out, found = {}, False
+    for inst, model in scen.fmus.items():
+        spec = None if model.endswith(".fmu") else spec_of(model)
+        if key is not None and spec is not None and spec.per_geometry:
+            base = next(s for s in FMUS if s.folder == spec.folder)
+            if spec.geometry not in (None, key):
+                raise scen.error(f"instance {inst}: {model} is built for the {spec.geometry} array, but [array] "
+                                 f"geometry is {key!r}; name the model {base.model}, and [array] picks its "
+                                 f"variant", inst)
+            model, found = base.for_geometry(key).model, True
+        out[inst] = model
+    if key is not None and not found:
+        raise scen.error(f"[array] geometry = {key!r}: no instance in [fmus] is a built-in model of the array "
+                         f"({', '.join(s.model for s in FMUS if s.per_geometry)}) to build for it", GEOMETRY)
+    return out
+
+
+def builtin_models(scen: Scenario, overrides=()) -> list[str]:
+    """The built-in models the scenario runs (scenario_models without its .fmu paths), for
+    orchestrator.build.ensure_fmus."""
+    return [m for m in scenario_models(scen, overrides).values() if not m.endswith(".fmu")]
+
+
+def _differences(a: dict, b: dict) -> str:
+    """What differs between two geometry records (orchestrator.fmi.recorded_geometry), in words."""
+    if a["n"] != b["n"]:
+        return f"{a['n']} gimbals against {b['n']}"
+    if a["parametric"] != b["parametric"]:
+        one, other = (a, b) if a["parametric"] else (b, a)
+        return f"the {one['name']} has a skew angle parameter, the {other['name']} a fixed table"
+    for i, (u, v) in enumerate(zip(a["units"], b["units"]), start=1):
+        if not np.allclose(u, v, rtol=0.0, atol=1e-12):
+            return (f"unit {i}: gimbal axis {u[0]} and spin axis {u[1]} against {v[0]} and {v[1]} (at their "
+                    f"default skew angles, {a['skew_deg']:g} and {b['skew_deg']:g} deg)")
+    return ""
+
+
 def _law_names() -> dict[str, int]:
     from cmgphysics.steering import LAW_NAMES
     return LAW_NAMES
@@ -83,10 +139,14 @@ class Wiring:
         from fmpy import read_model_description
 
         from .fmi import recorded_guid
+        from .fmi import recorded_geometry
         self.scen = scen
         check_experiment(scen)
         self.instances: dict[str, Instance] = {}
-        for inst, model in scen.fmus.items():
+        #: {instance: the array its FMU was built for (orchestrator.fmi.recorded_geometry)}, for the FMUs
+        #: that model the CMG array
+        self.geometries: dict[str, dict] = {}
+        for inst, model in scenario_models(scen, overrides).items():
             path = _fmu_path(scen, model, Path(fmu_dir))
             if not path.is_file():
                 raise scen.error(f"instance {inst}: no FMU at {path}", inst)
@@ -101,6 +161,10 @@ class Wiring:
                 raise scen.error(f"instance {inst}: the GUID of {path.name}'s modelDescription.xml ({md.guid}) does "
                                  f"not match the GUID its binary and resources were built with ({built_for})", inst)
             self.instances[inst] = Instance(inst, path, md, {v.name: v for v in md.modelVariables})
+            record = recorded_geometry(path)
+            if record is not None:
+                self.geometries[inst] = record
+        self._check_same_array()
         self.links: dict[tuple[str, str], tuple[str, str]] = {}      # destination -> source
         self._resolve_connections()
         self.params: dict[tuple[str, str], object] = {}
@@ -111,6 +175,8 @@ class Wiring:
         for key, value in scen.parameters.items():
             self._add_parameter(key, value, f'"{key}"')
         for key, value in overrides:
+            if key == f"{ARRAY}.{GEOMETRY}" and ARRAY not in self.instances:
+                continue                    # picked the models (scenario_models)
             if key.split(".", 1)[0] == ARRAY and ARRAY not in self.instances:
                 self._add_array_parameter(key.split(".", 1)[1], value, f"--set {key}", None)
             else:
@@ -175,8 +241,9 @@ class Wiring:
             raise self.scen.error(f"{where}: {len(names)} value(s) needed, got {len(flat)}", needle)
         for n, x in zip(names, flat):
             typ = inst.variables[n].type
-            if isinstance(x, str) and (inst.md.modelName, n) in NAMED:
-                choices = NAMED[(inst.md.modelName, n)]()
+            from .reference import base_model
+            if isinstance(x, str) and (base_model(inst.md.modelName), n) in NAMED:
+                choices = NAMED[(base_model(inst.md.modelName), n)]()
                 if x not in choices:
                     raise self.scen.error(f"{where}: {n} = {x!r} is none of its choices: "
                                           + ", ".join(f"{c} {name}" for name, c in choices.items()), needle)
@@ -191,9 +258,26 @@ class Wiring:
             self.origin[(inst.name, n)] = where
             self._shared.discard((inst.name, n))
 
+    def _check_same_array(self):
+        """Every FMU that models the CMG array must be built for the same array (the same geometry record:
+        number of gimbals, unit table, skew angle a parameter or not); two that are not, e.g. a CmgArray
+        and a SteeringLaw built separately for different geometries, are refused, naming both FMUs and
+        what differs.  (Values of the skew angle and the wheels: _check_array_agreement.)"""
+        items = list(self.geometries.items())
+        for inst, record in items[1:]:
+            first, ref = items[0]
+            why = _differences(ref, record)
+            if why:
+                def which(i, r):
+                    return f"{i} = {self.instances[i].path} is built for the {r['name']} ({r['key']})"
+                raise self.scen.error(f"the FMUs do not model the same CMG array: {which(first, ref)}, "
+                                      f"{which(inst, record)}: {why}; build both for one geometry "
+                                      f"([array] geometry, or `cmgsim build --array KEY`)", inst)
+
     def array_models(self) -> list[Instance]:
-        """The instances that model the CMG array: those with every one of ARRAY_PARAMETERS."""
-        return [i for i in self.instances.values() if all(i.expand(p) for p in ARRAY_PARAMETERS)]
+        """The instances that model the CMG array: those with h_wheel (and skew_angle, unless the geometry
+        is a fixed table, ARRAY_PARAMETERS)."""
+        return [i for i in self.instances.values() if i.expand(ARRAY_PARAMETERS[0])]
 
     def _add_array_parameter(self, base: str, value, where: str, needle):
         """[array] base = value (or --set array.base=value): the value for every model of the array."""
@@ -205,6 +289,10 @@ class Wiring:
             raise self.scen.error(f"{where}: no instance models the CMG array (none has "
                                   f"{' and '.join(ARRAY_PARAMETERS)})", needle)
         for inst in models:
+            if not inst.expand(base):
+                what = self.geometries.get(inst.name, {}).get("name", inst.md.modelName)
+                raise self.scen.error(f"{where}: {inst.name} ({inst.md.modelName}) has no {base}: the {what} is a "
+                                      f"fixed table", needle)
             self._add_parameter(f"{inst.name}.{base}", value, needle, origin=where)
             self._shared.update((inst.name, n) for n in inst.expand(base))
 
@@ -215,7 +303,7 @@ class Wiring:
         models = self.array_models()
         for base in ARRAY_PARAMETERS:
             names = [i.expand(base) for i in models]
-            if len(models) < 2 or len({len(n) for n in names}) > 1:
+            if len(models) < 2 or len({len(n) for n in names}) > 1 or not all(names):
                 continue          # different sizes: the connections refuse the pairing
             for k in range(len(names[0])):
                 seen = []
