@@ -17,6 +17,12 @@ SCEN = ROOT / "scenarios"
 
 #: the model names of the three FMUs (the keys of the fmu_paths fixture)
 MODELS = ("CmgArray", "SteeringLaw", "Spacecraft")
+#: the arrays besides the default pyramid whose FMUs the tests build (array_fmu_paths): those the shipped
+#: scenarios pick; the first is the one the FMU tests check as they check the pyramid's
+ARRAYS = ("roof6", "pyramid6")
+#: the FMUs of ARRAYS[0] (fmus.base.model_name), and those with the three (the keys of all_fmu_paths)
+ARRAY_MODELS = (f"CmgArray_{ARRAYS[0]}", f"SteeringLaw_{ARRAYS[0]}")
+ALL_MODELS = MODELS + ARRAY_MODELS
 
 
 def cmgsim(*args, cwd=ROOT):

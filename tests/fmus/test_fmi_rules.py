@@ -1,12 +1,13 @@
 """FMI 2.0 rules an importing tool relies on, checked on each built FMU by reading its XML ourselves
-(independently of fmpy's validator) and by probing the running FMU."""
+(independently of fmpy's validator) and by probing the running FMU: the three, and the CmgArray and
+SteeringLaw of another array (support.ARRAY_MODELS), which are models of their own."""
 import zipfile
 import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
 
-from support import MODELS, Slave
+from support import ALL_MODELS, MODELS, Slave
 
 #: legal (causality, variability, initial) of FMI 2.0 section 2.2.7, for the causalities we use;
 #: None means the attribute is absent, which for inputs is required
@@ -23,9 +24,9 @@ def model_description(path):
         return ET.fromstring(z.read("modelDescription.xml"))
 
 
-@pytest.mark.parametrize("model", MODELS)
-def test_names_references_and_attribute_combinations(fmu_paths, model):
-    root = model_description(fmu_paths[model])
+@pytest.mark.parametrize("model", ALL_MODELS)
+def test_names_references_and_attribute_combinations(all_fmu_paths, model):
+    root = model_description(all_fmu_paths[model])
     svs = root.find("ModelVariables").findall("ScalarVariable")
     names = [sv.get("name") for sv in svs]
     vrs = [(sv[0].tag, sv.get("valueReference")) for sv in svs]
@@ -43,9 +44,9 @@ def test_names_references_and_attribute_combinations(fmu_paths, model):
             assert sv.get("variability") != "continuous"
 
 
-@pytest.mark.parametrize("model", MODELS)
-def test_model_structure_is_complete(fmu_paths, model):
-    root = model_description(fmu_paths[model])
+@pytest.mark.parametrize("model", ALL_MODELS)
+def test_model_structure_is_complete(all_fmu_paths, model):
+    root = model_description(all_fmu_paths[model])
     svs = root.find("ModelVariables").findall("ScalarVariable")
     by_index = {i: sv for i, sv in enumerate(svs, start=1)}
     outputs = {i for i, sv in by_index.items() if sv.get("causality") == "output"}
@@ -61,23 +62,29 @@ def test_model_structure_is_complete(fmu_paths, model):
     assert {int(u.get("index")) for u in ms.find("InitialUnknowns")} == calculated
 
 
+def _base(model):
+    """CmgArray for CmgArray_roof6: the model of another array is probed as its base model is."""
+    from orchestrator.reference import base_model
+    return base_model(model)
+
+
 def _perturbations(model):
     return {
         "CmgArray": {"gimbal_rate_cmd[1]": 0.3, "gimbal_rate_cmd[3]": -0.2},
         "SteeringLaw": {"torque_cmd[1]": 0.2, "gimbal_angle[2]": 0.3},
         "Spacecraft": {"h_cmg[2]": 0.4, "torque_cmg[1]": 0.1},
-    }[model]
+    }[_base(model)]
 
 
-@pytest.mark.parametrize("model", MODELS)
-def test_declared_dependencies_match_the_running_fmu(fmu_paths, model):
+@pytest.mark.parametrize("model", ALL_MODELS)
+def test_declared_dependencies_match_the_running_fmu(all_fmu_paths, model):
     """Changing an input without a step moves exactly the outputs that declare a dependency on it."""
-    root = model_description(fmu_paths[model])
+    root = model_description(all_fmu_paths[model])
     svs = root.find("ModelVariables").findall("ScalarVariable")
     name_of = {i: sv.get("name") for i, sv in enumerate(svs, start=1)}
     declared = {name_of[int(u.get("index"))]: {name_of[int(d)] for d in u.get("dependencies").split()}
                 for u in root.find("ModelStructure").find("Outputs")}
-    s = Slave(fmu_paths[model], {"q0[1]": 0.9, "q0[2]": 0.3, "omega0[1]": 0.1} if model == "Spacecraft" else {})
+    s = Slave(all_fmu_paths[model], {"q0[1]": 0.9, "q0[2]": 0.3, "omega0[1]": 0.1} if _base(model) == "Spacecraft" else {})
     s.fmu.enterInitializationMode()
     s.fmu.exitInitializationMode()
     s.fmu.doStep(0.0, 0.1)
@@ -93,20 +100,20 @@ def test_declared_dependencies_match_the_running_fmu(fmu_paths, model):
     s.close()
 
 
-@pytest.mark.parametrize("model", MODELS)
-def test_variable_communication_steps_are_honoured(fmu_paths, model):
+@pytest.mark.parametrize("model", ALL_MODELS)
+def test_variable_communication_steps_are_honoured(all_fmu_paths, model):
     """canHandleVariableCommunicationStepSize: uneven steps give what the even ones do at shared points."""
-    root = model_description(fmu_paths[model])
+    root = model_description(all_fmu_paths[model])
     assert root.find("CoSimulation").get("canHandleVariableCommunicationStepSize") == "true"
     start = {"CmgArray": {"gimbal_bandwidth": 8.0}, "SteeringLaw": {"law": 2},
-             "Spacecraft": {"omega0[1]": 0.1, "omega0[2]": -0.05, "omega0[3]": 0.2}}[model]
+             "Spacecraft": {"omega0[1]": 0.1, "omega0[2]": -0.05, "omega0[3]": 0.2}}[_base(model)]
     # inputs held over a step must be consistent for the result not to depend on where steps fall:
     # for the spacecraft a constant CMG momentum with zero CMG torque
-    inputs = {"h_cmg[2]": 0.4} if model == "Spacecraft" else _perturbations(model)
+    inputs = {"h_cmg[2]": 0.4} if _base(model) == "Spacecraft" else _perturbations(model)
     uneven = np.array([0.013, 0.05, 0.0071, 0.1, 0.0299, 0.05, 0.25])      # sums to 0.5
     results = []
     for steps in (np.full(50, 0.01), uneven):
-        s = Slave(fmu_paths[model], start)
+        s = Slave(all_fmu_paths[model], start)
         s.fmu.enterInitializationMode()
         s.set(inputs)
         s.fmu.exitInitializationMode()
@@ -117,22 +124,22 @@ def test_variable_communication_steps_are_honoured(fmu_paths, model):
         results.append(s.outputs())
         s.close()
     even, varied = results
-    if model == "CmgArray":        # exact solution of the rate loop: step-size independent to rounding
+    if _base(model) == "CmgArray":        # exact solution of the rate loop: step-size independent to rounding
         assert np.allclose(even, varied, rtol=0, atol=1e-12)
-    elif model == "SteeringLaw":   # stateless but for the GSR dither time
+    elif _base(model) == "SteeringLaw":   # stateless but for the GSR dither time
         assert np.allclose(even, varied, rtol=0, atol=1e-12)
     else:                          # RK4 with internal steps <= 5 ms: agree to its accuracy
         assert np.allclose(even, varied, rtol=0, atol=1e-8)
 
 
-@pytest.mark.parametrize("model", MODELS)
-def test_bounds_of_the_interface_table_are_declared_as_min_and_max(fmu_paths, model):
+@pytest.mark.parametrize("model", ALL_MODELS)
+def test_bounds_of_the_interface_table_are_declared_as_min_and_max(all_fmu_paths, model):
     """Each bounded row gives every element its min and max (nothing else has any), the start values lie
     within, and where the bound itself is refused (FMI 2.0's min and max are inclusive) the description
     says so."""
-    from orchestrator.build import FMUS
-    rows = {v.name: v for v in next(s for s in FMUS if s.model == model).slave_class().INTERFACE}
-    for sv in model_description(fmu_paths[model]).find("ModelVariables").findall("ScalarVariable"):
+    from orchestrator.build import spec_of
+    rows = {v.name: v for v in spec_of(model).slave_class().INTERFACE}
+    for sv in model_description(all_fmu_paths[model]).find("ModelVariables").findall("ScalarVariable"):
         var, typ = rows[sv.get("name").split("[")[0]], sv[0]
         for attr, bound in (("min", var.low), ("max", var.high)):
             assert typ.get(attr) == (None if bound is None else repr(bound).removesuffix(".0")), (sv.get("name"), attr)

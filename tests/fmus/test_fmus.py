@@ -1,4 +1,5 @@
-"""Each FMU as a black box through fmpy: validation, standalone behaviour, state, bad input."""
+"""Each FMU as a black box through fmpy: validation, standalone behaviour, state, bad input; the CmgArray
+and SteeringLaw of another array (support.ARRAY_MODELS) get the checks that depend on the array."""
 from pathlib import Path
 
 import numpy as np
@@ -9,9 +10,10 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 from cmgphysics import LAWS, pyramid, steer
+from cmgphysics.kinematics import GEOMETRIES
 from cmgphysics.measures import manipulability
 
-from support import MODELS, ROOT, Slave
+from support import ALL_MODELS, ARRAY_MODELS, ARRAYS, MODELS, ROOT, Slave
 
 
 def inputs(**columns):
@@ -26,14 +28,14 @@ def vec(name, values):
     return {f"{name}[{i + 1}]": float(v) for i, v in enumerate(values)}
 
 
-@pytest.mark.parametrize("model", MODELS)
-def test_fmpy_validate_reports_no_problems(fmu_paths, model):
-    assert validate_fmu(str(fmu_paths[model])) == []
+@pytest.mark.parametrize("model", ALL_MODELS)
+def test_fmpy_validate_reports_no_problems(all_fmu_paths, model):
+    assert validate_fmu(str(all_fmu_paths[model])) == []
 
 
-@pytest.mark.parametrize("model", MODELS)
-def test_every_variable_has_description_and_declared_unit(fmu_paths, model):
-    md = read_model_description(str(fmu_paths[model]))
+@pytest.mark.parametrize("model", ALL_MODELS)
+def test_every_variable_has_description_and_declared_unit(all_fmu_paths, model):
+    md = read_model_description(str(all_fmu_paths[model]))
     units = {u.name for u in md.unitDefinitions}
     assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
     assert md.defaultExperiment is not None and md.defaultExperiment.stopTime is not None
@@ -53,27 +55,68 @@ def test_steering_declares_direct_feedthrough(fmu_paths):
     assert deps["m"] == angles_and_failures
 
 
-def test_documentation_is_bundled(fmu_paths, tmp_path):
+def test_documentation_is_bundled(all_fmu_paths, tmp_path):
     import zipfile
-    for model in MODELS:
-        with zipfile.ZipFile(fmu_paths[model]) as z:
+    for model in ALL_MODELS:
+        with zipfile.ZipFile(all_fmu_paths[model]) as z:
             doc = z.read("documentation/index.html").decode()
         assert "Sign convention" in doc and "<table>" in doc
+        # the array's FMUs say which array they are built for, with its table of units
+        assert ("<h2>The array</h2>" in doc) == (model != "Spacecraft")
+
+
+@pytest.mark.parametrize("model", ["CmgArray", "SteeringLaw", *ARRAY_MODELS])
+def test_the_model_description_records_the_array_it_was_built_for(all_fmu_paths, model):
+    """Its VendorAnnotations (read back by orchestrator.fmi.recorded_geometry) hold the geometry of the
+    registry: key, number of gimbals, the unit table at the default skew angle; its vectors have n elements."""
+    from orchestrator.fmi import recorded_geometry
+    record = recorded_geometry(all_fmu_paths[model])
+    geometry = GEOMETRIES[model.partition("_")[2] or "pyramid4"]
+    assert (record["key"], record["n"], record["parametric"]) == (geometry.key, geometry.n, True)
+    assert record["skew_deg"] == geometry.skew_deg
+    np.testing.assert_array_equal([u[0] for u in record["units"]], [u.gimbal_axis for u in geometry.units()])
+    np.testing.assert_array_equal([u[1] for u in record["units"]], [u.spin_axis for u in geometry.units()])
+    md = read_model_description(str(all_fmu_paths[model]))
+    assert sum(v.name.startswith("failed[") for v in md.modelVariables) == geometry.n
+    assert geometry.name in md.description or model == "SteeringLaw"
+    assert recorded_geometry(all_fmu_paths["Spacecraft"]) is None
+
+
+def test_a_fixed_table_has_no_skew_angle_parameter(tmp_path):
+    """The box is a fixed table (the pyramid at 90 deg, which skew_angle's range excludes): its FMUs have no
+    skew_angle, say so, and run."""
+    from orchestrator.build import array_specs, build_fmus
+    paths = build_fmus(tmp_path, [s.model for s in array_specs("box")])
+    for model, path in paths.items():
+        md = read_model_description(str(path))
+        assert not any(v.name == "skew_angle" for v in md.modelVariables), model
+        assert "no skew angle" in md.description
+        assert validate_fmu(str(path)) == []
+    sigma = np.array([0.4, -0.9, 1.3, 0.2])
+    res = simulate_fmu(str(paths["SteeringLaw_box"]), stop_time=0.1, step_size=0.1, start_values={"law": 0},
+                       input=inputs(**vec("torque_cmd", [0.3, -0.2, 0.25]), **vec("gimbal_angle", sigma)),
+                       output=["m"])
+    J = GEOMETRIES["box"].array().jacobian(sigma)
+    assert res["m"][0] == pytest.approx(manipulability(J), rel=1e-12) and manipulability(J) != pytest.approx(
+        manipulability(pyramid(1.0).jacobian(sigma)))
 
 
 # ------------------------------------------------------------------ standalone behaviour
 
-def test_cmg_array_integrates_a_constant_rate_exactly(fmu_paths):
-    rate = np.array([0.3, -0.2, 0.1, 0.25])
-    sigma0 = np.array([0.1, 0.0, -0.3, 0.2])
-    res = simulate_fmu(str(fmu_paths["CmgArray"]), stop_time=2.0, step_size=0.01,
+@pytest.mark.parametrize("key", ["pyramid4", ARRAYS[0]])
+def test_cmg_array_integrates_a_constant_rate_exactly(all_fmu_paths, key):
+    model = "CmgArray" if key == "pyramid4" else f"CmgArray_{key}"
+    n = GEOMETRIES[key].n
+    rate = np.resize([0.3, -0.2, 0.1, 0.25, -0.15], n)
+    sigma0 = np.resize([0.1, 0.0, -0.3, 0.2, 0.35], n)
+    res = simulate_fmu(str(all_fmu_paths[model]), stop_time=2.0, step_size=0.01,
                        start_values=vec("gimbal_angle0", sigma0), input=inputs(**vec("gimbal_rate_cmd", rate)),
-                       output=[f"gimbal_angle[{i}]" for i in range(1, 5)] + [f"h[{i}]" for i in range(1, 4)]
+                       output=[f"gimbal_angle[{i}]" for i in range(1, n + 1)] + [f"h[{i}]" for i in range(1, 4)]
                        + [f"torque[{i}]" for i in range(1, 4)])
-    sigma = np.column_stack([res[f"gimbal_angle[{i}]"] for i in range(1, 5)])
+    sigma = np.column_stack([res[f"gimbal_angle[{i}]"] for i in range(1, n + 1)])
     expected = sigma0 + np.outer(res["time"], rate)
     assert np.max(np.abs(sigma - expected)) < 1e-12
-    arr = pyramid(1.0)
+    arr = GEOMETRIES[key].array(1.0)
     h = np.column_stack([res[f"h[{i}]"] for i in range(1, 4)])
     tq = np.column_stack([res[f"torque[{i}]"] for i in range(1, 4)])
     assert np.allclose(h, [arr.momentum(s) for s in sigma], atol=1e-12)
@@ -96,19 +139,25 @@ def test_cmg_array_rate_limit_and_first_order_loop(fmu_paths):
 
 
 @pytest.mark.parametrize("code", sorted(LAWS))
-def test_steering_delivers_the_requested_torque_away_from_singularities(fmu_paths, code):
-    sigma = np.array([0.4, -0.9, 1.3, 0.2])
-    assert manipulability(pyramid(1.0).jacobian(sigma)) > 0.5
+@pytest.mark.parametrize("key", ["pyramid4", ARRAYS[0]])
+def test_steering_delivers_the_requested_torque_away_from_singularities(all_fmu_paths, key, code):
+    from cmgphysics.steering import law_refusal
+    model, array = ("SteeringLaw" if key == "pyramid4" else f"SteeringLaw_{key}"), GEOMETRIES[key].array(1.0)
+    sigma = np.resize([0.4, -0.9, 1.3, 0.2, -0.5], array.n)
+    assert manipulability(array.jacobian(sigma)) > 0.5
     tau = np.array([0.3, -0.2, 0.25])
-    res = simulate_fmu(str(fmu_paths["SteeringLaw"]), stop_time=0.5, step_size=0.1,
+    if law_refusal(code, array):      # the thesis's law on six gimbals: refused, naming the law and the array
+        _fails_with_message(all_fmu_paths[model], {"law": code}, None, [f"law = {code}", array.name])
+        return
+    res = simulate_fmu(str(all_fmu_paths[model]), stop_time=0.5, step_size=0.1,
                        start_values={"law": code},
                        input=inputs(**vec("torque_cmd", tau), **vec("gimbal_angle", sigma)),
                        output=[f"torque_out[{i}]" for i in range(1, 4)] + ["m"])
     out = np.column_stack([res[f"torque_out[{i}]"] for i in range(1, 4)])
     err = np.linalg.norm(out - tau, axis=1).max()
     # the FMU delivers what its law computes (the physics core, in this process)
-    J = pyramid(1.0).jacobian(sigma)
-    core = np.array([J @ steer(code, pyramid(1.0), sigma, tau, t).rate for t in res["time"]])
+    J = array.jacobian(sigma)
+    core = np.array([J @ steer(code, array, sigma, tau, t).rate for t in res["time"]])
     np.testing.assert_allclose(out, core, rtol=0, atol=1e-12)
     if LAWS[code].exact:
         assert err < 1e-9
@@ -173,8 +222,12 @@ def test_dsea_memory_is_fmu_state(fmu_paths):
                                  **vec("gimbal_angle", np.deg2rad([-90.0, 180.0, 90.0, 0.0]))}),
     ("Spacecraft", {**vec("q0", [0.7071, 0.7071, 0, 0]), **vec("omega0", [0.01, -0.02, 0.03])},
      {**vec("h_cmg", [0.1, 0.2, -0.1]), **vec("torque_cmg", [0.05, -0.02, 0.01])}),
+    (ARRAY_MODELS[0], {"gimbal_bandwidth": 5.0}, vec("gimbal_rate_cmd", [0.3, -0.1, 0.2, 0.05, -0.25, 0.15])),
+    (ARRAY_MODELS[1], {"law": 2}, {**vec("torque_cmd", [0.2, 0.1, -0.1]),
+                                   **vec("gimbal_angle", [0.3, 0.1, -0.2, 0.4, -0.6, 0.8])}),
 ])
-def test_state_save_restore_and_serialize_are_bit_identical(fmu_paths, model, start, inp):
+def test_state_save_restore_and_serialize_are_bit_identical(all_fmu_paths, model, start, inp):
+    fmu_paths = all_fmu_paths
     s = Slave(fmu_paths[model], start)
     s.fmu.enterInitializationMode()
     s.set(inp)
@@ -544,6 +597,17 @@ def test_cmgsim_validate_runs_every_fmu_quietly(fmu_paths):
     rows = [line.split() for line in r.stdout.splitlines() if line.split()[:1] and line.split()[0] in fmu_paths]
     assert sorted(row[0] for row in rows) == sorted(fmu_paths) and all(row[2:4] == ["0", "ok"] for row in rows)
     assert "Warning" not in r.stdout + r.stderr      # every input the checks leave out was given
+
+
+def test_cmgsim_validate_array_runs_the_array_s_fmus(array_fmu_paths):
+    import subprocess
+    import sys
+    fmu_dir = next(iter(array_fmu_paths.values())).parent
+    r = subprocess.run([sys.executable, "-m", "orchestrator.cli", "validate", "--fmus", str(fmu_dir), "--array",
+                        ARRAYS[0]], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    rows = [line.split() for line in r.stdout.splitlines() if line.split()[:1] and line.split()[0] in ARRAY_MODELS]
+    assert sorted(row[0] for row in rows) == sorted(ARRAY_MODELS) and all(row[2:4] == ["0", "ok"] for row in rows)
 
 
 def test_the_fmu_script_namespace_keeps_an_exact_reference_count(fmu_paths):

@@ -1,0 +1,129 @@
+"""Arrays other than the default pyramid: a scenario picks one once ([array] geometry), the run uses its
+FMUs (CmgArray_<key>, SteeringLaw_<key>), and FMUs built for different arrays are refused before anything
+runs, naming both and what differs."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cmgphysics.kinematics import GEOMETRIES
+from cmgphysics.measures import manipulability
+from support import ARRAYS, SCEN, cmgsim
+
+OPEN_LOOP = """
+connections = ["steering.gimbal_rate_cmd -> cmg.gimbal_rate_cmd", "cmg.gimbal_angle -> steering.gimbal_angle"]
+[experiment]
+stop_time = 0.1
+step = 0.01
+[fmus]
+cmg = "{cmg}"
+steering = "{steering}"
+{array}
+[inputs]
+"steering.torque_cmd" = [0.1, 0.0, 0.0]
+"cmg.failed" = {failed}
+"steering.failed" = {failed}
+"""
+
+
+def scenario(tmp_path, cmg, steering, n, array=""):
+    path = tmp_path / "scenario.toml"
+    path.write_text(OPEN_LOOP.format(cmg=cmg, steering=steering, array=array,
+                                     failed="[" + ", ".join(["false"] * n) + "]"))
+    return path
+
+
+def wiring(path, fmu_dir, overrides=()):
+    from orchestrator.scenario import load_scenario
+    from orchestrator.wiring import Wiring
+    return Wiring(load_scenario(path), fmu_dir, list(overrides))
+
+
+def test_one_entry_picks_the_array_for_the_cmg_and_its_steering_law(fmu_dir):
+    sim = wiring(SCEN / f"{ARRAYS[0]}_slew.toml", fmu_dir)
+    assert sim.models == {"spacecraft": "Spacecraft", "steering": f"SteeringLaw_{ARRAYS[0]}",
+                          "cmg": f"CmgArray_{ARRAYS[0]}"}
+    n = GEOMETRIES[ARRAYS[0]].n
+    for inst in ("cmg", "steering"):        # [array] h_wheel reached both, all six wheels
+        assert [sim.params[(inst, f"h_wheel[{i}]")] for i in range(1, n + 1)] == [0.7667] * n
+
+
+def test_fmus_built_separately_for_different_arrays_are_refused_naming_both(fmu_dir, tmp_path):
+    """Same number of gimbals, other unit table (a roof and a pyramid of six, each built on its own), and
+    another number of gimbals (the default pyramid's law with the roof): refused before any FMU is loaded."""
+    from orchestrator.build import build_fmus
+    from orchestrator.scenario import ScenarioError
+    roof = build_fmus(tmp_path / "a", [f"CmgArray_{ARRAYS[0]}"])[f"CmgArray_{ARRAYS[0]}"]
+    law = build_fmus(tmp_path / "b", ["SteeringLaw_pyramid6"])["SteeringLaw_pyramid6"]
+    with pytest.raises(ScenarioError) as info:
+        wiring(scenario(tmp_path, roof, law, 6), fmu_dir)
+    message = str(info.value)
+    assert str(roof) in message and str(law) in message and "unit 1: gimbal axis" in message
+    assert "3-pair roof (roof6)" in message and "6-CMG pyramid (pyramid6)" in message
+    with pytest.raises(ScenarioError, match="4 gimbals against 6"):
+        wiring(scenario(tmp_path, fmu_dir / "CmgArray.fmu", fmu_dir / f"SteeringLaw_{ARRAYS[0]}.fmu", 4), fmu_dir)
+    # the same array built twice is one array
+    again = build_fmus(tmp_path / "c", [f"SteeringLaw_{ARRAYS[0]}"])[f"SteeringLaw_{ARRAYS[0]}"]
+    assert wiring(scenario(tmp_path, roof, again, 6), fmu_dir).geometries["steering"]["key"] == ARRAYS[0]
+
+
+def test_array_mistakes_are_named(fmu_dir, tmp_path):
+    from orchestrator.scenario import ScenarioError
+    with pytest.raises(ScenarioError, match=r"scenario.toml:\d+: \[array\] geometry = 'hexagon' is no array; "
+                                            r"choose one of pyramid3"):
+        wiring(scenario(tmp_path, "CmgArray", "SteeringLaw", 4, '[array]\ngeometry = "hexagon"'), fmu_dir)
+    with pytest.raises(ScenarioError, match="SteeringLaw_pyramid6 is built for the pyramid6 array, but "
+                                            "\\[array\\] geometry is 'roof6'"):
+        wiring(scenario(tmp_path, "CmgArray", "SteeringLaw_pyramid6", 6, '[array]\ngeometry = "roof6"'), fmu_dir)
+    with pytest.raises(ScenarioError, match="--set array.geometry=nope: no such array"):
+        wiring(scenario(tmp_path, "CmgArray", "SteeringLaw", 4), fmu_dir, [("array.geometry", "nope")])
+    # --set array.geometry picks the models as [array] geometry does
+    sim = wiring(scenario(tmp_path, "CmgArray", "SteeringLaw", 6), fmu_dir, [("array.geometry", "pyramid6")])
+    assert sim.models == {"cmg": "CmgArray_pyramid6", "steering": "SteeringLaw_pyramid6"}
+
+
+def test_a_fixed_table_takes_no_skew_angle(tmp_path):
+    from orchestrator.build import array_specs, build_fmus
+    from orchestrator.scenario import ScenarioError
+    folder = tmp_path / "fmus"
+    build_fmus(folder, [s.model for s in array_specs("box")])
+    path = scenario(tmp_path, "CmgArray", "SteeringLaw", 4, '[array]\ngeometry = "box"\nskew_angle = 0.9')
+    with pytest.raises(ScenarioError, match=r"\[array\] skew_angle: cmg \(CmgArray_box\) has no skew_angle: "
+                                            r"the 4-CMG box is a fixed table"):
+        wiring(path, folder)
+    path = scenario(tmp_path, "CmgArray", "SteeringLaw", 4, '[array]\ngeometry = "box"\nh_wheel = [2.0, 2.0, 2.0, 2.0]')
+    assert wiring(path, folder).params[("steering", "h_wheel[4]")] == 2.0
+
+
+def test_a_run_on_another_array_is_scored_and_referenced_with_that_array(fmu_dir, tmp_path):
+    """The scores (m_rel) come from the roof's geometry, and the monolithic reference runs the roof."""
+    from orchestrator.results import column
+    from orchestrator.run import run_scenario
+    res = run_scenario(SCEN / f"{ARRAYS[0]}_slew.toml", [], tmp_path / "out", fmu_dir=fmu_dir, figures=False,
+                       stop_time=1.0, rebuild=False)
+    s = res.summary
+    assert s["fmus"]["cmg"] == f"CmgArray_{ARRAYS[0]}" and s["reference"]["available"]
+    assert s["reference"]["gimbal_angle_max_rad"] < 1e-2
+    array = GEOMETRIES[ARRAYS[0]].array(0.7667)
+    sigma = column(res.columns, res.data, "cmg.gimbal_angle")
+    assert sigma.shape[1] == array.n
+    m_rel = [manipulability(array.jacobian(x)) / 0.7667 ** 3 for x in sigma]
+    assert s["min_m_rel"] == pytest.approx(min(m_rel), rel=1e-9)
+
+
+def test_envelope_array_is_the_array_the_model_was_built_for():
+    from orchestrator.results import envelope_array
+    applied = {**{f"cmg.h_wheel[{i}]": 1.0 + 0.1 * i for i in range(1, 7)}, "cmg.skew_angle": math.radians(50.0)}
+    for key in ("roof6", "pyramid6"):
+        got = envelope_array(applied, "cmg", f"CmgArray_{key}")
+        want = GEOMETRIES[key].array([1.0 + 0.1 * i for i in range(1, 7)], 50.0)
+        np.testing.assert_array_equal(got.jacobian([0.3] * 6), want.jacobian([0.3] * 6))
+    box = envelope_array({f"cmg.h_wheel[{i}]": 1.0 for i in range(1, 5)}, "cmg", "CmgArray_box")
+    np.testing.assert_array_equal(box.a, GEOMETRIES["box"].array().a)
+
+
+def test_build_array_names_an_unknown_key():
+    r = cmgsim("build", "--array", "hexagon", "--out", "/nonexistent/never")
+    assert r.returncode == 2 and "no array 'hexagon'; choose one of pyramid3" in r.stderr
