@@ -67,8 +67,9 @@ def interface(geometry) -> tuple[Var, ...]:
         Var("gimbal_rate_cmd", "output", [0.0] * n, "rad/s", "commanded gimbal rates", (n,), depends=IN),
         Var("m", "output", 0.0, "(N.m.s)3", "manipulability sqrt(det(J J^T)) (eq. 4.3) of the working gimbals, "
             "in (N.m.s)^3; m / h_wheel^3 is the scale-free m_rel", depends=("gimbal_angle", "failed")),
-        Var("det_Je", "output", 0.0, "1", "determinant of the law's extended Jacobian (eq. 4.12 or 5.3b)",
-            depends=IN),
+        Var("det_Je", "output", 0.0, "1", "determinant of the law's extended Jacobian (eq. 4.12 or 5.3b)" + (
+            "" if n <= 4 else f"; NaN where the law defines none: the {n} gimbals have {n - 3} null directions, "
+            f"eq. 5.3b only one"), depends=IN),
         Var("torque_out", "output", [0.0] * 3, "N.m", "torque the command delivers, J gimbal_rate_cmd", (3,),
             depends=IN),
         Var("law", "parameter", DEFAULT_LAW, "1", "steering law: " + ", ".join(

@@ -127,7 +127,8 @@ def test_variable_communication_steps_are_honoured(all_fmu_paths, model):
     if _base(model) == "CmgArray":        # exact solution of the rate loop: step-size independent to rounding
         assert np.allclose(even, varied, rtol=0, atol=1e-12)
     elif _base(model) == "SteeringLaw":   # stateless but for the GSR dither time
-        assert np.allclose(even, varied, rtol=0, atol=1e-12)
+        # (det_Je is NaN for six gimbals, where the law defines none: the same NaN both ways)
+        assert np.allclose(even, varied, rtol=0, atol=1e-12, equal_nan=True)
     else:                          # RK4 with internal steps <= 5 ms: agree to its accuracy
         assert np.allclose(even, varied, rtol=0, atol=1e-8)
 
