@@ -20,13 +20,14 @@ A scenario looks like this (see scenarios/*.toml)::
 
     [array]                           # optional: the array, given once to the CmgArray and the steering law
     geometry = "roof6"                # a key of cmgphysics.kinematics.GEOMETRIES: CmgArray -> CmgArray_roof6 ...
-    h_wheel = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    h_wheel = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]  # or total_momentum = 6.0: h_wheel = 6.0 / n for any n
 
     [parameters]
     "cmg.h_wheel" = [1.15, 1.15, 1.15, 1.15]   # vector form, or "cmg.h_wheel[1]" = 1.15
 
     [inputs]                          # values for inputs left unconnected
     "steering.torque_cmd" = [1.0, 0.0, 0.0]    # constant
+    "cmg.failed" = false                       # a scalar constant: every element
     [inputs."steering.torque_cmd"]             # or tabulated: piecewise constant ("previous", default) or linear
     time = [0.0, 0.83]
     values = [[0.7071, 0.7071, 0.0], [-0.7071, 0.7071, 0.0]]
@@ -77,6 +78,9 @@ ARRAY_PARAMETERS = ("h_wheel", "skew_angle")
 ARRAY = "array"
 #: the [array] key that picks the geometry (cmgphysics.kinematics.GEOMETRIES) of the built-in models
 GEOMETRY = "geometry"
+#: the [array] key that gives the wheels' total momentum, N.m.s, shared equally (h_wheel = total / n for
+#: any n: arrays of equal total momentum from one scenario), instead of h_wheel
+TOTAL_MOMENTUM = "total_momentum"
 
 
 @dataclass
@@ -204,9 +208,12 @@ def load_scenario(path: str | Path) -> Scenario:
     if not isinstance(array, dict):
         raise scen.error("[array] must be a table (geometry, h_wheel, skew_angle)", "array")
     for key in array:
-        if key not in (GEOMETRY, *ARRAY_PARAMETERS):
+        if key not in (GEOMETRY, *ARRAY_PARAMETERS, TOTAL_MOMENTUM):
             raise scen.error(f"unknown key {key!r} in [array]; expected one of {GEOMETRY}, "
-                             f"{', '.join(ARRAY_PARAMETERS)}", key)
+                             f"{', '.join(ARRAY_PARAMETERS)}, {TOTAL_MOMENTUM}", key)
+    if TOTAL_MOMENTUM in array and ARRAY_PARAMETERS[0] in array:
+        raise scen.error(f"[array] gives {ARRAY_PARAMETERS[0]} and {TOTAL_MOMENTUM}; give one or the other",
+                         TOTAL_MOMENTUM)
     if GEOMETRY in array:
         from cmgphysics.kinematics import GEOMETRIES
         array = dict(array)
@@ -336,8 +343,9 @@ def input_signal(scen: Scenario, key: str, value, n: int) -> list[InputSignal]:
         interp = value.get("interpolation", "previous")
         if interp not in ("previous", "linear"):
             raise scen.error(f"input {key}: interpolation {interp!r}; choose previous or linear", key)
-    else:
-        times, rows, interp = [scen.start_time], [value], "previous"
+    else:          # a constant; a scalar for a vector input gives every element that value
+        times, rows, interp = [scen.start_time], [[value] * n if n > 1 and not isinstance(value, list) else value], \
+            "previous"
     try:
         t = np.asarray(times, dtype=float)
         V = np.asarray(rows, dtype=float)

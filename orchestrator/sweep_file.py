@@ -44,6 +44,7 @@ class Variable:
     target: str = ""           #: "parameter" or "input"
     integer: bool = False
     boolean: bool = False
+    text: bool = False         #: the values are names (array.geometry)
 
     @property
     def n(self) -> int:
@@ -51,6 +52,8 @@ class Variable:
 
     def typed(self, vals) -> list:
         """vals as the variable's type (bool, int or float)."""
+        if self.text:                 # one name (a grid point) or a list of them
+            return [vals] if isinstance(vals, str) else [str(x) for x in vals]
         return [bool(x) for x in vals] if self.boolean else [int(x) for x in vals] if self.integer else \
             [float(x) for x in vals]
 
@@ -168,8 +171,14 @@ def read_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
         scen = load_scenario(sw.scenario)
     except ScenarioError as exc:
         raise sw.error(f"base scenario: {exc}", "scenario") from None
+    arrays = _array_grid(sw, scen)
+    if arrays and ("slews" in data or any(v.how == "zero_momentum" for v in sw.vary)):
+        raise sw.error(f"[vary] {ARRAY_KEY!r}: [slews] and zero_momentum are designed for one array; they "
+                       f"cannot go with a grid of arrays", ARRAY_KEY)
     try:
-        fmu_dir = ensure_fmus(Path(fmu_dir), builtin_models(scen)) if rebuild else Path(fmu_dir)
+        models = [m for key in arrays or [None] for m in
+                  builtin_models(scen, [] if key is None else [(ARRAY_KEY, key)])]
+        fmu_dir = ensure_fmus(Path(fmu_dir), models) if rebuild else Path(fmu_dir)
         sim = Wiring(scen, fmu_dir)
     except ScenarioError as exc:
         raise sw.error(f"base scenario: {exc}", "scenario") from None
@@ -185,9 +194,39 @@ def read_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
         _parse_slews(sw, sim, data["slews"])
     sw.law_key = f"{steering[0]}.law"
     law_var = sim.instances[steering[0]].variables["law"]
-    sw.base_law = int(sw.parameters.get(sw.law_key, scen.parameters.get(sw.law_key, law_var.start)))
+    law = sw.parameters.get(sw.law_key, scen.parameters.get(sw.law_key, law_var.start))
+    if isinstance(law, str):                  # by name, as the wiring takes it (the base wiring checked it)
+        from cmgphysics.steering import LAW_NAMES
+        law = LAW_NAMES[law]
+    sw.base_law = int(law)
 
     return sw
+
+
+#: the [vary] key that varies the array (its grid: keys of cmgphysics.kinematics.GEOMETRIES), as
+#: --set array.geometry=KEY picks it for a run (orchestrator.wiring.scenario_models)
+ARRAY_KEY = "array.geometry"
+
+
+def _array_grid(sw: Sweep, scen) -> list[str]:
+    """The arrays a [vary] "array.geometry" grid names, checked (the sweep's FMUs are built for each); []
+    without one.  Each run then uses its array's CmgArray and SteeringLaw: the base scenario must fit
+    every array (e.g. [array] total_momentum, inputs given as scalars for every gimbal)."""
+    from cmgphysics.kinematics import GEOMETRIES
+    v = next((v for v in sw.vary if v.key == ARRAY_KEY), None)
+    if v is None:
+        return []
+    if v.how != "grid":
+        raise sw.error(f"[vary] {ARRAY_KEY!r}: the array varies by a grid of names, e.g. grid = [\"pyramid4\", "
+                       f"\"roof6\"]", ARRAY_KEY)
+    for key in v.spec["grid"]:
+        if key not in GEOMETRIES:
+            raise sw.error(f"[vary] {ARRAY_KEY!r}: {key!r} is no array; choose from {', '.join(GEOMETRIES)}",
+                           ARRAY_KEY)
+    if "array" in scen.fmus:
+        raise sw.error(f"[vary] {ARRAY_KEY!r}: the base scenario has an instance called 'array'", ARRAY_KEY)
+    v.target, v.text, v.names = "parameter", True, [ARRAY_KEY]
+    return list(v.spec["grid"])
 
 
 def _parse_variable(sw: Sweep, key: str, spec) -> Variable:
@@ -243,6 +282,8 @@ def _vector(sw: Sweep, v: Variable, value, what: str) -> list:
 
 def _resolve_variable(sw: Sweep, sim, v: Variable):
     from .scenario import ELEMENT
+    if v.key == ARRAY_KEY and v.text:        # checked by _array_grid; each run's wiring checks the rest
+        return
     m = ELEMENT.match(v.key)
     inst_name, base = m.group(1), m.group(2) + (m.group(3) or "").replace(" ", "")
     if inst_name not in sim.instances:

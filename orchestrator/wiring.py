@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .scenario import ARRAY, ARRAY_PARAMETERS, ELEMENT, GEOMETRY, Scenario, check_experiment, input_signal
+from .scenario import (ARRAY, ARRAY_PARAMETERS, ELEMENT, GEOMETRY, TOTAL_MOMENTUM, Scenario, check_experiment,
+                       input_signal)
 
 
 @dataclass
@@ -280,7 +281,16 @@ class Wiring:
         return [i for i in self.instances.values() if i.expand(ARRAY_PARAMETERS[0])]
 
     def _add_array_parameter(self, base: str, value, where: str, needle):
-        """[array] base = value (or --set array.base=value): the value for every model of the array."""
+        """[array] base = value (or --set array.base=value): the value for every model of the array;
+        total_momentum = H gives each model's n wheels H / n each."""
+        if base == TOTAL_MOMENTUM:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                raise self.scen.error(f"{where} = {value!r} must be a positive number (N.m.s)", needle)
+            for inst in self.array_models():
+                n = len(inst.expand(ARRAY_PARAMETERS[0]))
+                self._add_parameter(f"{inst.name}.{ARRAY_PARAMETERS[0]}", [value / n] * n, needle, origin=where)
+                self._shared.update((inst.name, name) for name in inst.expand(ARRAY_PARAMETERS[0]))
+            return
         if base not in ARRAY_PARAMETERS:
             raise self.scen.error(f"{where}: {base!r} is not a parameter of the array; expected "
                                   f"{' or '.join(ARRAY_PARAMETERS)}", needle)
