@@ -143,15 +143,17 @@ def test_cmg_array_rate_limit_and_first_order_loop(fmu_paths):
 def test_steering_delivers_the_requested_torque_away_from_singularities(all_fmu_paths, key, code):
     from cmgphysics.steering import law_refusal
     model, array = ("SteeringLaw" if key == "pyramid4" else f"SteeringLaw_{key}"), GEOMETRIES[key].array(1.0)
-    sigma = np.resize([0.4, -0.9, 1.3, 0.2, -0.5], array.n)
-    assert manipulability(array.jacobian(sigma)) > 0.5
+    # away from singularities (the extended Jacobian's own, law 3, too), but not so far that SR's
+    # regularization vanishes below rounding
+    sigma = np.array({"pyramid4": [0.4, -0.9, 1.3, 0.2], "roof6": [0.8, -0.8, -2.0, 1.9, -0.8, -0.7]}[key])
+    assert 0.5 < manipulability(array.jacobian(sigma)) < 2.0
     tau = np.array([0.3, -0.2, 0.25])
     if law_refusal(code, array):      # the thesis's law on six gimbals: refused, naming the law and the array
         _fails_with_message(all_fmu_paths[model], {"law": code}, None, [f"law = {code}", array.name])
         return
+    # the inputs as start values: held exactly (an input table's interpolation can move them by an ulp)
     res = simulate_fmu(str(all_fmu_paths[model]), stop_time=0.5, step_size=0.1,
-                       start_values={"law": code},
-                       input=inputs(**vec("torque_cmd", tau), **vec("gimbal_angle", sigma)),
+                       start_values={"law": code, **vec("torque_cmd", tau), **vec("gimbal_angle", sigma)},
                        output=[f"torque_out[{i}]" for i in range(1, 4)] + ["m"])
     out = np.column_stack([res[f"torque_out[{i}]"] for i in range(1, 4)])
     err = np.linalg.norm(out - tau, axis=1).max()
@@ -248,12 +250,12 @@ def test_state_save_restore_and_serialize_are_bit_identical(all_fmu_paths, model
         return np.array(rows)
 
     first = nine_steps(s)
-    s.fmu.setFMUstate(state)                    # restore in place
-    assert np.array_equal(first, nine_steps(s))
+    s.fmu.setFMUstate(state)                    # restore in place (det_Je: NaN for six gimbals, in both)
+    assert np.array_equal(first, nine_steps(s), equal_nan=True)
     other = Slave(fmu_paths[model])             # and into a fresh instance from the serialized bytes
     other.fmu.enterInitializationMode(); other.fmu.exitInitializationMode()
     other.fmu.setFMUstate(other.fmu.deSerializeFMUstate(blob))
-    assert np.array_equal(first, nine_steps(other))
+    assert np.array_equal(first, nine_steps(other), equal_nan=True)
     # the state really moved (the comparison is not between constants); SteeringLaw's GSR dither moves with t
     if start.get("law") != 8:            # DSEA's outputs are constant for constant inputs once its signs are set
         assert not np.array_equal(first[0], first[-1])
