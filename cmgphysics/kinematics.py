@@ -405,7 +405,9 @@ GEOMETRIES = {g.key: g for g in (
     Geometry("pyramid6", "6-CMG pyramid", pyramid_layout(6),
              source="eq. 2.1 with phi_i = (i-1) 60 deg; skew default carried over from n = 4"),
     Geometry("box", "4-CMG box", pyramid_layout(4), 90.0, parametric=False,
-             source="the 4-CMG pyramid at 90 deg: gimbal axes +-x, +-y (Wie's 90-deg special case)"),
+             source="the 4-CMG pyramid at 90 deg: gimbal axes +-x, +-y (Wie's 90-deg special case); singular "
+                    "(rank 1) at sigma = 0, so start it elsewhere, e.g. at (45, -45, 45, -45) deg: zero momentum, "
+                    "m = sqrt(2) h^3"),
     Geometry("roof4", "2-pair roof", roof_layout(2), 45.0,
              source="project definition (docs/theory.md): pairs at +-skew from z in the y-z plane"),
     Geometry("roof6", "3-pair roof", roof_layout(3), 60.0,

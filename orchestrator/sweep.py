@@ -23,10 +23,16 @@ A sweep file (TOML; see sweeps/*.toml) names a base scenario and what varies::
     "steering.C" = {distribution = "normal", mean = 1.0, std = 0.1}
     "steering.p" = {distribution = "choice", values = [1.0, 1.5, 2.0]}
     "cmg.gimbal_angle0" = {distribution = "zero_momentum"}   # random start of zero array momentum
+    "array.geometry" = {grid = ["pyramid4", "roof6"]}        # the array: each run on its FMUs (docs/arrays.md)
 
     [slews]                    # optional: closed-loop random slews (needs a Spacecraft and a CmgArray)
     angle_deg = [30, 180]      # slew angle, uniform in [low, high]; the axis uniform on the sphere
     momentum_ratio = [0.5, 1.2]   # ideal actuator's peak momentum / the envelope, uniform
+
+A grid of arrays (``array.geometry``, keys of cmgphysics.kinematics.GEOMETRIES) runs each grid point
+with that array's CmgArray and SteeringLaw, as ``--set array.geometry=KEY`` does; the base scenario must
+fit every array ([array] total_momentum, inputs given as scalars), and [slews] and zero_momentum, designed
+for one array, cannot go with it.
 
 ``[slews]`` (cmgphysics.slews) sets, per draw, the Spacecraft's q0 = q_target (x) r(axis, angle)
 and its I, k and K: the scenario's (or [parameters]') times a scale s chosen so that the same slew

@@ -243,3 +243,15 @@ def test_a_users_table_must_reach_three_axes():
     with pytest.raises(ValueError, match="all 3 gimbal axes are parallel"):
         table_geometry(parallel)
     assert Unit((0.0, 0.0, 1.0), (1.0, 0.0, 0.0)) == Unit(*GOOD[0])
+
+
+def test_the_box_is_singular_at_zero_and_its_documented_start_is_not():
+    """What the box's registry entry tells a user (its FMUs' description): rank 1 at sigma = 0; at
+    (45, -45, 45, -45) deg zero momentum with m = sqrt(2) h^3."""
+    from cmgphysics.measures import manipulability
+    box = GEOMETRIES["box"].array(2.0)
+    assert np.linalg.matrix_rank(box.jacobian(np.zeros(4)), tol=1e-9) == 1
+    start = np.radians([45.0, -45.0, 45.0, -45.0])
+    np.testing.assert_allclose(box.momentum(start), 0.0, atol=1e-15)
+    assert manipulability(box.jacobian(start)) == pytest.approx(math.sqrt(2.0) * 2.0 ** 3, rel=1e-12)
+    assert "(45, -45, 45, -45) deg" in GEOMETRIES["box"].source and "sqrt(2) h^3" in GEOMETRIES["box"].source
