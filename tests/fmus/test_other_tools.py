@@ -16,7 +16,7 @@ from orchestrator.run import run_scenario
 from orchestrator.scenario import ScenarioError, load_scenario
 from orchestrator.ssp import PARAMETER_SET, export_ssp, simulate_with_fmpy
 
-from support import ROOT, SCEN
+from support import ARRAYS, ROOT, SCEN
 
 STOP = 5.0
 SIGMA = [f"cmg.gimbal_angle[{i}]" for i in range(1, 5)]
@@ -54,6 +54,24 @@ def test_export_passes_fmpys_ssp_schema_and_carries_everything(ssp):
         values.update({f"{c.name}.{p.name}": p.value for p in pset.parameters})
     assert values["spacecraft.q0[2]"] == "0.7071" and values["steering.law"] == "4"
     assert values["cmg.h_wheel[3]"] == "1.15" and values["spacecraft.I[1,1]"] == "15.0"
+
+
+def test_another_array_exports_and_runs_in_fmpys_ssp_runner(fmu_dir, tmp_path):
+    """The roof's scenario as an SSP package: its own FMUs (CmgArray_roof6, SteeringLaw_roof6) and six
+    gimbals' parameters, which fmpy's runner applies: the slew starts and all six gimbals move."""
+    sim = CoSimulation(load_scenario(SCEN / f"{ARRAYS[0]}_slew.toml"), fmu_dir)
+    ssp = export_ssp(sim, tmp_path / "roof.ssp")
+    ssd = read_ssd(str(ssp))
+    with zipfile.ZipFile(ssp) as z:
+        assert {f"resources/CmgArray_{ARRAYS[0]}.fmu", f"resources/SteeringLaw_{ARRAYS[0]}.fmu"} <= set(z.namelist())
+    (binding,) = next(c for c in ssd.system.elements if c.name == "cmg").parameterBindings
+    values = {p.name: p.value for p in read_ssv(str(ssp), resource=binding.source).parameters}
+    assert values["h_wheel[6]"] == "0.7667"
+    r = simulate_with_fmpy(ssp, stop_time=1.0, step_size=0.01)
+    assert r["spacecraft.att_error"][0] == pytest.approx(np.pi / 2, abs=0.01)
+    assert r["spacecraft.att_error"][-1] < r["spacecraft.att_error"][0] - 0.01
+    for i in range(1, 7):
+        assert np.ptp(r[f"cmg.gimbal_angle[{i}]"]) > 1e-3, i
 
 
 def test_a_tabulated_input_cannot_be_exported(fmu_dir, tmp_path):

@@ -127,3 +127,34 @@ def test_envelope_array_is_the_array_the_model_was_built_for():
 def test_build_array_names_an_unknown_key():
     r = cmgsim("build", "--array", "hexagon", "--out", "/nonexistent/never")
     assert r.returncode == 2 and "no array 'hexagon'; choose one of pyramid3" in r.stderr
+
+
+def test_total_momentum_and_scalar_inputs_fit_one_scenario_to_every_array(fmu_dir, tmp_path):
+    """scenarios/arrays_constant_torque.toml names no number of gimbals: [array] total_momentum gives each
+    of n wheels H / n, a scalar constant input every element."""
+    from orchestrator.scenario import ScenarioError
+    for key, n in (("pyramid4", 4), ("pyramid6", 6), (ARRAYS[0], 6)):
+        sim = wiring(SCEN / "arrays_constant_torque.toml", fmu_dir, [("array.geometry", key)])
+        for inst in ("cmg", "steering"):
+            assert [sim.params[(inst, f"h_wheel[{i}]")] for i in range(1, n + 1)] == [4.0 / n] * n
+        assert sorted(k for k in sim.signals if k[1].startswith("failed")) == sorted(
+            (i, f"failed[{j}]") for i in ("cmg", "steering") for j in range(1, n + 1))
+        assert all(sim.signals[("cmg", f"failed[{j}]")].at(0.0) == 0.0 for j in range(1, n + 1))
+    with pytest.raises(ScenarioError, match="gives h_wheel and total_momentum; give one or the other"):
+        wiring(scenario(tmp_path, "CmgArray", "SteeringLaw", 4, "[array]\nh_wheel = [1.0, 1.0, 1.0, 1.0]\n"
+                                                                 "total_momentum = 4.0"), fmu_dir)
+    with pytest.raises(ScenarioError, match=r"\[array\] total_momentum = -1.0 must be a positive number"):
+        wiring(scenario(tmp_path, "CmgArray", "SteeringLaw", 4, "[array]\ntotal_momentum = -1.0"), fmu_dir)
+
+
+def test_a_sweep_varies_the_array_on_the_same_directions(fmu_dir):
+    """sweeps/arrays_equal_momentum.toml: every grid point of a draw has the same torque direction, and
+    its run picks its array through --set array.geometry."""
+    from orchestrator.run_list import load_sweep, run_specs
+    sw = load_sweep(SCEN.parent / "sweeps" / "arrays_equal_momentum.toml", fmu_dir, rebuild=False)
+    specs = run_specs(sw, fmu_dir)[: len(sw.grid_points)]
+    arrays = [dict(s["overrides"])["array.geometry"] for s in specs]
+    assert sorted(set(arrays)) == ["pyramid4", "pyramid6", "roof6"]
+    directions = {tuple(s["inputs"]["steering.torque_cmd"]) for s in specs}
+    assert len(directions) == 1 and np.linalg.norm(next(iter(directions))) == pytest.approx(1.0)
+    assert "array.geometry" in sw.columns
