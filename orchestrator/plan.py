@@ -63,6 +63,10 @@ def problem(args):
             raise PlanError(f"{where}: a closed-loop scenario: its request depends on the motion, not known "
                             f"in advance; plan an open-loop request (--torque, or a scenario without Spacecraft)")
         cmg, st = r["cmg"], r["steering"]
+        if scen.geometry not in (None, CmgArray.GEOMETRY.key) or any(
+                scen.fmus[i] not in (CmgArray.__name__, SteeringLaw.__name__) for i in (cmg, st)):
+            raise PlanError(f"{where}: plan is for the {CmgArray.GEOMETRY.name} of the built-in CmgArray and "
+                            f"SteeringLaw; the scenario picks another array ([array] geometry or [fmus])")
         params = dict(scen.parameters)
         step = scen.step
         connected = {dst.split("[")[0] for _, dst, _ in scen.connections}

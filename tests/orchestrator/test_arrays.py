@@ -158,3 +158,10 @@ def test_a_sweep_varies_the_array_on_the_same_directions(fmu_dir):
     directions = {tuple(s["inputs"]["steering.torque_cmd"]) for s in specs}
     assert len(directions) == 1 and np.linalg.norm(next(iter(directions))) == pytest.approx(1.0)
     assert "array.geometry" in sw.columns
+
+
+def test_plan_says_it_is_for_the_pyramid(tmp_path):
+    """cmgsim plan traces a one-dimensional null manifold of the built-in pyramid: another array is
+    refused, naming the scenario, instead of planned with the pyramid's model."""
+    r = cmgsim("plan", scenario(tmp_path, "CmgArray", "SteeringLaw", 6, '[array]\ngeometry = "roof6"'))
+    assert r.returncode == 2 and "plan is for the 4-CMG pyramid" in r.stderr and "scenario.toml" in r.stderr
