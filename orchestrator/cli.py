@@ -102,7 +102,8 @@ def cmd_validate(args) -> int:
     missing, stale = missing_and_stale(folder, list(paths)) if folder.is_dir() else (list(paths), [])
     if missing and args.fmus:
         raise UsageError(f"no FMU at {', '.join(str(paths[m]) for m in missing)} "
-                         f"(build them with `cmgsim build --out {folder}`)")
+                         f"(build them with `cmgsim build --out {folder}"
+                         f"{''.join(f' --array {k}' for k in args.array or ())}`)")
     if missing:
         for model in build_fmus(folder, missing):
             print(f"cmgsim: {paths[model]} was missing: built it", file=sys.stderr)
@@ -206,13 +207,14 @@ def cmd_resume(args) -> int:
 
 
 def cmd_export_ssp(args) -> int:
-    from .wiring import Wiring
+    from .wiring import Wiring, builtin_models
     from .build import ensure_fmus
     from .scenario import ScenarioError, load_scenario, parse_set
     from .ssp import export_ssp
     try:
         overrides = [parse_set(x) for x in args.set]
-        sim = Wiring(load_scenario(args.scenario), ensure_fmus(Path(args.fmus)), overrides)
+        scen = load_scenario(args.scenario)
+        sim = Wiring(scen, ensure_fmus(Path(args.fmus), builtin_models(scen, overrides)), overrides)
         out = export_ssp(sim, args.output)
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None

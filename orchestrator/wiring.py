@@ -105,9 +105,11 @@ def scenario_models(scen: Scenario, overrides=()) -> dict[str, str]:
 
 
 def builtin_models(scen: Scenario, overrides=()) -> list[str]:
-    """The built-in models the scenario runs (scenario_models without its .fmu paths), for
+    """The built-in models the scenario runs (scenario_models without its .fmu paths and the names that
+    are no built-in model, which the wiring reports with the scenario's line), for
     orchestrator.build.ensure_fmus."""
-    return [m for m in scenario_models(scen, overrides).values() if not m.endswith(".fmu")]
+    from .build import spec_of
+    return [m for m in scenario_models(scen, overrides).values() if not m.endswith(".fmu") and spec_of(m)]
 
 
 def _differences(a: dict, b: dict) -> str:
@@ -293,7 +295,7 @@ class Wiring:
             return
         if base not in ARRAY_PARAMETERS:
             raise self.scen.error(f"{where}: {base!r} is not a parameter of the array; expected "
-                                  f"{' or '.join(ARRAY_PARAMETERS)}", needle)
+                                  f"{', '.join(ARRAY_PARAMETERS)} or {TOTAL_MOMENTUM}", needle)
         models = self.array_models()
         if not models:
             raise self.scen.error(f"{where}: no instance models the CMG array (none has "
