@@ -5,21 +5,29 @@
     form, the plain-float steering law and kinematics);
 (b) the three FMUs through the orchestrator's master (Jacobi; Gauss-Seidel, the default, shown too),
     and the whole `cmgsim run` (set-up, result.csv at every step, summary);
-(c) the same FMUs in Ecos in-process (ecospy), from the exported SSP.
+(c) the same FMUs in Ecos in-process (ecospy), from the exported SSP;
+(f) the floor: three null pythonfmu slaves with exactly our FMUs' interfaces (each one's own
+    modelDescription.xml, so the same variables, value references and output dependencies), no
+    physics, stepped by the same master.  Their outputs change at every step, and a feedthrough
+    output whenever an input it depends on is set, as a model's would, so that the master (which
+    sends only values that changed) makes the calls it makes for ours: counted here for both.
+    That is what a user of pythonfmu cannot avoid, the limit (b) is measured against.
 
-Per-step figures time the stepping loop alone: (a) its loop, (b) CoSimulation.step, (c) Ecos's
-step call, each after the set-up and initialization.  (a) and (b) compute the same numbers (checked
+Per-step figures time the stepping loop alone: (a) its loop, (b) and (f) CoSimulation.step, (c)
+Ecos's step call, each after the set-up and initialization.  (a) and (b) compute the same numbers (checked
 here), so b/a is the price of FMI plus pythonfmu.  The calibration line times a fixed pure-Python
 loop, so that runs on a loaded machine can be compared.  Each way is timed `REPEATS` times; the
 median is reported.  Run: .venv/bin/python bench/cosim_overhead.py [--quick]
 """
 from __future__ import annotations
 
+import collections
 import math
 import statistics
 import sys
 import tempfile
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -133,6 +141,124 @@ def in_ecos(ssp):
     return wall, q1
 
 
+NULL_SLAVE = '''\
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+
+VARIABLES = {variables!r}
+FEEDS = {feeds!r}   # input value reference -> the outputs that depend on it directly
+
+
+class {model}(Fmi2Slave):
+    """The interface of {model} (same names, causalities and value references), no physics."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.values, self.changes = [], 0.0
+        for name, kind, causality, variability, start in VARIABLES:
+            vr = len(self.values)
+            self.values.append(start)
+            var = {{"Real": Real, "Integer": Integer, "Boolean": Boolean}}[kind](
+                name, causality=Fmi2Causality[causality], variability=Fmi2Variability[variability],
+                getter=lambda vr=vr: self.values[vr], setter=lambda x, vr=vr: self.values.__setitem__(vr, x))
+            self.register_variable(var, nested=False)
+        self.outputs = [vr for vr, (_, kind, causality, _, _) in enumerate(VARIABLES)
+                        if causality == "output" and kind == "Real"]
+
+    def get_real(self, vrs):
+        values = self.values
+        return [values[vr] for vr in vrs]
+
+    get_integer = get_boolean = get_real
+
+    def set_real(self, vrs, values):
+        mine = self.values
+        for vr, x in zip(vrs, values):
+            mine[vr] = x
+        self.changes += 1.0
+        c = self.changes
+        for vr in vrs:
+            for out in FEEDS.get(vr, ()):
+                mine[out] = c
+
+    set_integer = set_boolean = set_real
+
+    def do_step(self, current_time, step_size):
+        """Every output takes a new value at every step, and the direct-feedthrough ones when an input
+        they depend on is set, as a model's would: so the master, which sends only values that changed,
+        makes the calls it makes for ours."""
+        self.changes += 1.0
+        values, c = self.values, self.changes
+        for vr in self.outputs:
+            values[vr] = c
+        return True
+'''
+
+
+def _start(v):
+    if v.type == "Boolean":
+        return v.start in ("true", "1", True)
+    if v.type == "Integer":
+        return int(v.start)
+    return float(v.start) if v.start is not None else 0.0
+
+
+def build_null_fmus(fmu_dir: Path, out: Path) -> Path:
+    """Null FMUs in out, one per .fmu in fmu_dir: pythonfmu's own binary and a slave without physics
+    that registers the same variables in value-reference order, under that FMU's modelDescription.xml
+    (so the same variables, value references and output dependencies: the master makes the same
+    exchanges)."""
+    from fmpy import read_model_description
+    from pythonfmu.builder import FmuBuilder
+    out.mkdir(parents=True, exist_ok=True)
+    for fmu in sorted(Path(fmu_dir).glob("*.fmu")):
+        md = read_model_description(str(fmu))
+        model = md.coSimulation.modelIdentifier
+        vs = sorted(md.modelVariables, key=lambda v: v.valueReference)
+        assert [v.valueReference for v in vs] == list(range(len(vs))), f"{fmu}: value references are not 0..n-1"
+        variables = [(v.name, v.type, v.causality, v.variability, _start(v)) for v in vs]
+        feeds = {}
+        for o in md.outputs:
+            for v in o.dependencies or ():
+                feeds.setdefault(v.valueReference, []).append(o.variable.valueReference)
+        script = out / "src" / model / f"{model}.py"
+        script.parent.mkdir(parents=True, exist_ok=True)
+        script.write_text(NULL_SLAVE.format(model=model, variables=variables, feeds=feeds))
+        aside = FmuBuilder.build_FMU(script, dest=out / "src" / model)
+        with zipfile.ZipFile(fmu) as real, zipfile.ZipFile(aside) as null, \
+                zipfile.ZipFile(out / f"{model}.fmu", "w", zipfile.ZIP_DEFLATED) as both:
+            for item in null.infolist():     # pythonfmu's binary and the null slave, our model description
+                both.writestr(item, real.read(item.filename) if item.filename == "modelDescription.xml"
+                              else null.read(item))
+    return out
+
+
+def fmi_calls(master, fmu_dir, steps=200):
+    """{call: count} the master makes over the first steps of the scenario (each FMU's fmi2Set*,
+    fmi2Get* and fmi2DoStep functions wrapped with a counter after set-up)."""
+    from orchestrator.master import CoSimulation
+    from orchestrator.scenario import load_scenario
+    scen = load_scenario(SCENARIO)
+    scen.master = master
+    sim = CoSimulation(scen, fmu_dir)
+    sim.setup()
+    calls = collections.Counter()
+    for inst in sim.instances.values():
+        for fn in [f"fmi2{op}{typ}" for op in ("Set", "Get") for typ in ("Real", "Integer", "Boolean")] + ["fmi2DoStep"]:
+            real = getattr(inst.fmu.dll, fn)
+
+            def counted(*args, real=real, key=(inst.name, fn)):
+                calls[key] += 1
+                return real(*args)
+            counted.__name__ = real.__name__
+            setattr(inst.fmu.dll, fn, counted)
+    sim._ops.clear()          # the compiled calls were made at set-up, with the functions unwrapped
+    sim._plans.clear()
+    for _ in range(steps):
+        sim.step(STEP)
+    sim.close()
+    return calls
+
+
 def timed(fn, *args):
     """Median of REPEATS runs of fn, which returns (seconds, result)."""
     runs = [fn(*args) for _ in range(REPEATS)]
@@ -157,24 +283,35 @@ def main():
     steps = int(round(STOP / STEP))
     cal0 = calibration()
     with tempfile.TemporaryDirectory() as tmp:
+        null_dir = build_null_fmus(fmu_dir, Path(tmp) / "null")
         ssp = export_ssp(Wiring(load_scenario(SCENARIO), fmu_dir), Path(tmp) / "r2r.ssp")
         ta, xa = timed(in_process)
         tb, xb = timed(master_loop, "jacobi", fmu_dir)
+        tf, _ = timed(master_loop, "jacobi", null_dir)
         tg, _ = timed(master_loop, "gauss-seidel", fmu_dir)
+        tfg, _ = timed(master_loop, "gauss-seidel", null_dir)
         tr, xr = timed(through_run, "jacobi", fmu_dir, Path(tmp) / "b")
+        trg, _ = timed(through_run, "gauss-seidel", fmu_dir, Path(tmp) / "bg")
         tc, q1c = timed(in_ecos, ssp)
+        calls = {(m, d): sum(fmi_calls(m, d).values()) for m in ("jacobi", "gauss-seidel") for d in (fmu_dir, null_dir)}
     cal1 = calibration()
     agree = float(np.max(np.abs(xa - xb)))
     per = lambda t: 1e6 * t / steps  # noqa: E731
     print(f"rest-to-rest, {STOP:g} s at {STEP * 1e3:g} ms = {steps} communication steps; median of {REPEATS}")
     print(f"calibration loop: {cal0:.1f} ms before, {cal1:.1f} ms after")
-    print(f"(a) physics core in-process, Jacobi   : {per(ta):8.1f} us/step")
+    print(f"(a) physics core in-process, Jacobi   : {per(ta):8.1f} us/step   real-time factor {STOP / ta:6.1f}")
     print(f"(b) FMUs, orchestrator master, Jacobi  : {per(tb):8.1f} us/step   real-time factor {STOP / tb:6.1f}")
     print(f"    FMUs, orchestrator master, G-Seidel: {per(tg):8.1f} us/step   real-time factor {STOP / tg:6.1f}")
-    print(f"    all of `cmgsim run`, Jacobi        : {per(tr):8.1f} us/step   (set-up, result.csv, summary)")
+    print(f"    all of `cmgsim run`, Jacobi        : {per(tr):8.1f} us/step   real-time factor {STOP / tr:6.1f}")
+    print(f"    all of `cmgsim run`, G-Seidel      : {per(trg):8.1f} us/step   real-time factor {STOP / trg:6.1f}")
     print(f"(c) FMUs in Ecos in-process, Jacobi    : {per(tc):8.1f} us/step")
-    print(f"b/a = {tb / ta:.2f}  (goal <= 1.3)   b/c = {tb / tc:.2f}  (goal <= 1)   "
-          f"real-time factor of (b) {STOP / tb:.0f} (goal >= 200)")
+    print(f"(f) null pythonfmu slaves, Jacobi      : {per(tf):8.1f} us/step   real-time factor {STOP / tf:6.1f}")
+    print(f"    null pythonfmu slaves, G-Seidel    : {per(tfg):8.1f} us/step   real-time factor {STOP / tfg:6.1f}")
+    print(f"FMI calls over 200 steps, ours / null: Jacobi {calls['jacobi', fmu_dir]} / {calls['jacobi', null_dir]}, "
+          f"Gauss-Seidel {calls['gauss-seidel', fmu_dir]} / {calls['gauss-seidel', null_dir]}")
+    print(f"goals: b/f = {tb / tf:.2f} (<= 1.5)   b'/f' Gauss-Seidel = {tg / tfg:.2f} (<= 2)   "
+          f"`cmgsim run` real-time factor {STOP / tr:.0f} Jacobi (>= 100), {STOP / trg:.0f} Gauss-Seidel (>= 60)   "
+          f"(a) real-time factor {STOP / ta:.0f} (>= 1000)   b/c = {tb / tc:.2f} (<= 1)")
     print(f"(a) and (b) agree to {agree:.1e} in gimbal angles and attitude (the recorded run to "
           f"{float(np.max(np.abs(xr - xb))):.1e}); Ecos q[1] at {STOP:g} s differs from (b) by "
           f"{abs(q1c - xb[-1, 4]):.1e}")
