@@ -139,7 +139,11 @@ def secondary_rates(array: RotorArray, sigma, tau, U, S, h: float, memory: DseaM
     anti = np.flatnonzero(proj < -1e-12 * tn)              # eq. 51 (beyond rounding)
     if tn < p.dsea_tau_min or anti.size == 0:
         return np.zeros(n), DseaMemory()
-    scale = p.dsea_d0 * (tn / p.dsea_tau_max) ** p.dsea_zeta / (tn ** 3 + p.dsea_tau_min ** 3)
+    try:
+        scale = p.dsea_d0 * (tn / p.dsea_tau_max) ** p.dsea_zeta / (tn ** 3 + p.dsea_tau_min ** 3)
+    except OverflowError:       # a float power beyond 1.8e308 raises instead of giving inf
+        raise FloatingPointError(f"DSEA's escape term (eq. 46) overflows for a torque request of "
+                                 f"{tn:.3g} N.m (|tau|^3 or (|tau|/tau_max)^zeta beyond 1.8e308)") from None
     defect = tracking_defect(U, S, tau / tn, p.dsea_sv_acp, p.sda_eta) * tn
     mag = scale * proj[anti] ** 2 * defect                 # eq. 46 (written without unit vectors)
     axes, g_tau = _escape_axes(array, tau)

@@ -99,6 +99,14 @@ def test_dsea_starts_the_x_maneuver_as_the_paper_does():
     assert gs[1] == pytest.approx(-0.4176, abs=1e-4) and np.all(gs[[0, 2, 3]] == 0)
 
 
+def test_dsea_refuses_a_request_its_escape_term_cannot_represent():
+    # eq. 46 holds |tau|^3: a float power beyond 1.8e308 raises OverflowError, which must become a
+    # refusal naming the request (as the FMU reports a model error), not an internal error
+    steer(DSEA, VALK, np.zeros(4), [5e102, 0.0, 0.0], 0.0, VALK_PARAMS)      # |tau|^3 still finite
+    with pytest.raises(FloatingPointError, match=r"torque request of 6e\+102 N.m"):
+        steer(DSEA, VALK, np.zeros(4), [6e102, 0.0, 0.0], 0.0, VALK_PARAMS)
+
+
 def test_dsea_chooses_the_papers_signs_at_the_external_singularity():
     # Fig. 6: M = (-10, 0, 0) N.m from (-90, 180, 90, 0) deg, all four gimbals anti-saturated; the
     # paper's choice theta2 = theta4 = 1, theta1 = theta3 = -1, with magnitudes from eq. 46
