@@ -34,9 +34,36 @@ def _array(key: str | None, h_wheel: float, skew_deg: float | None):
         raise UsageError(f"--array {geometry.key} with --h-wheel {h_wheel!r}, --skew {skew_deg!r}: {exc}") from None
 
 
+def _figure_format(args, out: str | None = None):
+    """The FigureFormat of --format (default: the suffix of ``out`` if it names a format, else png) and
+    --dpi."""
+    from .plots import DEFAULT_DPI, FORMATS, FigureFormat
+    suffix = Path(out).suffix.lower().lstrip(".") if out else ""
+    fmt = args.format or (suffix if suffix in FORMATS else "png")
+    return FigureFormat(fmt, args.dpi if args.dpi is not None else DEFAULT_DPI)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}")
+    return value
+
+
+def _figure_options(parser, what: str = "the figure"):
+    """--format and --dpi, the same on every command that writes figures."""
+    from .plots import DEFAULT_DPI, FORMATS
+    parser.add_argument("--format", choices=FORMATS, help=f"file format of {what} (default png)")
+    parser.add_argument("--dpi", type=_positive_int,
+                        help=f"resolution of {what} in PNG, dots per inch (default {DEFAULT_DPI}; 300 for print)")
+
+
 def cmd_singularity_envelope(args) -> int:
     from .plots import envelope_figure
-    out = envelope_figure(_array(args.array, 1.0, args.skew), Path(args.out))
+    out = envelope_figure(_array(args.array, 1.0, args.skew), Path(args.out), fmt=_figure_format(args, args.out))
     print(f"wrote {out}")
     return 0
 
@@ -55,29 +82,31 @@ def cmd_singularity_classify(args) -> int:
 
 
 def cmd_reference(args) -> int:
-    import numpy as np
-    from cmgphysics.cases import OPEN_LOOP_CASES, run_open_loop_case
-    from cmgphysics.steering import resolve_law
-    from .plots import open_loop_figure
-    from .scenario import steps_problem
+    from .monolithic import reference_scenario, scenario_path
+    from .scenario import ScenarioError, parse_set
+    if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
+        raise UsageError(f"--dt {args.dt!r} must be a positive number of seconds")
     try:
-        law = resolve_law(int(args.law) if args.law.isdigit() else args.law)
-    except ValueError as exc:
-        raise UsageError(f"--law {args.law}: {exc}") from None
-    t_end = OPEN_LOOP_CASES[args.case][2]
-    why = "must be a positive number of seconds" if not (math.isfinite(args.dt) and args.dt > 0) else \
-        steps_problem(0.0, t_end, args.dt)
-    if why:
-        raise UsageError(f"--dt {args.dt!r} {why}")
-    traj = run_open_loop_case(args.case, law.code, args.dt)
-    out = Path(args.out)
-    hn = np.linalg.norm(traj.h, axis=1)
-    fig = open_loop_figure(traj, out / f"{args.case}_{law.name}.png",
-                           f"{OPEN_LOOP_CASES[args.case][0]} - {law.name} (monolithic reference)")
-    t_sing = traj.first_below(0.05)
-    print(f"{args.case} with {law.name}: min m = {traj.m.min():.4g} at t = {traj.t[traj.m.argmin()]:.3f} s; "
-          f"first m < 0.05 at {'never' if t_sing is None else f't = {t_sing:.3f} s'}; "
-          f"final |h| = {hn[-1]:.4f} N.m.s\nwrote {fig}")
+        overrides = [parse_set(x) for x in args.set]
+        res = reference_scenario(scenario_path(args.scenario), overrides, args.out, args.fmus, args.step,
+                                 args.stop, args.dt, figures=_figure_format(args).as_dict())
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+    print(format_summary(res.summary, res.out_dir))
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from .monolithic import compare_results
+    from .scenario import ScenarioError
+    try:
+        rows = compare_results(args.a, args.b)
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+    width = max([len("column")] + [len(r[0]) for r in rows])
+    print(f"{'column':<{width}}  max |a - b|  at t (s)")
+    for name, diff, t in rows:
+        print(f"{name:<{width}}  {diff:11.3e}  {t:g}")
     return 0
 
 
@@ -195,7 +224,8 @@ def cmd_run(args) -> int:
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
     return _simulate(run_scenario, args.scenario, overrides, args.out, args.step, args.master, args.fmus,
-                     checkpoint_every=args.checkpoint_every, stop_time=args.stop)
+                     checkpoint_every=args.checkpoint_every, stop_time=args.stop,
+                     figures=_figure_format(args).as_dict())
 
 
 def cmd_resume(args) -> int:
@@ -278,7 +308,7 @@ def cmd_sweep(args) -> int:
 def cmd_report(args) -> int:
     from .report import ReportError, write_report
     try:
-        table, figures = write_report(Path(args.dir))
+        table, figures = write_report(Path(args.dir), _figure_format(args))
     except ReportError as exc:
         raise UsageError(str(exc)) from None
     print(table, end="")
@@ -377,9 +407,10 @@ def build_parser() -> argparse.ArgumentParser:
     sg = sub.add_parser("singularity", help="singularity analysis of a CMG array (thesis ch. III)")
     sgs = sg.add_subparsers(dest="what", required=True)
     env = sgs.add_parser("envelope", help="draw the singular surfaces in the h1-h3 plane (thesis Fig. 6)")
-    env.add_argument("--out", default="out/envelope.png", help="PNG file to write")
+    env.add_argument("--out", default="out/envelope.png", help="figure file to write (its suffix: the format)")
     env.add_argument("--array", help="the array, by its key in cmgphysics.kinematics.GEOMETRIES (default: the FMUs' own)")
     env.add_argument("--skew", type=float, help="skew angle, deg (default: the array's own)")
+    _figure_options(env)
     env.set_defaults(func=cmd_singularity_envelope)
     cl = sgs.add_parser("classify", help="rank, manipulability, singular direction and type of a configuration")
     cl.add_argument("--sigma", type=_floats, required=True, help="gimbal angles, comma-separated (rad unless --deg)")
@@ -409,6 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built there if missing)")
     r.add_argument("--checkpoint-every", type=float, metavar="T",
                    help="write the state of every FMU and of the master every T simulated seconds")
+    _figure_options(r)
     r.set_defaults(func=cmd_run)
     rs = sub.add_parser("resume", help="continue a checkpointed run to its stop time")
     rs.add_argument("dir", help="the run's output folder (holds checkpoint.json and result.csv)")
@@ -448,6 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
                               description="Turn DIR/runs.csv into a per-law table (printed and written to "
                                           "DIR/report.md) and figures (DIR/*.png).")
     rp.add_argument("dir", help="a sweep's output folder (holding runs.csv)")
+    _figure_options(rp, "the figures")
     rp.set_defaults(func=cmd_report)
 
     pl = sub.add_parser(
@@ -469,12 +502,32 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how far along the manifold each way, rad (default 2 pi)")
     pl.set_defaults(func=cmd_plan)
 
-    ref = sub.add_parser("reference", help="run a thesis open-loop case monolithically and plot it")
-    ref.add_argument("case", choices=["sim1", "sim2"])
-    ref.add_argument("--law", default="scaled_null_motion", help="steering law code or name")
-    ref.add_argument("--dt", type=float, default=1e-3, help="RK4 step, s")
-    ref.add_argument("--out", default="out", help="folder for the figure")
+    ref = sub.add_parser(
+        "reference", help="the monolithic reference of a scenario, written like a run",
+        description="Integrate a scenario's system in one ODE, in-process (RK4, no FMU stepped), and write "
+                    "result.csv, summary.json and the figure as `cmgsim run` does (the same columns where the "
+                    "reference has the quantity), recorded at the scenario's communication points; "
+                    "`cmgsim compare` then compares it with a run.")
+    ref.add_argument("scenario", help="scenario TOML file, or sim1 / sim2 for the thesis's open-loop cases")
+    ref.add_argument("--set", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
+                     help="override a parameter (repeatable; vectors as 1,2,3), e.g. steering.law=0")
+    ref.add_argument("--out", help="output folder (default out/<scenario name>_reference)")
+    ref.add_argument("--step", type=float, help="communication step, s: the rows' spacing (default: the scenario's)")
+    ref.add_argument("--stop", type=float, help="stop time, s (default: the scenario's)")
+    ref.add_argument("--dt", type=float, help="RK4 step, s, dividing the communication step "
+                     "(default: the largest up to 1 ms open loop, 5 ms closed loop)")
+    ref.add_argument("--fmus", default="build/fmus",
+                     help="folder of the built FMUs, whose model descriptions the scenario is checked against")
+    _figure_options(ref)
     ref.set_defaults(func=cmd_reference)
+
+    cp = sub.add_parser("compare", help="max |difference| per column of two result.csv files",
+                        description="Compare DIR_A/result.csv with DIR_B/result.csv (a run and its reference, "
+                                    "or two runs) column by column, over the columns both have; their rows "
+                                    "must be at the same times.")
+    cp.add_argument("a", metavar="DIR_A")
+    cp.add_argument("b", metavar="DIR_B")
+    cp.set_defaults(func=cmd_compare)
     return p
 
 

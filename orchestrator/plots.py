@@ -1,111 +1,298 @@
-"""Figures laid out like the thesis's (Figs. 6-10).  matplotlib is imported here only."""
+"""Figures laid out like the thesis's (Figs. 6-10).  matplotlib is imported here only.
+
+Every figure of cmgsim is written by :func:`save_figure`, in the format and resolution of a
+:class:`FigureFormat` (the commands' ``--format`` and ``--dpi``).
+
+Gimbal rates and delivered torque are drawn as what the array did over each communication step
+(delta sigma / delta t, delta h / delta t between two recorded rows), not as one evaluation of the law
+at the row: a law that chatters near saturation alternates its output from step to step, and that
+one evaluation can be large while the gimbals hardly move.  Each is drawn twice: a thin line per step
+and a thick line, the mean over a window of several steps (named in the panel), so that a
+chattering stretch shows as a thin band around the mean motion instead of a solid block.
+"""
 from __future__ import annotations
 
+import re
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+#: the formats --format takes (matplotlib writes each without extra software)
+FORMATS = ("png", "pdf", "svg")
+#: default resolution of the raster (PNG) figures, dots per inch; 300 for print
+DEFAULT_DPI = 150
+#: the window of the thick (mean) rate lines: about this fraction of the run, at least WINDOW_MIN_STEPS
+WINDOW_FRACTION = 1 / 200
+WINDOW_MIN_STEPS = 2
+
+
+@dataclass(frozen=True)
+class FigureFormat:
+    """How a figure is written: ``format`` (one of FORMATS) and ``dpi`` (raster resolution)."""
+
+    format: str = "png"
+    dpi: int = DEFAULT_DPI
+
+    def __post_init__(self):
+        if self.format not in FORMATS:
+            raise ValueError(f"figure format {self.format!r}: choose one of {', '.join(FORMATS)}")
+        if not (isinstance(self.dpi, int) and not isinstance(self.dpi, bool) and self.dpi > 0):
+            raise ValueError(f"figure dpi {self.dpi!r}: must be a positive whole number")
+
+    @classmethod
+    def of(cls, spec) -> "FigureFormat":
+        """A FigureFormat from None or True (the default), a FigureFormat, or its dict (as a run's plan
+        stores it)."""
+        if spec is None or spec is True:
+            return cls()
+        if isinstance(spec, cls):
+            return spec
+        return cls(**spec)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def path(self, out: Path) -> Path:
+        """out with this format's suffix (replacing a figure suffix out has, else appended)."""
+        out = Path(out)
+        if out.suffix.lower().lstrip(".") in FORMATS:
+            return out.with_suffix("." + self.format)
+        return out.parent / f"{out.name}.{self.format}"
+
 
 def pyplot():
-    """matplotlib.pyplot on the file-only Agg backend (every figure of cmgsim goes to a PNG)."""
+    """matplotlib.pyplot on the file-only Agg backend (every figure of cmgsim goes to a file)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
 
 
-def envelope_figure(array, out: Path, n_dir: int = 3601) -> Path:
+def save_figure(fig, out: Path, fmt: FigureFormat | None = None) -> Path:
+    """Write fig to out in ``fmt`` (default: PNG at DEFAULT_DPI; out's suffix becomes the format's),
+    its folder made if missing, and close it; the path written.
+
+    The vector formats carry no creation date, so the same figure gives the same file."""
+    fmt = FigureFormat.of(fmt)
+    out = fmt.path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    metadata = {"pdf": {"CreationDate": None}, "svg": {"Date": None}}.get(fmt.format)
+    fig.savefig(out, dpi=fmt.dpi, format=fmt.format, metadata=metadata)
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    return out
+
+
+# ------------------------------------------------------------------ the envelope (thesis Fig. 6)
+def envelope_figure(array, out: Path, n_dir: int = 3601, fmt: FigureFormat | None = None) -> Path:
     """Singular surfaces of the array cut by the h1-h3 plane (thesis Fig. 6).
 
-    Directions u sweep the h1-h3 plane; for each of the 2^n sign patterns the
-    singular momentum is plotted (saturation pattern in black, internal in colour).
+    Directions u sweep the h1-h3 plane; for each of the 2^n sign patterns eps_i = sign(u . h_i) the
+    singular momentum is one dot per direction.  A pattern and its negation give the same surface;
+    surfaces are coloured by how many eps_i differ from the rest (0: the saturation envelope).
     """
     from cmgphysics import singularity as sg
     plt = pyplot()
     ang = np.linspace(0, 2 * np.pi, n_dir)
     dirs = np.column_stack([np.cos(ang), np.zeros_like(ang), np.sin(ang)])
     surf = sg.surfaces(array, dirs)
-    fig, ax = plt.subplots(figsize=(6, 6))
+    fig, ax = plt.subplots(figsize=(6.4, 6.6))
+    colours = {0: "k", 1: "C0", 2: "C1", 3: "C2"}
+    labelled = set()
+
+    def opposite(pat) -> int:
+        neg = sum(1 for s in pat if s < 0)
+        return min(neg, len(pat) - neg)
     # internal surfaces first, the saturation envelope (all signs equal) on top
-    for pat, H in sorted(surf.items(), key=lambda item: len(set(item[0])) == 1):
+    for pat, H in sorted(surf.items(), key=lambda item: -opposite(item[0])):
         if H.size == 0:
             continue
-        sat = len(set(pat)) == 1
-        ax.plot(H[:, 0], H[:, 2], ".", ms=1.5 if not sat else 2.5,
-                color="k" if sat else None, alpha=1.0 if sat else 0.6)
+        k = opposite(pat)
+        label = None
+        if k not in labelled:
+            labelled.add(k)
+            label = ("saturation envelope: all eps_i equal" if k == 0 else
+                     f"internal: {k} of the eps_i opposite the others")
+        ax.plot(H[:, 0], H[:, 2], ".", ms=2.5 if k == 0 else 1.5, color=colours.get(k, f"C{k}"),
+                alpha=1.0 if k == 0 else 0.6, label=label)
     ax.set_xlabel("h1 / h_w")
     ax.set_ylabel("h3 / h_w")
-    ax.set_title(f"Singular momenta of the {array.name}, projected on the h1-h3 plane\n"
-                 "(u swept in that plane; black: saturation, all signs equal; colours: internal)", fontsize=9)
+    ax.set_title(f"Singular momenta of the {array.name}, in the h1-h3 plane (thesis Fig. 6)\n"
+                 f"each dot: the singular momentum sum eps_i h_i for one of {n_dir} directions u in that "
+                 "plane", fontsize=9)
     ax.set_aspect("equal")
     ax.grid(True, alpha=0.3)
-    return save_figure(fig, out)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=1, markerscale=5,
+              frameon=False, title="sign pattern eps_i = sign(u . h_i), i = 1..n", title_fontsize=7)
+    return save_figure(fig, out, fmt)
 
 
-def open_loop_figure(traj, out: Path, title: str) -> Path:
-    """Gimbal angles, rates, torque and momentum (thesis Figs. 7-8)."""
-    plt = pyplot()
-    fig, axs = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
-    t = traj.t
-    axs[0, 0].plot(t, traj.sigma); axs[0, 0].set_ylabel("gimbal angle (rad)")
-    axs[0, 1].plot(t, traj.sigma_dot); axs[0, 1].set_ylabel("gimbal rate (rad/s)")
-    for i in range(traj.torque_out.shape[1]):
-        line, = axs[1, 0].plot(t, traj.torque_out[:, i], label=f"out {i + 1}")
-        axs[1, 0].plot(t, traj.torque_cmd[:, i], "--", color=line.get_color(), lw=0.8)
-    axs[1, 0].set_ylabel("torque (N.m), dashed: requested"); axs[1, 0].legend(fontsize=7)
-    _momentum_panel(axs[1, 1], traj)
-    return _finish(fig, axs, title, out)
+# ------------------------------------------------------------------ time histories (Figs. 7-10)
+def step_rates(t: np.ndarray, y: np.ndarray, n: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(times, rates): (y[k+n] - y[k]) / (t[k+n] - t[k]), the mean rate over each window of n recorded
+    steps, at the window's centre; n = 1 is what y did over each step."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if len(t) <= n:
+        return t[:0], y[:0]
+    dt = (t[n:] - t[:-n])
+    rates = (y[n:] - y[:-n]) / (dt[:, None] if y.ndim == 2 else dt)
+    return (t[n:] + t[:-n]) / 2, rates
+
+
+def rate_window(t: np.ndarray) -> int:
+    """Steps in the window of the thick rate lines: about WINDOW_FRACTION of the run."""
+    return max(WINDOW_MIN_STEPS, int(round((len(t) - 1) * WINDOW_FRACTION)))
+
+
+def _rate_lines(ax, t, y, labels, what: str, unit: str, colours=None):
+    """y's rate over each step (thin) and over the rate window (thick, labelled), legend saying which."""
+    n = rate_window(t)
+    tc1, r1 = step_rates(t, y)
+    tcn, rn = step_rates(t, y, n)
+    for i, label in enumerate(labels):
+        colour = colours[i] if colours else f"C{i}"
+        ax.plot(tc1, r1[:, i], color=colour, lw=0.5, alpha=0.35)
+        ax.plot(tcn, rn[:, i], color=colour, lw=1.3, label=label)
+    ax.set_ylabel(f"{what} ({unit})")
+    window = t[n] - t[0] if len(t) > n else 0.0
+    return f"thin: over each step; thick: mean over {window:.3g} s ({n} steps)"
+
+
+def _gimbal_panels(ax_angle, ax_rate, traj):
+    n = traj.sigma.shape[1]
+    names = [f"σ{i + 1}" for i in range(n)]
+    for i in range(n):
+        ax_angle.plot(traj.t, traj.sigma[:, i], color=f"C{i}", label=names[i])
+    ax_angle.set_ylabel("gimbal angle σ (rad)")
+    ax_angle.legend(fontsize=7, ncol=2)
+    note = _rate_lines(ax_rate, traj.t, traj.sigma, names, "gimbal rate Δσ/Δt", "rad/s")
+    ax_rate.legend(fontsize=7, ncol=2, title=note, title_fontsize=7)
+
+
+def _torque_lines(ax, traj, axes_idx, note_legend=True):
+    """Delivered torque Δh/Δt (thin per step, thick window mean) against the request (dashed)."""
+    colours = [f"C{i}" for i in axes_idx]
+    note = _rate_lines(ax, traj.t, traj.h[:, axes_idx], [f"delivered Δh{i + 1}/Δt" for i in axes_idx],
+                       "torque", "N.m", colours)
+    for i, c in zip(axes_idx, colours):
+        ax.plot(traj.t, traj.torque_cmd[:, i], "--", color=c, lw=0.9, label=f"requested τ{i + 1}")
+    ax.legend(fontsize=7, ncol=2, title=note if note_legend else None, title_fontsize=7)
 
 
 def _momentum_panel(ax, traj):
-    """Array momentum components, |h| and the manipulability m on a second axis."""
-    ax.plot(traj.t, traj.h, lw=1)
-    ax.plot(traj.t, np.linalg.norm(traj.h, axis=1), "k", label="|h|")
-    ax.set_ylabel("array momentum (N.m.s)")
-    ax.legend(fontsize=7)
+    """Array momentum components, |h| and the manipulability m on a second, labelled axis."""
+    for i in range(traj.h.shape[1]):
+        ax.plot(traj.t, traj.h[:, i], lw=1, color=f"C{i}", label=f"h{i + 1}")
+    ax.plot(traj.t, np.linalg.norm(traj.h, axis=1), "k", lw=1.2, label="|h|")
+    ax.set_ylabel("array momentum h (N.m.s)")
     ax2 = ax.twinx()
-    ax2.plot(traj.t, traj.m, "r:")
-    ax2.set_ylabel("m (red)")
+    ax2.plot(traj.t, traj.m, "r:", lw=1.2, label="m (right axis)")
+    ax2.set_ylabel("manipulability m = sqrt(det J Jᵀ) ((N.m.s)³)", color="r")
+    ax2.tick_params(axis="y", colors="r")
+    ax2.set_ylim(bottom=0.0)
+    lines = ax.get_lines() + ax2.get_lines()
+    ax.legend(lines, [ln.get_label() for ln in lines], fontsize=7, ncol=2)
 
 
-def _finish(fig, axs, title, out):
+def _mark_failures(axs, failures):
+    """A vertical line on every panel at each gimbal failure, named in the first panel's legend."""
+    for f in failures:
+        for k, ax in enumerate(axs.flat):
+            ax.axvline(f["time"], color="m", lw=1.2, ls="-.",
+                       label=f"gimbal {f['gimbal']} fails, t = {f['time']:g} s" if k == 0 else None)
+    if failures:
+        axs.flat[0].legend(fontsize=7, ncol=2)
+
+
+def open_loop_figure(traj, out: Path, title: str, fmt: FigureFormat | None = None, failures=()) -> Path:
+    """Gimbal angles, rates, torque and momentum (thesis Figs. 7-8)."""
+    plt = pyplot()
+    fig, axs = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True)
+    _gimbal_panels(axs[0, 0], axs[0, 1], traj)
+    _torque_lines(axs[1, 0], traj, list(range(traj.torque_cmd.shape[1])))
+    _momentum_panel(axs[1, 1], traj)
+    _mark_failures(axs, failures)
+    return _finish(fig, axs, title, out, fmt)
+
+
+def closed_loop_figure(traj, out: Path, title: str, fmt: FigureFormat | None = None, failures=()) -> Path:
+    """Euler parameters, rates, gimbal angles and rates, torque per axis, momentum (thesis Figs. 9-10)."""
+    plt = pyplot()
+    fig, axs = plt.subplots(4, 2, figsize=(11, 12.5), sharex=True)
+    t = traj.t
+    q = traj.extra["q"]
+    for i in range(4):
+        axs[0, 0].plot(t, q[:, i], label=f"β{i}")
+    axs[0, 0].set_ylabel("Euler parameters β (1)"); axs[0, 0].legend(fontsize=7, ncol=2)
+    omega = traj.extra["omega"]
+    for i in range(omega.shape[1]):
+        axs[0, 1].plot(t, omega[:, i], label=f"ω{i + 1}")
+    axs[0, 1].set_ylabel("body rate ω (rad/s)"); axs[0, 1].legend(fontsize=7, ncol=3)
+    _gimbal_panels(axs[1, 0], axs[1, 1], traj)
+    for k, ax in enumerate([axs[2, 0], axs[2, 1], axs[3, 0]]):
+        _torque_lines(ax, traj, [k], note_legend=(k == 0))
+        ax.set_ylabel(f"torque, axis {k + 1} (N.m)")
+    _momentum_panel(axs[3, 1], traj)
+    _mark_failures(axs, failures)
+    return _finish(fig, axs, title, out, fmt)
+
+
+def _finish(fig, axs, title, out, fmt):
     for ax in axs[-1]:
         ax.set_xlabel("time (s)")
     for ax in axs.flat:
         ax.grid(True, alpha=0.3)
-    fig.suptitle(title)
-    return save_figure(fig, out)
+    fig.suptitle(title, fontsize=10)
+    return save_figure(fig, out, fmt)
 
 
-def save_figure(fig, out: Path) -> Path:
-    """Write fig to out (its folder made if missing) and close it; out."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    import matplotlib.pyplot as plt
-    plt.close(fig)
-    return out
+# ------------------------------------------------------------------ a run's figure: name and title
+def _value_text(value) -> str:
+    if isinstance(value, (list, tuple)):
+        return ",".join(_value_text(v) for v in value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
-def closed_loop_figure(traj, out: Path, title: str) -> Path:
-    """Euler parameters, rates, gimbal angles and rates, torque per axis, momentum (thesis Figs. 9-10)."""
-    plt = pyplot()
-    fig, axs = plt.subplots(4, 2, figsize=(11, 12), sharex=True)
-    t = traj.t
-    q = traj.extra["q"]
-    for i in range(4):
-        axs[0, 0].plot(t, q[:, i], label=f"beta{i}")
-    axs[0, 0].set_ylabel("Euler parameters"); axs[0, 0].legend(fontsize=7)
-    axs[0, 1].plot(t, traj.extra["omega"]); axs[0, 1].set_ylabel("body rate (rad/s)")
-    axs[1, 0].plot(t, traj.sigma); axs[1, 0].set_ylabel("gimbal angle (rad)")
-    axs[1, 1].plot(t, traj.sigma_dot); axs[1, 1].set_ylabel("gimbal rate (rad/s)")
-    for i, ax in enumerate([axs[2, 0], axs[2, 1], axs[3, 0]]):
-        ax.plot(t, traj.torque_cmd[:, i], "k--", lw=1, label="requested")
-        ax.plot(t, traj.torque_out[:, i], "C1", lw=1, label="output")
-        ax.set_ylabel(f"torque, axis {i + 1} (N.m)"); ax.legend(fontsize=7)
-    _momentum_panel(axs[3, 1], traj)
-    return _finish(fig, axs, title, out)
+def _law_of(parameters: dict, models: dict):
+    """(steering instance, its Law) from the parameters a run applied; (None, None) without a SteeringLaw."""
+    from cmgphysics.steering import resolve_law
+    from .reference import roles
+    st = roles(models).get("steering")
+    if st is None or f"{st}.law" not in parameters:
+        return None, None
+    return st, resolve_law(int(parameters[f"{st}.law"]))
+
+
+def figure_stem(stem: str, parameters: dict, models: dict, overrides=()) -> str:
+    """The file name (without suffix) of a run's figure: the scenario, the law applied, then every
+    --set other than the law's, so that runs of one scenario with other settings never share a name."""
+    st, law = _law_of(parameters, models)
+    parts = [stem] + ([law.name] if law else [])
+    parts += [f"{key.split('.', 1)[-1]}={_value_text(value)}" for key, value in overrides
+              if key != f"{st}.law"]
+    return re.sub(r"[^A-Za-z0-9._=,+-]", "-", "_".join(parts))
+
+
+def figure_title(stem: str, parameters: dict, models: dict, overrides=(), how: str = "") -> str:
+    """Two lines: the scenario, the law with the parameters it reads (cmgphysics.steering.PARAMETERS);
+    how it was computed and the --set given."""
+    from cmgphysics.steering import PARAMETERS
+    st, law = _law_of(parameters, models)
+    first = stem
+    if law is not None:
+        own = []
+        for par in PARAMETERS:
+            if law.name not in par.laws:
+                continue
+            values = [v for k, v in parameters.items() if k == f"{st}.{par.name}" or k.startswith(f"{st}.{par.name}[")]
+            if values:
+                own.append(f"{par.name} = {_value_text([float(v) for v in values]) if len(values) > 1 else _value_text(float(values[0]))}")
+        first += f": law {law.code} {law.name}" + (f" ({', '.join(own)})" if own else "")
+    second = how + ("; " if how and overrides else "") + " ".join(f"--set {k}={_value_text(v)}" for k, v in overrides)
+    return first + ("\n" + second if second else "")
 
 
 def trajectory_from_result(result):
@@ -128,13 +315,18 @@ def trajectory_from_result(result):
     return tr
 
 
-def scenario_figures(result, stem: str) -> list[Path]:
-    """The thesis-style figure of a co-simulation result (Figs. 7-8 open loop, 9-10 closed loop)."""
+def scenario_figures(result, stem: str, overrides=(), fmt: FigureFormat | None = None,
+                     how: str | None = None) -> list[Path]:
+    """The thesis-style figure of a run (Figs. 7-8 open loop, 9-10 closed loop), named by
+    :func:`figure_stem`, titled by :func:`figure_title`, gimbal failures marked."""
     tr = trajectory_from_result(result)
     if tr is None:
         return []
-    title = f"{stem} (co-simulation, {result.summary.get('master')}, step {result.summary.get('step')} s)"
-    out = result.out_dir / f"{stem}.png"
-    if tr.extra:
-        return [closed_loop_figure(tr, out, title)]
-    return [open_loop_figure(tr, out, title)]
+    s = result.summary
+    if how is None:
+        how = f"co-simulation, {s.get('master')}, step {s.get('step')} s"
+    params, models = s.get("parameters", {}), s["fmus"]
+    out = result.out_dir / (figure_stem(stem, params, models, overrides) + ".png")
+    title = figure_title(stem, params, models, overrides, how)
+    draw = closed_loop_figure if tr.extra else open_loop_figure
+    return [draw(tr, out, title, fmt, failures=s.get("failures", []))]

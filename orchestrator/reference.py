@@ -6,6 +6,8 @@ geometry, law and spacecraft, so the mapping exists once.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from cmgphysics import spacecraft as sc
@@ -72,11 +74,54 @@ def configured_slave(slave_cls, params: dict, instance: str, tag: str = "referen
     return slave
 
 
-def reference_run(sim) -> tuple[Trajectory | None, str]:
-    """(trajectory, "") or (None, why the scenario has no monolithic reference)."""
+def slave_classes() -> dict:
+    """{model name: the slave class of cmgsim's FMU of that name} (created in-process, no FMU)."""
     from fmus.cmg_array.cmg_array_fmu import CmgArray
     from fmus.spacecraft.spacecraft_fmu import Spacecraft
     from fmus.steering.steering_fmu import SteeringLaw
+    return {"CmgArray": CmgArray, "SteeringLaw": SteeringLaw, "Spacecraft": Spacecraft}
+
+
+def given_parameters(wiring) -> dict:
+    """Every parameter of the instances of cmgsim's models, as the reference applies them without an
+    FMU: the model's defaults with the scenario's values and the overrides of ``wiring`` (an
+    orchestrator.wiring.Wiring) on top, {instance.variable[i]: value} like CoSimulation.applied.
+
+    ValueError naming the parameter at fault (see configured_slave)."""
+    given = {f"{i}.{n}": v for (i, n), v in wiring.params.items()}
+    classes = slave_classes()
+    out = {}
+    for name, model in wiring.models.items():
+        if model not in classes:
+            continue
+        slave = configured_slave(classes[model], given, name)
+        for var in slave._vars_by_name.values():
+            if var.causality != "parameter":
+                continue
+            cast = {"Integer": int, "Boolean": bool}.get(var.kind, float)
+            for elem, idx in var.elements():
+                out[f"{name}.{elem}"] = cast(slave.v[var.name][idx])
+    return out
+
+
+def reference_step(step: float, dt: float | None, closed_loop: bool) -> float:
+    """The RK4 step of the reference of a scenario with communication step ``step``: ``dt`` (None: the
+    largest step up to DT_OPEN_LOOP or DT_CLOSED_LOOP) dividing ``step``, so that the reference is
+    recorded at the communication points.  ValueError if ``dt`` does not divide ``step``."""
+    if dt is None:
+        dt_max = DT_CLOSED_LOOP if closed_loop else DT_OPEN_LOOP
+        return step / math.ceil(step / dt_max - 1e-9)
+    per = round(step / dt)
+    if not (dt > 0 and per >= 1 and abs(per * dt - step) <= 1e-9 * step):
+        raise ValueError(f"RK4 step {dt!r} s does not divide the communication step {step!r} s")
+    return step / per
+
+
+def reference_run(sim, dt: float | None = None) -> tuple[Trajectory | None, str]:
+    """(trajectory at the communication points, "") or (None, why the scenario has no monolithic
+    reference); ``dt``: the RK4 step (see reference_step)."""
+    classes = slave_classes()
+    CmgArray, SteeringLaw, Spacecraft = (classes[m] for m in ("CmgArray", "SteeringLaw", "Spacecraft"))
     r = roles(sim.models)
     if "cmg" not in r or "steering" not in r:
         return None, "the scenario has no CmgArray and SteeringLaw pair"
@@ -101,10 +146,12 @@ def reference_run(sim) -> tuple[Trajectory | None, str]:
         return None, "the per-gimbal limit gimbal_rate_max can bind; the reference has only the norm limit"
     sigma0 = cmg.v["gimbal_angle0"].copy()
     t_end = sim.scen.stop_time - sim.scen.start_time
+    dt = reference_step(sim.scen.step, dt, "spacecraft" in r)
+    every = int(round(sim.scen.step / dt))
     if "spacecraft" in r:
         body = configured_slave(Spacecraft, sim.applied, r["spacecraft"])
         traj = simulate_closed_loop(cmg.array, steering.law, body.body, body.q0, body.omega0, t_end,
-                                    DT_CLOSED_LOOP, sigma0, steering.params, record_every=1)
+                                    dt, sigma0, steering.params, record_every=every)
     else:
         st = r["steering"]
         sigs = [sim.signals[(st, f"torque_cmd[{i}]")] for i in (1, 2, 3)]
@@ -112,7 +159,8 @@ def reference_run(sim) -> tuple[Trajectory | None, str]:
 
         def torque(t):
             return np.array([s.at(t0 + t) for s in sigs])
-        traj = simulate_open_loop(cmg.array, steering.law, torque, t_end, DT_OPEN_LOOP, sigma0, steering.params)
+        traj = simulate_open_loop(cmg.array, steering.law, torque, t_end, dt, sigma0, steering.params,
+                                  record_every=every)
     traj.t = traj.t + sim.scen.start_time
     return traj, ""
 

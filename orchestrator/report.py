@@ -436,7 +436,7 @@ def closed_loop_table(rows: list[dict]) -> str:
     return _markdown(head, out)
 
 
-def closed_loop_figure(rows: list[dict], path: Path) -> Path:
+def closed_loop_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     """Per law: the settling delay against the ideal actuator over the momentum ratio (completed slews),
     and the slews not completed marked at the top."""
     from .plots import pyplot, save_figure
@@ -457,7 +457,7 @@ def closed_loop_figure(rows: list[dict], path: Path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, fmt)
 
 
 def _panels(n: int):
@@ -471,7 +471,7 @@ def _panels(n: int):
     return fig, list(axes.flat[:n])
 
 
-def min_m_figure(rows: list[dict], path: Path) -> Path:
+def min_m_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     import numpy as np
     from .plots import save_figure
     from cmgphysics.thresholds import SINGULAR_M_REL
@@ -492,10 +492,10 @@ def min_m_figure(rows: list[dict], path: Path) -> Path:
     if laws:
         axes[0].legend(fontsize=8)
     fig.suptitle("Minimum scale-free manipulability m_rel = m / h_ref^3 per run")
-    return save_figure(fig, path)
+    return save_figure(fig, path, fmt)
 
 
-def h_envelope_figure(rows: list[dict], path: Path) -> Path:
+def h_envelope_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     import numpy as np
     from .plots import save_figure
     from cmgphysics.thresholds import INTERNAL_FRACTION
@@ -522,10 +522,10 @@ def h_envelope_figure(rows: list[dict], path: Path) -> Path:
         ax.set_ylabel("u.h at first m_rel < 0.05 (N.m.s)")
         ax.legend(fontsize=7, loc="lower right")
     fig.suptitle("Momentum along the singular direction u at the first m_rel < 0.05, against the envelope along u")
-    return save_figure(fig, path)
+    return save_figure(fig, path, fmt)
 
 
-def goal_figure(rows: list[dict], path: Path) -> Path:
+def goal_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     """Per law (and setting): the fraction that met the goal and the fraction trapped at an internal
     singularity, each with its 95 % Wilson interval."""
     import numpy as np
@@ -552,10 +552,10 @@ def goal_figure(rows: list[dict], path: Path) -> Path:
     ax.grid(axis="x", alpha=0.3)
     ax.legend(fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=1, frameon=False)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, fmt)
 
 
-def error_time_figure(rows: list[dict], path: Path) -> Path:
+def error_time_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     """Per law (and setting): the distribution of the time with more than 10 % torque error on the way
     to 95 % of the envelope (time_err_to_95, an empirical CDF), with the goal's bound."""
     import numpy as np
@@ -578,11 +578,12 @@ def error_time_figure(rows: list[dict], path: Path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, fmt)
 
 
-def write_report(folder: Path) -> tuple[str, list[Path]]:
-    """Write folder/report.md and the figures; return (the Markdown, figure paths)."""
+def write_report(folder: Path, fmt=None) -> tuple[str, list[Path]]:
+    """Write folder/report.md and the figures (``fmt``: an orchestrator.plots.FigureFormat, default
+    PNG); return (the Markdown, figure paths)."""
     from cmgphysics.thresholds import INTERNAL_FRACTION, SETTLE_DEG, SINGULAR_M_REL, TORQUE_LOST
 
     from .columns import definitions_markdown
@@ -611,12 +612,12 @@ def write_report(folder: Path) -> tuple[str, list[Path]]:
     scores = scores_table(score_stats(rows))
     pairs = paired_goal(rows)
     scored = any(r.get("goal_met") is not None for r in rows)       # open loop: the benchmark's goal
-    figures = ([goal_figure(rows, folder / "goal.png"), error_time_figure(rows, folder / "error_time.png")]
-               if scored else []) + [min_m_figure(rows, folder / "min_m_hist.png"),
-                                     h_envelope_figure(rows, folder / "h_vs_envelope.png")]
+    figures = ([goal_figure(rows, folder / "goal.png", fmt), error_time_figure(rows, folder / "error_time.png", fmt)]
+               if scored else []) + [min_m_figure(rows, folder / "min_m_hist.png", fmt),
+                                     h_envelope_figure(rows, folder / "h_vs_envelope.png", fmt)]
     slews = ""
     if is_slew_sweep(rows):
-        figures.insert(0, closed_loop_figure(rows, folder / "closed_loop.png"))
+        figures.insert(0, closed_loop_figure(rows, folder / "closed_loop.png", fmt))
         from cmgphysics.thresholds import ON_TIME_S
         completion, on_time = paired(rows, slew_completed), paired(rows, slew_on_time)
         slews = ("\n## Closed-loop slews\n\nA slew is *completed* when its attitude error is within "

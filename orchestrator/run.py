@@ -36,6 +36,7 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
 
     ``overrides``: (instance.variable, value) parameter settings on top of the scenario's;
     ``inputs``: {instance.input: value or table} replacing or adding scenario [inputs] entries;
+    ``figures``: False for none, True or an orchestrator.plots.FigureFormat as a dict for its format;
     ``checkpoint_every``: simulated seconds between checkpoints (out_dir/checkpoint.json);
     ``rebuild``: False uses the FMUs in fmu_dir as they are (no check against the sources, no build;
     a missing one is a ScenarioError naming it).
@@ -231,8 +232,9 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: d
         missing = "the figure"
         _write_summary(out, summary)
         if plan.get("figures", True) and len(data) > 1:
-            from .plots import scenario_figures
-            summary["figures"] = [str(p) for p in scenario_figures(result, Path(plan["scenario"]).stem)]
+            from .plots import FigureFormat, scenario_figures
+            summary["figures"] = [str(p) for p in scenario_figures(result, Path(plan["scenario"]).stem, plan["overrides"],
+                                                                   FigureFormat.of(plan["figures"]))]
             _write_summary(out, summary)
     except KeyboardInterrupt:
         summary.pop("figures", None)
