@@ -89,8 +89,8 @@ def save_figure(fig, out: Path, fmt: FigureFormat | None = None) -> Path:
 def envelope_figure(array, out: Path, n_dir: int = 3601, fmt: FigureFormat | None = None) -> Path:
     """Singular surfaces of the array cut by the h1-h3 plane (thesis Fig. 6).
 
-    Directions u sweep the h1-h3 plane; for each of the 2^n sign patterns eps_i = sign(u . h_i) the
-    singular momentum is one dot per direction.  A pattern and its negation give the same surface;
+    Directions u sweep the h1-h3 plane; for each of the 2^n sign patterns eps_i (h_i = eps_i h_w,i d_i(u),
+    cmgphysics.singularity.singular_momenta) the singular momentum is one dot per direction.  A pattern and its negation give the same surface;
     surfaces are coloured by how many eps_i differ from the rest (0: the saturation envelope).
     """
     from cmgphysics import singularity as sg
@@ -113,19 +113,21 @@ def envelope_figure(array, out: Path, n_dir: int = 3601, fmt: FigureFormat | Non
         label = None
         if k not in labelled:
             labelled.add(k)
-            label = ("saturation envelope: all eps_i equal" if k == 0 else
-                     f"internal: {k} of the eps_i opposite the others")
+            n = len(pat)
+            label = (f"saturation envelope: all eps_i equal ({n} : 0)" if k == 0 else
+                     f"internal: eps_i split {n - k} : {k}")
         ax.plot(H[:, 0], H[:, 2], ".", ms=2.5 if k == 0 else 1.5, color=colours.get(k, f"C{k}"),
                 alpha=1.0 if k == 0 else 0.6, label=label)
     ax.set_xlabel("h1 / h_w")
     ax.set_ylabel("h3 / h_w")
     ax.set_title(f"Singular momenta of the {array.name}, in the h1-h3 plane (thesis Fig. 6)\n"
-                 f"each dot: the singular momentum sum eps_i h_i for one of {n_dir} directions u in that "
-                 "plane", fontsize=9)
+                 f"each dot: h = sum_i eps_i h_w,i d_i(u), eps_i = +-1, for one of {n_dir} singular directions u "
+                 "in that plane\n(d_i(u): unit i's momentum direction that is singular for u, eqs. 3.5-3.6)", fontsize=8)
     ax.set_aspect("equal")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=1, markerscale=5,
-              frameon=False, title="sign pattern eps_i = sign(u . h_i), i = 1..n", title_fontsize=7)
+              frameon=False, title="colour: the sign pattern of the eps_i (a pattern and its negation: the same surface)",
+              title_fontsize=7)
     return save_figure(fig, out, fmt)
 
 

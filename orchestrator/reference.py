@@ -113,7 +113,7 @@ def reference_step(step: float, dt: float | None, closed_loop: bool) -> float:
         return step / math.ceil(step / dt_max - 1e-9)
     per = round(step / dt)
     if not (dt > 0 and per >= 1 and abs(per * dt - step) <= 1e-9 * step):
-        raise ValueError(f"RK4 step {dt!r} s does not divide the communication step {step!r} s")
+        raise ValueError(f"the RK4 step (--dt) {dt!r} s does not divide the communication step {step!r} s")
     return step / per
 
 

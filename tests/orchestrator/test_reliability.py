@@ -155,7 +155,7 @@ def test_a_run_refused_at_set_up_touches_nothing_in_its_folder(fmu_dir, tmp_path
     args = ("run", SCEN / "sim1_constant_torque.toml", "--stop", "0.5", "--fmus", fmu_dir, "--out", tmp_path)
     assert cmgsim(*args).returncode == 0
     before = files(tmp_path)
-    assert {"result.csv", "summary.json", "sim1_constant_torque.png"} <= set(before)
+    assert {"result.csv", "summary.json", "sim1_constant_torque_scaled_null_motion.png"} <= set(before)
     r = cmgsim(*args, "--set", "steering.law=9")
     assert r.returncode == 2 and "rejected its set-up" in r.stderr, r.stderr
     assert files(tmp_path) == before
@@ -166,7 +166,7 @@ def test_a_new_run_replaces_every_file_of_the_last_one(fmu_dir, tmp_path):
     (tmp_path / "notes.txt").write_text("mine")
     run_scenario(SCEN / "sim1_constant_torque.toml", [], tmp_path, fmu_dir=fmu_dir, stop_time=0.5,
                  compare_reference=False)
-    assert (tmp_path / "sim1_constant_torque.png").is_file()
+    assert (tmp_path / "sim1_constant_torque_scaled_null_motion.png").is_file()
     res = run_scenario(SCEN / "rest_to_rest.toml", [], tmp_path, fmu_dir=fmu_dir, stop_time=0.5, figures=False,
                        compare_reference=False)
     assert set(files(tmp_path)) == {"result.csv", "summary.json", "notes.txt"}
@@ -305,14 +305,17 @@ def test_fmus_naming_a_file_is_a_one_line_error(tmp_path):
     assert r.returncode == 2 and r.stderr.strip() == f"cmgsim: error: {file} is a file, not a folder for the FMUs"
 
 
-@pytest.mark.parametrize("dt,expect", [("0", "--dt 0.0 must be a positive number of seconds"),
-                                       ("-1", "--dt -1.0 must be a positive number of seconds"),
-                                       ("10", "--dt 10.0 is longer than the run from 0 to 4 s"),
-                                       ("3", "--dt 3.0 does not divide the run from 0 to 4 s")])
-def test_reference_refuses_a_step_that_is_no_step_and_keeps_the_figure(tmp_path, dt, expect):
-    figure = tmp_path / "sim1_scaled_null_motion.png"
+@pytest.mark.parametrize("dt,expect", [
+    ("0", "--dt 0.0 must be a positive number of seconds"),
+    ("-1", "--dt -1.0 must be a positive number of seconds"),
+    ("10", f"{SCEN / 'sim1_constant_torque.toml'}: the RK4 step (--dt) 10.0 s does not divide the communication "
+           "step 0.005 s"),
+    ("0.003", f"{SCEN / 'sim1_constant_torque.toml'}: the RK4 step (--dt) 0.003 s does not divide the "
+              "communication step 0.005 s")])
+def test_reference_refuses_a_step_that_is_no_step_and_keeps_the_figure(fmu_dir, tmp_path, dt, expect):
+    figure = tmp_path / "sim1_constant_torque_scaled_null_motion.png"
     figure.write_bytes(b"the last good figure")
-    r = cmgsim("reference", "sim1", "--dt", dt, "--out", tmp_path)
+    r = cmgsim("reference", "sim1", "--dt", dt, "--out", tmp_path, "--fmus", fmu_dir)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert r.stderr.startswith(f"cmgsim: error: {expect}"), r.stderr
     assert figure.read_bytes() == b"the last good figure"

@@ -14,6 +14,7 @@ import pytest
 
 from cmgphysics import pyramid
 from cmgphysics.singularity import envelope_extent
+from orchestrator.plots import FigureFormat
 from orchestrator.report import law_stats, load_runs, markdown_table, write_report
 from cmgphysics.scoring import settling_time
 from cmgphysics.thresholds import INTERNAL_FRACTION
@@ -511,6 +512,9 @@ def test_report_table_has_the_right_fractions_and_medians(tmp_path):
     assert table in (tmp_path / "report.md").read_text()
     for p in figures:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
+    _, svgs = write_report(tmp_path, FigureFormat("svg"))       # `cmgsim report --format svg`
+    assert [p.with_suffix(".png") for p in svgs] == figures
+    assert all(p.read_bytes().startswith(b"<?xml") for p in svgs)
 
 
 def test_report_settling_column_for_closed_loop_rows(tmp_path):

@@ -1,0 +1,171 @@
+"""The figures (issue 15): what they show, read through matplotlib's objects, how they are named and
+written; `cmgsim reference SCENARIO` written like a run, and `cmgsim compare`."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator import plots
+from orchestrator.monolithic import compare_results, reference_scenario
+from orchestrator.results import column
+from orchestrator.run import run_scenario
+from support import SCEN, cmgsim
+
+
+@pytest.fixture
+def drawn(monkeypatch):
+    """The figures drawn, kept open instead of written: [(figure, path)]."""
+    figures = []
+
+    def keep(fig, out, fmt=None):
+        figures.append((fig, plots.FigureFormat.of(fmt).path(out)))
+        return plots.FigureFormat.of(fmt).path(out)
+    monkeypatch.setattr(plots, "save_figure", keep)
+    yield figures
+    plt = plots.pyplot()
+    for fig, _ in figures:
+        plt.close(fig)
+
+
+def labels(ax) -> list[str]:
+    legend = ax.get_legend()
+    return [] if legend is None else [t.get_text() for t in legend.get_texts()]
+
+
+def test_an_open_loop_figure_says_what_each_line_is_and_draws_what_the_gimbals_did(fmu_dir, tmp_path, drawn):
+    res = run_scenario(SCEN / "sim1_constant_torque.toml", [], tmp_path, fmu_dir=fmu_dir, compare_reference=False)
+    (fig, path), = drawn
+    assert path == tmp_path / "sim1_constant_torque_scaled_null_motion.png"
+    assert res.summary["figures"] == [str(path)]
+    title = fig._suptitle.get_text()
+    assert "sim1_constant_torque" in title and "law 4 scaled_null_motion (C = 1.25, p = 1.5)" in title
+    assert "co-simulation, gauss-seidel, step 0.005 s" in title
+    angle, rate, torque, momentum = fig.axes[:4]
+    assert labels(angle) == ["σ1", "σ2", "σ3", "σ4"] and labels(rate) == ["σ1", "σ2", "σ3", "σ4"]
+    assert "Δσ/Δt" in rate.get_ylabel()
+    assert rate.get_legend().get_title().get_text() == "thin: over each step; thick: mean over 0.02 s (4 steps)"
+    assert labels(momentum) == ["h1", "h2", "h3", "|h|", "m (right axis)"]
+    twin = fig.axes[4]
+    assert twin.get_ylabel().startswith("manipulability m") and twin.get_shared_x_axes().joined(twin, momentum)
+    assert [ln.get_label() for ln in twin.get_lines()] == ["m (right axis)"]
+    assert "requested τ1" in labels(torque) and "delivered Δh1/Δt" in labels(torque)
+    # the thin line of gimbal 1 is its angle's change over each step, the thick one over 4 steps
+    t, sigma1 = res.data[:, 0], column(res.columns, res.data, "cmg.gimbal_angle[1]")
+    thin, thick = rate.get_lines()[:2]
+    assert np.allclose(thin.get_ydata(), np.diff(sigma1) / np.diff(t), rtol=1e-12, atol=1e-12)
+    assert np.allclose(thin.get_xdata(), (t[1:] + t[:-1]) / 2)
+    assert np.allclose(thick.get_ydata(), (sigma1[4:] - sigma1[:-4]) / (t[4:] - t[:-4]), rtol=1e-12, atol=1e-12)
+    # after saturation the law's own output chatters at rad/s while the angle moves by much less per step
+    after = t > 3.5
+    law_rate = column(res.columns, res.data, "steering.gimbal_rate_cmd[1]")[after]
+    assert np.max(np.abs(thick.get_ydata()[after[2:-2]])) < 0.1 * np.max(np.abs(law_rate))
+
+
+def test_a_closed_loop_figure_has_legends_and_marks_a_gimbal_failure(fmu_dir, tmp_path, drawn):
+    run_scenario(SCEN / "cmg_failure.toml", [], tmp_path, fmu_dir=fmu_dir, stop_time=8.0)
+    (fig, path), = drawn
+    assert path.name == "cmg_failure_scaled_null_motion.png"
+    axs = fig.axes
+    assert labels(axs[0])[:4] == ["β0", "β1", "β2", "β3"]
+    assert labels(axs[1]) == ["ω1", "ω2", "ω3"]
+    assert labels(axs[2]) == labels(axs[3]) == ["σ1", "σ2", "σ3", "σ4"]
+    assert "gimbal 2 fails, t = 5 s" in labels(axs[0])
+    for ax in axs[:8]:          # the eight panels (the ninth axis: m's)
+        assert any(list(ln.get_xdata()) == [5.0, 5.0] for ln in ax.get_lines()), ax.get_ylabel()
+
+
+def test_a_figure_is_named_by_the_law_and_every_set_so_runs_never_share_a_file(fmu_dir, tmp_path, drawn):
+    names = set()
+    for k, over in enumerate([[], [("steering.law", 0)], [("steering.law", "pseudoinverse")],
+                              [("steering.law", 0), ("steering.rate_norm_max", 2.5)]]):
+        res = run_scenario(SCEN / "sim1_constant_torque.toml", over, tmp_path / str(k), fmu_dir=fmu_dir,
+                           stop_time=0.1, compare_reference=False)
+        names.add(Path(res.summary["figures"][0]).name)
+        title = drawn[-1][0]._suptitle.get_text()
+        assert all(f"--set {key}={value}" in title for key, value in over)
+    assert names == {"sim1_constant_torque_scaled_null_motion.png", "sim1_constant_torque_pseudoinverse.png",
+                     "sim1_constant_torque_pseudoinverse_rate_norm_max=2.5.png"}
+
+
+def test_the_envelope_figure_explains_its_colours(tmp_path, drawn):
+    from cmgphysics.kinematics import DEFAULT_GEOMETRY
+    plots.envelope_figure(DEFAULT_GEOMETRY.array(1.0, None), tmp_path / "env.png", n_dir=181)
+    (fig, _), = drawn
+    ax = fig.axes[0]
+    assert labels(ax) == ["internal: eps_i split 2 : 2", "internal: eps_i split 3 : 1",
+                          "saturation envelope: all eps_i equal (4 : 0)"]
+    assert "each dot" in ax.get_title()
+
+
+@pytest.mark.parametrize("fmt,magic", [("svg", b"<?xml"), ("pdf", b"%PDF")])
+def test_format_writes_the_figure_in_that_format(tmp_path, fmt, magic):
+    r = cmgsim("singularity", "envelope", "--out", tmp_path / "env.png", "--format", fmt)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / f"env.{fmt}"
+    assert r.stdout.strip() == f"wrote {out}" and out.read_bytes().startswith(magic)
+    assert not (tmp_path / "env.png").exists()
+
+
+def png_size(path) -> tuple[int, int]:
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n"
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def test_dpi_sets_the_resolution_and_a_bad_one_is_refused(tmp_path):
+    for dpi in (100, 300):
+        r = cmgsim("singularity", "envelope", "--out", tmp_path / f"env{dpi}.png", "--dpi", dpi)
+        assert r.returncode == 0, r.stderr
+    (w1, h1), (w3, h3) = png_size(tmp_path / "env100.png"), png_size(tmp_path / "env300.png")
+    assert (w3, h3) == pytest.approx((3 * w1, 3 * h1), abs=3)
+    r = cmgsim("singularity", "envelope", "--out", tmp_path / "x.png", "--dpi", "0")
+    assert r.returncode == 2 and "--dpi: expected a positive whole number, got '0'" in r.stderr
+
+
+def test_reference_of_a_scenario_is_written_like_a_run_and_compares_with_one(fmu_dir, tmp_path):
+    run = run_scenario(SCEN / "sim1_constant_torque.toml", [], tmp_path / "run", fmu_dir=fmu_dir, figures=False)
+    r = cmgsim("reference", "sim1", "--fmus", fmu_dir, "--out", tmp_path / "ref", "--format", "svg")
+    assert r.returncode == 0, r.stderr
+    ref = json.loads((tmp_path / "ref" / "summary.json").read_text())
+    assert ref["master"] == "monolithic" and ref["reference_dt"] == pytest.approx(1e-3)
+    assert ref["figures"] == [str(tmp_path / "ref" / "sim1_constant_torque_scaled_null_motion.svg")]
+    assert set(run.summary) - set(ref) == {"reference"}         # the same summary, without a reference of its own
+    assert ref["parameters"] == run.summary["parameters"]       # every parameter, as the FMUs applied them
+    header = (tmp_path / "ref" / "result.csv").read_text().splitlines()[0].split(",")
+    # every input and output the run recorded, under the same name and in the same order
+    assert [c for c in header if c in run.columns] == [c for c in run.columns if not c.startswith("applied:")]
+    assert ref["steps"] == run.summary["steps"] == 800
+    diff = {name: d for name, d, _ in compare_results(tmp_path / "run", tmp_path / "ref")}
+    # the run's own comparison with its reference, from the two files
+    assert max(diff[f"cmg.gimbal_angle[{i}]"] for i in range(1, 5)) == \
+        pytest.approx(run.summary["reference"]["gimbal_angle_max_rad"], rel=1e-12)
+    assert diff["steering.torque_cmd[1]"] == 0.0 and diff["cmg.failed[2]"] == 0.0
+    r = cmgsim("compare", tmp_path / "run", tmp_path / "ref")
+    assert r.returncode == 0 and "cmg.gimbal_angle[1]" in r.stdout, r.stderr
+
+
+def test_reference_of_a_closed_loop_scenario_matches_its_run(fmu_dir, tmp_path):
+    over = [("steering.law", 0)]
+    run = run_scenario(SCEN / "rest_to_rest.toml", over, tmp_path / "run", fmu_dir=fmu_dir, stop_time=3.0,
+                       figures=False)
+    ref = reference_scenario(SCEN / "rest_to_rest.toml", over, tmp_path / "ref", fmu_dir, stop_time=3.0,
+                             figures=False, rebuild=False)
+    assert ref.summary["parameters"]["steering.law"] == 0 and len(ref.data) == len(run.data) == 301
+    diff = {name: d for name, d, _ in compare_results(tmp_path / "run", tmp_path / "ref")}
+    assert max(diff[f"cmg.gimbal_angle[{i}]"] for i in range(1, 5)) == \
+        pytest.approx(run.summary["reference"]["gimbal_angle_max_rad"], rel=1e-12)
+    assert {"spacecraft.q[1]", "spacecraft.omega[3]", "spacecraft.att_error"} <= set(diff)
+
+
+def test_reference_refuses_a_scenario_it_cannot_model_and_compare_rows_at_other_times(fmu_dir, tmp_path):
+    r = cmgsim("reference", SCEN / "cmg_failure.toml", "--fmus", fmu_dir, "--out", tmp_path / "f")
+    assert r.returncode == 2 and r.stderr.strip() == (
+        f"cmgsim: error: {SCEN / 'cmg_failure.toml'}: no monolithic reference: gimbal failures are not part "
+        "of the monolithic reference"), r.stderr
+    assert not (tmp_path / "f").exists()
+    for k, step in enumerate((0.005, 0.01)):
+        reference_scenario(SCEN / "sim1_constant_torque.toml", [], tmp_path / str(k), fmu_dir, step=step,
+                           stop_time=0.1, figures=False, rebuild=False)
+    r = cmgsim("compare", tmp_path / "0", tmp_path / "1")
+    assert r.returncode == 2 and "rows are at different times (21 and 11 rows)" in r.stderr, r.stderr
