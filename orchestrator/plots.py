@@ -6,9 +6,10 @@ Every figure of cmgsim is written by :func:`save_figure`, in the format and reso
 Gimbal rates and delivered torque are drawn as what the array did over each communication step
 (delta sigma / delta t, delta h / delta t between two recorded rows), not as one evaluation of the law
 at the row: a law that chatters near saturation alternates its output from step to step, and that
-one evaluation can be large while the gimbals hardly move.  Each is drawn twice: a thin line per step
-and a thick line, the mean over a window of several steps (named in the panel), so that a
-chattering stretch shows as a thin band around the mean motion instead of a solid block.
+one evaluation can be large while the gimbals hardly move.  Each is drawn as its mean over a window
+of a few steps (a line; the window named in the panel's legend) over the range its single-step rates
+take within that window (shaded), so that a chattering stretch shows as a light band of the
+step-to-step swing around the motion that remains, instead of a solid block of zigzag lines.
 """
 from __future__ import annotations
 
@@ -150,17 +151,23 @@ def rate_window(t: np.ndarray) -> int:
 
 
 def _rate_lines(ax, t, y, labels, what: str, unit: str, colours=None):
-    """y's rate over each step (thin) and over the rate window (thick, labelled), legend saying which."""
+    """y's rate: the mean over the rate window (a line, labelled) and the range of its rate over the
+    single steps inside that window (shaded); the legend title says which."""
+    from numpy.lib.stride_tricks import sliding_window_view
     n = rate_window(t)
-    tc1, r1 = step_rates(t, y)
+    _, r1 = step_rates(t, y)
     tcn, rn = step_rates(t, y, n)
+    if len(tcn):
+        windows = sliding_window_view(r1, n, axis=0)          # (windows, columns, n)
+        lo, hi = windows.min(axis=-1), windows.max(axis=-1)
     for i, label in enumerate(labels):
         colour = colours[i] if colours else f"C{i}"
-        ax.plot(tc1, r1[:, i], color=colour, lw=0.5, alpha=0.35)
+        if len(tcn):
+            ax.fill_between(tcn, lo[:, i], hi[:, i], color=colour, alpha=0.2, lw=0)
         ax.plot(tcn, rn[:, i], color=colour, lw=1.3, label=label)
     ax.set_ylabel(f"{what} ({unit})")
     window = t[n] - t[0] if len(t) > n else 0.0
-    return f"thin: over each step; thick: mean over {window:.3g} s ({n} steps)"
+    return f"line: mean over {window:.3g} s ({n} steps); shaded: range over its single steps"
 
 
 def _gimbal_panels(ax_angle, ax_rate, traj):

@@ -44,18 +44,21 @@ def test_an_open_loop_figure_says_what_each_line_is_and_draws_what_the_gimbals_d
     angle, rate, torque, momentum = fig.axes[:4]
     assert labels(angle) == ["σ1", "σ2", "σ3", "σ4"] and labels(rate) == ["σ1", "σ2", "σ3", "σ4"]
     assert "Δσ/Δt" in rate.get_ylabel()
-    assert rate.get_legend().get_title().get_text() == "thin: over each step; thick: mean over 0.02 s (4 steps)"
+    assert rate.get_legend().get_title().get_text() == \
+        "line: mean over 0.02 s (4 steps); shaded: range over its single steps"
     assert labels(momentum) == ["h1", "h2", "h3", "|h|", "m (right axis)"]
     twin = fig.axes[4]
     assert twin.get_ylabel().startswith("manipulability m") and twin.get_shared_x_axes().joined(twin, momentum)
     assert [ln.get_label() for ln in twin.get_lines()] == ["m (right axis)"]
     assert "requested τ1" in labels(torque) and "delivered Δh1/Δt" in labels(torque)
-    # the thin line of gimbal 1 is its angle's change over each step, the thick one over 4 steps
+    # gimbal 1's line is its angle's change over 4 steps; its band spans its changes over single steps
     t, sigma1 = res.data[:, 0], column(res.columns, res.data, "cmg.gimbal_angle[1]")
-    thin, thick = rate.get_lines()[:2]
-    assert np.allclose(thin.get_ydata(), np.diff(sigma1) / np.diff(t), rtol=1e-12, atol=1e-12)
-    assert np.allclose(thin.get_xdata(), (t[1:] + t[:-1]) / 2)
+    thick, band = rate.get_lines()[0], rate.collections[0]
     assert np.allclose(thick.get_ydata(), (sigma1[4:] - sigma1[:-4]) / (t[4:] - t[:-4]), rtol=1e-12, atol=1e-12)
+    assert np.allclose(thick.get_xdata(), (t[4:] + t[:-4]) / 2)
+    per_step = np.diff(sigma1) / np.diff(t)
+    edge = band.get_paths()[0].vertices[:, 1]
+    assert np.isclose(edge.max(), per_step.max()) and np.isclose(edge.min(), per_step.min())
     # after saturation the law's own output chatters at rad/s while the angle moves by much less per step
     after = t > 3.5
     law_rate = column(res.columns, res.data, "steering.gimbal_rate_cmd[1]")[after]
