@@ -80,6 +80,7 @@ def main():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from orchestrator.plots import save_figure
     from orchestrator.results import column
     from orchestrator.run import run_scenario
     fig, ax = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
@@ -117,8 +118,7 @@ def main():
     ax[1, 1].set_xlabel("t, s")
     ax[0, 0].legend(fontsize=7)
     fig.suptitle("Wie, Bailey and Heiberg 2001: 47.16 deg roll, GSR, beta 53.13 deg, 1000 N.m.s per CMG", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(ROOT / "docs/figures/wie2001_roll.png", dpi=110)
+    save_figure(fig, ROOT / "docs/figures/wie2001_roll.png")
 
 
 if __name__ == "__main__":
