@@ -259,10 +259,14 @@ def _finish(fig, axs, title, out, fmt):
 
 
 # ------------------------------------------------------------------ a run's figure: name and title
-def _value_text(value) -> str:
+def _value_text(value, digits: int | None = None) -> str:
+    """A parameter value as text: exactly (repr, the shortest text that reads back as the same float),
+    or to ``digits`` significant digits."""
     if isinstance(value, (list, tuple)):
-        return ",".join(_value_text(v) for v in value)
-    return f"{value:g}" if isinstance(value, float) else str(value)
+        return ",".join(_value_text(v, digits) for v in value)
+    if not isinstance(value, float):
+        return str(value)
+    return repr(value).removesuffix(".0") if digits is None else f"{value:.{digits}g}"
 
 
 def _law_of(parameters: dict, models: dict):
@@ -280,8 +284,7 @@ def figure_stem(stem: str, parameters: dict, models: dict, overrides=()) -> str:
     --set other than the law's, so that runs of one scenario with other settings never share a name."""
     st, law = _law_of(parameters, models)
     parts = [stem] + ([law.name] if law else [])
-    parts += [f"{key.split('.', 1)[-1]}={_value_text(value)}" for key, value in overrides
-              if key != f"{st}.law"]
+    parts += [f"{key}={_value_text(value)}" for key, value in overrides if key != f"{st}.law"]
     return re.sub(r"[^A-Za-z0-9._=,+-]", "-", "_".join(parts))
 
 
@@ -296,9 +299,10 @@ def figure_title(stem: str, parameters: dict, models: dict, overrides=(), how: s
         for par in PARAMETERS:
             if law.name not in par.laws:
                 continue
-            values = [v for k, v in parameters.items() if k == f"{st}.{par.name}" or k.startswith(f"{st}.{par.name}[")]
+            values = [float(v) for k, v in parameters.items()
+                      if k == f"{st}.{par.name}" or k.startswith(f"{st}.{par.name}[")]
             if values:
-                own.append(f"{par.name} = {_value_text([float(v) for v in values]) if len(values) > 1 else _value_text(float(values[0]))}")
+                own.append(f"{par.name} = {_value_text(values if par.per_gimbal else values[0], 4)}")
         first += f": law {law.code} {law.name}" + (f" ({', '.join(own)})" if own else "")
     second = how + ("; " if how and overrides else "") + " ".join(f"--set {k}={_value_text(v)}" for k, v in overrides)
     return first + ("\n" + second if second else "")

@@ -88,7 +88,7 @@ def test_a_figure_is_named_by_the_law_and_every_set_so_runs_never_share_a_file(f
         title = drawn[-1][0]._suptitle.get_text()
         assert all(f"--set {key}={value}" in title for key, value in over)
     assert names == {"sim1_constant_torque_scaled_null_motion.png", "sim1_constant_torque_pseudoinverse.png",
-                     "sim1_constant_torque_pseudoinverse_rate_norm_max=2.5.png"}
+                     "sim1_constant_torque_pseudoinverse_steering.rate_norm_max=2.5.png"}
 
 
 def test_the_envelope_figure_explains_its_colours(tmp_path, drawn):
