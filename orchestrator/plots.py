@@ -1,4 +1,5 @@
-"""Figures laid out like the thesis's (Figs. 6-10).  matplotlib is imported here only.
+"""Figures laid out like the thesis's (Figs. 6-10).  matplotlib is imported here only (and, like numpy,
+only by the functions that draw: the command line reads FORMATS and DEFAULT_DPI for its options).
 
 Every figure of cmgsim is written by :func:`save_figure`, in the format and resolution of a
 :class:`FigureFormat` (the commands' ``--format`` and ``--dpi``).
@@ -16,8 +17,6 @@ from __future__ import annotations
 import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
-
-import numpy as np
 
 #: the formats --format takes (matplotlib writes each without extra software)
 FORMATS = ("png", "pdf", "svg")
@@ -94,6 +93,8 @@ def envelope_figure(array, out: Path, n_dir: int = 3601, fmt: FigureFormat | Non
     cmgphysics.singularity.singular_momenta) the singular momentum is one dot per direction.  A pattern and its negation give the same surface;
     surfaces are coloured by how many eps_i differ from the rest (0: the saturation envelope).
     """
+    import numpy as np
+
     from cmgphysics import singularity as sg
     plt = pyplot()
     ang = np.linspace(0, 2 * np.pi, n_dir)
@@ -136,6 +137,7 @@ def envelope_figure(array, out: Path, n_dir: int = 3601, fmt: FigureFormat | Non
 def step_rates(t: np.ndarray, y: np.ndarray, n: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """(times, rates): (y[k+n] - y[k]) / (t[k+n] - t[k]), the mean rate over each window of n recorded
     steps, at the window's centre; n = 1 is what y did over each step."""
+    import numpy as np
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     if len(t) <= n:
@@ -193,6 +195,7 @@ def _torque_lines(ax, traj, axes_idx, note_legend=True):
 
 def _momentum_panel(ax, traj):
     """Array momentum components, |h| and the manipulability m on a second, labelled axis."""
+    import numpy as np
     for i in range(traj.h.shape[1]):
         ax.plot(traj.t, traj.h[:, i], lw=1, color=f"C{i}", label=f"h{i + 1}")
     ax.plot(traj.t, np.linalg.norm(traj.h, axis=1), "k", lw=1.2, label="|h|")
