@@ -257,7 +257,9 @@ def _finish(fig, axs, title, out, fmt):
         ax.set_xlabel("time (s)")
     for ax in axs.flat:
         ax.grid(True, alpha=0.3)
-    fig.suptitle(title, fontsize=10)
+    import textwrap
+    width = int(fig.get_figwidth() * 13)        # characters of a 10-point title per inch, about
+    fig.suptitle("\n".join(textwrap.fill(line, width) for line in title.split("\n")), fontsize=10)
     return save_figure(fig, out, fmt)
 
 

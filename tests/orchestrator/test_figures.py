@@ -38,7 +38,7 @@ def test_an_open_loop_figure_says_what_each_line_is_and_draws_what_the_gimbals_d
     (fig, path), = drawn
     assert path == tmp_path / "sim1_constant_torque_scaled_null_motion.png"
     assert res.summary["figures"] == [str(path)]
-    title = fig._suptitle.get_text()
+    title = " ".join(fig._suptitle.get_text().split())     # the title wraps to the figure width
     assert "sim1_constant_torque" in title and "law 4 scaled_null_motion (C = 1.25, p = 1.5)" in title
     assert "co-simulation, gauss-seidel, step 0.005 s" in title
     angle, rate, torque, momentum = fig.axes[:4]
@@ -85,7 +85,7 @@ def test_a_figure_is_named_by_the_law_and_every_set_so_runs_never_share_a_file(f
         res = run_scenario(SCEN / "sim1_constant_torque.toml", over, tmp_path / str(k), fmu_dir=fmu_dir,
                            stop_time=0.1, compare_reference=False)
         names.add(Path(res.summary["figures"][0]).name)
-        title = drawn[-1][0]._suptitle.get_text()
+        title = " ".join(drawn[-1][0]._suptitle.get_text().split())
         assert all(f"--set {key}={value}" in title for key, value in over)
     assert names == {"sim1_constant_torque_scaled_null_motion.png", "sim1_constant_torque_pseudoinverse.png",
                      "sim1_constant_torque_pseudoinverse_steering.rate_norm_max=2.5.png"}
