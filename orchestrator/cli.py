@@ -194,8 +194,16 @@ def cmd_run(args) -> int:
         overrides = [parse_set(x) for x in args.set]
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
+    variables = None if args.variables is None else [p for text in args.variables for p in _patterns(text)]
     return _simulate(run_scenario, args.scenario, overrides, args.out, args.step, args.master, args.fmus,
-                     checkpoint_every=args.checkpoint_every, stop_time=args.stop)
+                     checkpoint_every=args.checkpoint_every, stop_time=args.stop,
+                     output_interval=args.output_interval, variables=variables)
+
+
+def _patterns(text: str) -> list[str]:
+    """--variables 'spacecraft.*,cmg.gimbal_angle': the patterns, split at commas outside brackets."""
+    import re
+    return [p.strip() for p in re.split(r",(?![^\[]*\])", text) if p.strip()]
 
 
 def cmd_resume(args) -> int:
@@ -401,8 +409,16 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="co-simulate a scenario through the FMUs")
     r.add_argument("scenario", help="scenario TOML file (see scenarios/)")
     r.add_argument("--set", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
-                   help="override a parameter (repeatable; vectors as 1,2,3)")
+                   help="set a parameter, or an unconnected input to a constant (repeatable; vectors as 1,2,3, "
+                        "an element as inst.var[2]=1)")
     r.add_argument("--out", help="output folder (default out/<scenario name>)")
+    r.add_argument("--output-interval", type=float, metavar="T",
+                   help="seconds between the rows of result.csv, a whole multiple of the step (default: the "
+                        "scenario's [output] interval, else every step); the first and last rows are always written")
+    r.add_argument("--variables", action="append", metavar="PATTERNS",
+                   help="the columns of result.csv: glob patterns over instance.variable, comma-separated or "
+                        "repeated, a vector by its base name, e.g. 'spacecraft.*,cmg.gimbal_angle' (default: the "
+                        "scenario's [output] variables, else all); the summary and figures still read everything")
     r.add_argument("--step", type=float, help="communication step, s")
     r.add_argument("--stop", type=float, help="stop time, s (default: the scenario's)")
     r.add_argument("--master", choices=["gauss-seidel", "jacobi"], help="master algorithm")

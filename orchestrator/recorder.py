@@ -10,21 +10,75 @@ their sources before the outputs were read, so a connected input equals its
 source's output in the same row; the value its FMU stepped with over the step that
 ended now (set part-way through the step, from outputs some FMUs had already
 advanced) is column applied:<instance.input>, NaN in the first row.
+
+Every row of every column is made (the run's summary, scores and figures read them all); result.csv
+holds the columns the scenario's [output] variables choose (``header``), in the rows its interval
+chooses (``writes``): the first, every interval after it and the last.
 """
 from __future__ import annotations
 
+from fnmatch import fnmatchcase
+
 from .master import CoSimulation
+from .scenario import ScenarioError, rows_every
+
+
+def matches(column: str, pattern: str) -> bool:
+    """Whether a column of result.csv (``cmg.gimbal_angle[1]``, ``applied:steering.torque_cmd[2]``) is
+    chosen by an [output] variables pattern: ``*`` and ``?`` are wildcards, brackets are literal; a
+    vector's elements by its base name (``cmg.gimbal_angle``), an applied input with its input."""
+    name = column.removeprefix("applied:")
+    glob = pattern.replace("[", "[[]")
+    return any(fnmatchcase(x, glob) for x in (column, name, name.split("[")[0]))
+
+
+def chosen_columns(sim: CoSimulation, columns: list[str]) -> list[int]:
+    """The positions in ``columns`` of result.csv's columns: time, then those some pattern of the
+    scenario's [output] variables (or --variables) matches, in the order of ``columns``.
+
+    A pattern that matches nothing is a ScenarioError naming it and the variables there are.
+    """
+    scen = sim.scen
+    chosen = set()
+    for pattern in scen.variables:
+        hit = {k for k, c in enumerate(columns) if k and matches(c, pattern)}
+        if not hit:
+            bases = ", ".join(dict.fromkeys(c.removeprefix("applied:").split("[")[0] for c in columns[1:]))
+            why = f"{pattern!r} matches no input or output; the variables are {bases}"
+            if "variables" in scen.given:
+                raise ScenarioError(f"{scen.given['variables']} {why}")
+            raise scen.error(f"[output] variables: {why}", pattern)
+        chosen |= hit
+    return [0] + sorted(chosen)
 
 
 class Recorder:
-    """Rows of a CoSimulation: ``columns`` and, at each communication point, ``row()``."""
+    """Rows of a CoSimulation: ``columns`` (every one) and, at each communication point, ``row()``;
+    result.csv's ``header`` (the chosen columns) and the points it holds (``writes``)."""
 
     def __init__(self, sim: CoSimulation):
         self.sim = sim
         self.columns = ["time"] + [f"{i.name}.{n}" for i in sim.instances.values()
                                    for n in i.names("input") + i.names("output")]
         self.columns += [f"applied:{i}.{n}" for i, n in sim.applied_inputs]
+        self.recorded = chosen_columns(sim, self.columns)        #: positions of result.csv's columns
+        self.header = [self.columns[k] for k in self.recorded]
+        self.every = rows_every(sim.scen)           #: communication steps from one row of result.csv to the next
         self._plan = self._row_plan()
+        src = self._plan[0]
+        #: the distinct values that result.csv's columns show, and where each column's is among them
+        self._shown = list(dict.fromkeys(src[k] for k in self.recorded))
+        at = {v: j for j, v in enumerate(self._shown)}
+        self._shown_at = [at[src[k]] for k in self.recorded]
+
+    def writes(self, k: int, last: int) -> bool:
+        """Whether communication point k of 0..last is a row of result.csv: the first, the last and every
+        ``every``-th."""
+        return k % self.every == 0 or k == last
+
+    def line(self, numbers: list[float]) -> str:
+        """The CSV line of a row given as numbers (all columns, as row() returns them)."""
+        return ",".join([repr(numbers[k]) for k in self.recorded]) + "\n"
 
     def _row_plan(self):
         """The distinct values of a row (time, the latest outputs, the constant and the varying input
@@ -53,8 +107,9 @@ class Recorder:
         offset["applied"] = offset["held"] + len(held)
         return [0] + [offset[kind] + i for kind, i in cols], consts, varying, held
 
-    def row(self) -> tuple[list[float], str]:
-        """Now as a row (in the order of ``columns``): its numbers and its CSV line.
+    def row(self, write: bool = True) -> tuple[list[float], str | None]:
+        """Now as a row: its numbers (in the order of ``columns``) and, if ``write``, its line of
+        result.csv (the ``header`` columns; None otherwise).
 
         Each distinct value is formatted once (repr: an exact round trip): a connected input
         repeats its source output, so formatting each output once and reusing the text
@@ -65,5 +120,8 @@ class Recorder:
         t = float(sim.t)
         values = [t, *sim.latest, *consts, *(float(sig.at(t)) for sig in varying),
                   *(float(inst.sent[i]) for inst, i in held), *sim.stepped_with]
-        text = list(map(repr, values))
-        return [values[k] for k in src], ",".join([text[k] for k in src]) + "\n"
+        numbers = [values[k] for k in src]
+        if not write:
+            return numbers, None
+        text = [repr(values[k]) for k in self._shown]
+        return numbers, ",".join([text[j] for j in self._shown_at]) + "\n"

@@ -1,6 +1,7 @@
 """Run a scenario: co-simulate, write result.csv, summary.json and the figures."""
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -31,11 +32,15 @@ class RunResult:
 def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_dir="build/fmus",
                  progress=None, figures=True, compare_reference=True, stop_time=None,
                  inputs: dict | None = None, checkpoint_every: float | None = None,
-                 rebuild: bool = True, stop=None) -> RunResult:
+                 rebuild: bool = True, stop=None, output_interval: float | None = None,
+                 variables: list[str] | None = None) -> RunResult:
     """Co-simulate a scenario file; see `cmgsim run --help`.
 
-    ``overrides``: (instance.variable, value) parameter settings on top of the scenario's;
+    ``overrides``: (instance.variable, value) settings on top of the scenario's: a parameter's value,
+    or an unconnected input's constant value (as in [inputs]);
     ``inputs``: {instance.input: value or table} replacing or adding scenario [inputs] entries;
+    ``output_interval``, ``variables``: what result.csv holds, replacing the scenario's [output]
+    interval and variables (None keeps them); the summary and figures read every step of everything;
     ``checkpoint_every``: simulated seconds between checkpoints (out_dir/checkpoint.json);
     ``rebuild``: False uses the FMUs in fmu_dir as they are (no check against the sources, no build;
     a missing one is a ScenarioError naming it).
@@ -57,14 +62,15 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     """
     if checkpoint_every is not None and not checkpoint_every > 0:
         raise ScenarioError(f"--checkpoint-every {checkpoint_every!r} must be positive (simulated seconds)")
-    scen = prepare_scenario(path, step, master, stop_time, inputs)
+    scen = prepare_scenario(path, step, master, stop_time, inputs, output_interval, variables)
     out = Path(out_dir) if out_dir is not None else Path("out") / Path(path).stem
     fmu_dir = ensure_fmus(Path(fmu_dir)) if rebuild else Path(fmu_dir)
     sim = CoSimulation(scen, fmu_dir, list(overrides))
     plan = {"scenario": str(Path(path).resolve()), "overrides": list(overrides), "step": scen.step,
             "master": scen.master, "stop_time": scen.stop_time, "inputs": inputs or {},
             "fmu_dir": str(Path(fmu_dir).resolve()), "checkpoint_every": checkpoint_every,
-            "figures": figures, "compare_reference": compare_reference}
+            "figures": figures, "compare_reference": compare_reference,
+            "output_interval": output_interval, "variables": variables}
     return _execute(sim, out, plan, progress, stop, resume=None)
 
 
@@ -83,10 +89,14 @@ def resume_run(out_dir, progress=None, stop=None) -> RunResult:
         plan = ck["plan"]
     except (json.JSONDecodeError, KeyError) as exc:
         raise ScenarioError(f"{ck_path}: not a cmgsim checkpoint ({exc})") from None
-    scen = prepare_scenario(plan["scenario"], plan["step"], plan["master"], plan["stop_time"], plan["inputs"])
+    scen = prepare_scenario(plan["scenario"], plan["step"], plan["master"], plan["stop_time"], plan["inputs"],
+                            plan.get("output_interval"), plan.get("variables"))
     sim = CoSimulation(scen, Path(plan["fmu_dir"]), [tuple(o) for o in plan["overrides"]])
     if not (out / "result.csv").is_file():
         raise ScenarioError(f"{out}: result.csv is missing; the checkpoint cannot be resumed")
+    if ck.get("format", 1) >= 2 and not (out / CHECKPOINT_ROWS).is_file():
+        raise ScenarioError(f"{out}: {CHECKPOINT_ROWS} (every row of the run) is missing; the checkpoint "
+                            f"cannot be resumed")
     return _execute(sim, out, plan, progress, stop, resume=ck)
 
 
@@ -96,6 +106,9 @@ class Interrupted(RuntimeError):
 
 
 CHECKPOINT = "checkpoint.json"
+#: a checkpointed run's every row of every column, float64 in the order of Recorder.columns: what the
+#: summary and figures of a resumed run read of the steps before its checkpoint (result.csv may hold less)
+CHECKPOINT_ROWS = "checkpoint_rows.f64"
 
 
 def _line(values) -> bytes:
@@ -114,7 +127,8 @@ def _start_folder(out: Path, columns: list[str]):
         figures = json.loads((out / "summary.json").read_text()).get("figures", [])
     except (OSError, ValueError, AttributeError):
         figures = []
-    for name in ["summary.json", *(Path(f).name for f in figures), CHECKPOINT, CHECKPOINT + ".tmp"]:
+    for name in ["summary.json", *(Path(f).name for f in figures), CHECKPOINT, CHECKPOINT + ".tmp",
+                 CHECKPOINT_ROWS]:
         (out / name).unlink(missing_ok=True)
     tmp = out / "result.csv.tmp"
     tmp.write_bytes(_line(columns))
@@ -125,27 +139,37 @@ class _Rows:
     """result.csv rows, written whole lines at a time (a killed run never leaves half a row).
 
     Rows are passed to the file in batches of ROWS_PER_WRITE, one write call each, and at
-    every checkpoint and at the end, so a kill loses at most the rows of one batch.
+    every checkpoint and at the end, so a kill loses at most the rows of one batch.  Every row
+    is kept as numbers (``numbers``), and, for a checkpointed run, in ``binary`` (CHECKPOINT_ROWS).
     """
 
     ROWS_PER_WRITE = 50
 
-    def __init__(self, fh, numbers: list):
+    def __init__(self, fh, numbers: list, binary=None):
         self.fh, self.pending = fh, []
         self.numbers = numbers          # each row also as numbers, appended as it is added
+        self.binary, self.pending_binary = binary, []
+        self.written = True             # whether the last row added is in result.csv
 
-    def add(self, row: tuple[list[float], str]):
-        """One row: its numbers and its line (CoSimulation.row)."""
+    def add(self, row: tuple[list[float], str | None]):
+        """One row: its numbers and its line of result.csv, or None if the file leaves it out."""
         numbers, line = row
         self.numbers.append(numbers)
-        self.pending.append(line.encode())
-        if len(self.pending) >= self.ROWS_PER_WRITE:
+        if self.binary is not None:
+            self.pending_binary.append(numbers)
+        self.written = line is not None
+        if line is not None:
+            self.pending.append(line.encode())
+        if len(self.pending_binary) >= self.ROWS_PER_WRITE or len(self.pending) >= self.ROWS_PER_WRITE:
             self.flush()
 
     def flush(self):
         if self.pending:
             self.fh.write(b"".join(self.pending))
             self.pending = []
+        if self.pending_binary:
+            self.binary.write(np.asarray(self.pending_binary, dtype="<f8").tobytes())
+            self.pending_binary = []
 
     def tell(self) -> int:
         self.flush()
@@ -153,7 +177,7 @@ class _Rows:
 
 
 def _write_checkpoint(out: Path, plan: dict, sim: CoSimulation, k: int, csv_bytes: int, wall: float):
-    ck = {"format": 1, "plan": plan, "index": k, "csv_bytes": csv_bytes, "wall_time_s": wall,
+    ck = {"format": 2, "plan": plan, "index": k, "csv_bytes": csv_bytes, "wall_time_s": wall,
           "master_state": sim.get_state()}
     tmp = out / (CHECKPOINT + ".tmp")
     with open(tmp, "w") as fh:
@@ -178,9 +202,11 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: d
         sim.setup()       # a refused or failed set-up touches nothing in out
         set_up = True
         if resume is None:
-            _start_folder(out, rec.columns)
-        with open(out / "result.csv", "r+b", buffering=0) as fh:
-            rows = _Rows(fh, numbers)
+            _start_folder(out, rec.header)
+        last = len(points) - 1
+        with open(out / "result.csv", "r+b", buffering=0) as fh, \
+                _binary_rows(out, every, resume, len(rec.columns)) as (binary, before):
+            rows = _Rows(fh, numbers, binary)
             try:
                 if resume is None:
                     fh.seek(0, os.SEEK_END)
@@ -191,7 +217,8 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: d
                     k0 = resume["index"]
                     fh.truncate(resume["csv_bytes"])
                     fh.seek(0, os.SEEK_END)
-                    numbers.extend(_read_rows(out / "result.csv"))       # the rows before the checkpoint
+                    # the rows before the checkpoint
+                    numbers.extend(_read_rows(out / "result.csv") if before is None else before)
                 next_ck = (points[k0] + every) if every else None
                 for k in range(k0 + 1, len(points)):
                     why = stop()
@@ -200,9 +227,14 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: d
                             _write_checkpoint(out, plan, sim, k - 1, rows.tell(), time.perf_counter() - t_wall)
                         raise Interrupted(f"interrupted by {why} at t = {points[k - 1]:g} s"
                                           + (f"; continue with `cmgsim resume {out}`" if every else ""))
-                    sim.step(points[k] - points[k - 1])
+                    try:
+                        sim.step(points[k] - points[k - 1])
+                    except SimulationError:
+                        if not rows.written:        # result.csv ends with the last point computed
+                            rows.pending.append(rec.line(numbers[-1]).encode())
+                        raise
                     sim.t = points[k]
-                    rows.add(rec.row())
+                    rows.add(rec.row(rec.writes(k, last)))
                     progress("steps", k, len(points) - 1)
                     if every and points[k] >= next_ck - 1e-9 * scen.step:
                         _write_checkpoint(out, plan, sim, k, rows.tell(), time.perf_counter() - t_wall)
@@ -242,6 +274,27 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: d
     if failure is not None:
         raise failure
     return result
+
+
+@contextlib.contextmanager
+def _binary_rows(out: Path, every, resume: dict | None, n_columns: int):
+    """(the open CHECKPOINT_ROWS file of a checkpointed run, or None; for a resumed run, the rows
+    before its checkpoint read from it, or None for a checkpoint of format 1, whose result.csv holds
+    them all).  A resumed file is cut back to the checkpoint's rows, as result.csv is."""
+    if not every:
+        yield None, None
+        return
+    path = out / CHECKPOINT_ROWS
+    before = None
+    if resume is not None and resume.get("format", 1) >= 2:
+        size = (resume["index"] + 1) * n_columns * 8
+        if not path.is_file() or path.stat().st_size < size:
+            raise ScenarioError(f"{path} is missing or shorter than its checkpoint; the run cannot be resumed")
+        with open(path, "r+b") as fh:
+            fh.truncate(size)
+        before = np.fromfile(path, dtype="<f8").reshape(-1, n_columns).tolist()
+    with open(path, "ab" if resume is not None else "wb", buffering=0) as fh:
+        yield fh, before
 
 
 def _write_summary(out: Path, summary: dict):

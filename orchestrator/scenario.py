@@ -7,7 +7,6 @@ A scenario looks like this (see scenarios/*.toml)::
         "spacecraft.torque_cmd -> steering.torque_cmd",      # vector form: every element
         "cmg.gimbal_angle[1] -> steering.gimbal_angle[1]",   # element form
     ]
-    record = ["*"]                    # optional: outputs to record ("*" = every input and output)
 
     [experiment]
     start_time = 0.0
@@ -27,6 +26,17 @@ A scenario looks like this (see scenarios/*.toml)::
     time = [0.0, 0.83]
     values = [[0.7071, 0.7071, 0.0], [-0.7071, 0.7071, 0.0]]
 
+    [output]                          # what result.csv holds (optional; default: everything, every step)
+    interval = 0.1                    # s between rows: a whole multiple of the step (default: the step);
+                                      # the rows at start_time and stop_time are always written
+    variables = ["spacecraft.*", "cmg.gimbal_angle"]   # glob patterns over instance.variable; a vector
+                                      # by its base name; default ["*"].  Under Gauss-Seidel an input's
+                                      # applied:<instance.input> columns come with it
+
+The output choice thins result.csv only: the summary, the scores and the figures are computed from
+every variable at every step, whatever it is (orchestrator.recorder).  The command line's
+--output-interval and --variables override [output].
+
 Every mistake found here raises :class:`ScenarioError` with the file and line.
 """
 from __future__ import annotations
@@ -42,6 +52,9 @@ import numpy as np
 from .errors import UserError
 
 MASTERS = ("gauss-seidel", "jacobi")
+#: the [output] variables of a scenario that does not choose: every input and output
+ALL_VARIABLES = ("*",)
+OUTPUT_KEYS = ("interval", "variables")
 ELEMENT = re.compile(r"^([A-Za-z_]\w*)\.([A-Za-z_]\w*)(\[[0-9, ]+\])?$")
 
 
@@ -86,7 +99,10 @@ class Scenario:
     stop_time: float
     step: float
     master: str
-    record: list[str] = field(default_factory=lambda: ["*"])
+    #: [output] interval: seconds between the rows of result.csv (None: every step)
+    output_interval: float | None = None
+    #: [output] variables: glob patterns over instance.variable of the columns of result.csv
+    variables: list[str] = field(default_factory=lambda: list(ALL_VARIABLES))
     #: [array]: parameter -> value for every instance that models the CMG array (ARRAY_PARAMETERS)
     array: dict[str, object] = field(default_factory=dict)
     #: experiment fields given on the command line instead of the file: {field: its option, "--step"}
@@ -156,8 +172,11 @@ def load_scenario(path: str | Path) -> Scenario:
     path = Path(path)
     text, data = read_toml(path, ScenarioError, "scenario")
     scen = Scenario(path, text, "", {}, {}, [], {}, 0.0, 0.0, 0.0, "gauss-seidel")
-    known = {"description", "connections", "record", "experiment", "fmus", "parameters", "inputs", "array"}
+    known = {"description", "connections", "experiment", "fmus", "parameters", "inputs", "array", "output"}
     for key in data:
+        if key == "record":
+            raise scen.error("record is not a scenario key; choose the columns of result.csv with [output] "
+                             "variables = [...]", key)
         if key not in known:
             raise scen.error(f"unknown key {key!r}; expected one of {', '.join(sorted(known))}", key)
     scen.description = str(data.get("description", ""))
@@ -219,28 +238,83 @@ def load_scenario(path: str | Path) -> Scenario:
         raise scen.error("[inputs] must be a table", "inputs")
     scen.inputs = dict(inputs)
 
-    record = data.get("record", ["*"])
-    if not isinstance(record, list) or not all(isinstance(r, str) for r in record):
-        raise scen.error("record must be a list of variable names or \"*\"", "record")
-    scen.record = record
+    output = data.get("output", {})
+    if not isinstance(output, dict):
+        raise scen.error("[output] must be a table (interval, variables)", "output")
+    for key in output:
+        if key not in OUTPUT_KEYS:
+            raise scen.error(f"unknown key {key!r} in [output]; expected {' or '.join(OUTPUT_KEYS)}", key)
+    if "interval" in output:
+        scen.output_interval = _number(output["interval"], "interval", scen)
+    if "variables" in output:
+        scen.variables = output["variables"]
+    check_variables(scen)
+    check_output_interval(scen)
     return scen
 
 
-def prepare_scenario(path, step=None, master=None, stop_time=None, inputs: dict | None = None) -> Scenario:
+def prepare_scenario(path, step=None, master=None, stop_time=None, inputs: dict | None = None,
+                     output_interval=None, variables=None) -> Scenario:
     """The scenario file with the experiment fields given on the command line (or by a sweep file)
-    on top: ``step``, ``master``, ``stop_time`` (None keeps the file's; Scenario.given records the
-    option, to blame it) and ``inputs``, {instance.input: value or table} replacing or adding [inputs]
-    entries.  The experiment is checked by CoSimulation (check_experiment), not here.
+    on top: ``step``, ``master``, ``stop_time``, ``output_interval`` and ``variables`` (None keeps the
+    file's; Scenario.given records the option, to blame it) and ``inputs``, {instance.input: value or
+    table} replacing or adding [inputs] entries (a later entry wins over an earlier one of the same
+    elements).  The experiment is checked by CoSimulation (check_experiment), not here.
     """
     scen = load_scenario(path)
     for key, option, value in (("step", "--step", step), ("master", "--master", master),
-                               ("stop_time", "--stop", stop_time)):
+                               ("stop_time", "--stop", stop_time),
+                               ("output_interval", "--output-interval", output_interval),
+                               ("variables", "--variables", variables)):
         if value is not None:
-            setattr(scen, key, value if key == "master" else float(value))
+            setattr(scen, key, value if key in ("master", "variables") else float(value))
             scen.given[key] = option
-    if inputs:
-        scen.inputs.update(inputs)
+    check_variables(scen)
+    for key, value in (inputs or {}).items():
+        scen.inputs.pop(key, None)          # at the end: after the file's element entries of the same input
+        scen.inputs[key] = value
     return scen
+
+
+def check_variables(scen: Scenario):
+    """[output] variables (or --variables) is a non-empty list of patterns; what they match is the
+    recorder's to check, against the FMUs' variables."""
+    v = scen.variables
+    if not isinstance(v, list) or not v or not all(isinstance(x, str) and x.strip() for x in v):
+        if "variables" in scen.given:
+            raise ScenarioError(f"--variables {v!r}: give one or more patterns such as 'spacecraft.*'")
+        raise scen.error("[output] variables must be a non-empty list of patterns over instance.variable, "
+                         "such as [\"spacecraft.*\", \"cmg.gimbal_angle\"]", "variables")
+
+
+def rows_every(scen: Scenario) -> int:
+    """How many communication steps from one row of result.csv to the next ([output] interval / step)."""
+    if scen.output_interval is None:
+        return 1
+    return max(1, round(scen.output_interval / scen.step))
+
+
+def check_output_interval(scen: Scenario):
+    """The output interval is positive and a whole multiple of the communication step; the message names
+    both values and where each was given."""
+    h = scen.output_interval
+    if h is None:
+        return
+    where = f"{scen.given['output_interval']} {h!r}" if "output_interval" in scen.given else \
+        f"[output] interval = {h!r}"
+    step = f"{scen.given['step']} {scen.step!r}" if "step" in scen.given else f"step = {scen.step!r}"
+
+    def fail(why):
+        text = f"{where} {why}"
+        if "output_interval" not in scen.given:
+            return scen.error(text, "interval")
+        return ScenarioError(text) if "step" in scen.given else scen.error(text, "step")
+    if not (math.isfinite(h) and h > 0):
+        raise fail("must be a positive number of seconds")
+    n = h / scen.step
+    if n < 1 - 1e-9 or abs(n - round(n)) > 1e-9 * max(1.0, n):
+        raise fail(f"is not a whole multiple of the communication step, {step}"
+                   + ("" if "step" in scen.given else " in [experiment]") + f" ({n:.6g} steps)")
 
 
 #: at most this many communication steps in one run: every row of the result is kept in memory
@@ -272,6 +346,7 @@ def check_experiment(scen: Scenario):
     why = steps_problem(scen.start_time, scen.stop_time, scen.step)
     if why:     # blamed on what the command line changed, else on the file's step
         raise fail("step" if "step" in scen.given or "stop_time" not in scen.given else "stop_time", why)
+    check_output_interval(scen)
 
 
 def steps_problem(start: float, stop: float, step: float) -> str | None:
@@ -307,31 +382,39 @@ def parse_set(text: str) -> tuple[str, object]:
     return name, parts[0] if len(parts) == 1 else parts
 
 
-def input_signal(scen: Scenario, key: str, value, n: int) -> list[InputSignal]:
-    """The per-element signals of scenario input ``key`` (an input with n elements)."""
+def input_signal(scen: Scenario, key: str, value, n: int, origin: str | None = None) -> list[InputSignal]:
+    """The per-element signals of scenario input ``key`` (an input with n elements).
+
+    ``origin``: where the value was given when not in the file (such as "--set steering.torque_cmd"),
+    to blame it instead of the file's line.
+    """
+    def error(message):
+        if origin:
+            return ScenarioError(f"{origin}: {message.removeprefix(f'input {key}: ')}")
+        return scen.error(message, key)
     if isinstance(value, dict):
         unknown = set(value) - {"time", "values", "interpolation"}
         if unknown:
-            raise scen.error(f"input {key}: unknown key(s) {sorted(unknown)} (time, values, interpolation)", key)
+            raise error(f"input {key}: unknown key(s) {sorted(unknown)} (time, values, interpolation)")
         if "time" not in value or "values" not in value:
-            raise scen.error(f"input {key}: a table needs 'time' and 'values'", key)
+            raise error(f"input {key}: a table needs 'time' and 'values'")
         times, rows = value["time"], value["values"]
         interp = value.get("interpolation", "previous")
         if interp not in ("previous", "linear"):
-            raise scen.error(f"input {key}: interpolation {interp!r}; choose previous or linear", key)
+            raise error(f"input {key}: interpolation {interp!r}; choose previous or linear")
     else:
         times, rows, interp = [scen.start_time], [value], "previous"
     try:
         t = np.asarray(times, dtype=float)
         V = np.asarray(rows, dtype=float)
     except (TypeError, ValueError):
-        raise scen.error(f"input {key}: times and values must be numbers", key) from None
+        raise error(f"input {key}: times and values must be numbers") from None
     if t.ndim != 1 or t.size == 0 or np.any(np.diff(t) < 0):
-        raise scen.error(f"input {key}: time must be a non-empty increasing list", key)
+        raise error(f"input {key}: time must be a non-empty increasing list")
     if n == 1 and V.ndim == 1:
         V = V[:, None]
     if V.shape != (t.size, n):
-        raise scen.error(f"input {key}: expected {t.size} row(s) of {n} value(s), got shape {V.shape}", key)
+        raise error(f"input {key}: expected {t.size} row(s) of {n} value(s), got shape {V.shape}")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(V))):
-        raise scen.error(f"input {key}: times and values must be finite", key)
+        raise error(f"input {key}: times and values must be finite")
     return [InputSignal(t, V[:, i], interp) for i in range(n)]

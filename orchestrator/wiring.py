@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .scenario import ARRAY, ARRAY_PARAMETERS, ELEMENT, Scenario, check_experiment, input_signal
+from .scenario import (ARRAY, ARRAY_PARAMETERS, ELEMENT, Scenario, ScenarioError, check_experiment,
+                       input_signal)
 
 @dataclass
 class Instance:
@@ -102,6 +103,7 @@ class Wiring:
                                  f"not match the GUID its binary and resources were built with ({built_for})", inst)
             self.instances[inst] = Instance(inst, path, md, {v.name: v for v in md.modelVariables})
         self.links: dict[tuple[str, str], tuple[str, str]] = {}      # destination -> source
+        self.link_text: dict[tuple[str, str], str] = {}    #: destination -> its connection as written
         self._resolve_connections()
         self.params: dict[tuple[str, str], object] = {}
         self.origin: dict[tuple[str, str], str] = {}    #: where each value in params was given
@@ -110,14 +112,18 @@ class Wiring:
             self._add_array_parameter(key, value, f"[array] {key}", key)
         for key, value in scen.parameters.items():
             self._add_parameter(key, value, f'"{key}"')
+        set_inputs = {}         # --set of inputs: constant values, as in [inputs]
         for key, value in overrides:
             if key.split(".", 1)[0] == ARRAY and ARRAY not in self.instances:
                 self._add_array_parameter(key.split(".", 1)[1], value, f"--set {key}", None)
+            elif self._names_inputs(key):
+                set_inputs.pop(key, None)
+                set_inputs[key] = value
             else:
                 self._add_parameter(key, value, None, origin=f"--set {key}")
         self._check_array_agreement()
         self.signals = {}
-        self._resolve_inputs()
+        self._resolve_inputs(set_inputs)
         self._plan()
 
     @property
@@ -157,6 +163,7 @@ class Wiring:
                 if (di.name, d) in self.links:
                     raise fail(f"{di.name}.{d} is already connected")
                 self.links[(di.name, d)] = (si.name, s_)
+                self.link_text[(di.name, d)] = text
 
     def _add_parameter(self, key: str, value, needle, origin: str | None = None):
         where = origin or f"parameter {key}"
@@ -232,18 +239,34 @@ class Wiring:
                         f"with --set {ARRAY}.{base}=..., or each instance its own value for a deliberate "
                         f"mismatch", f"{base}")
 
-    def _resolve_inputs(self):
-        for key, value in self.scen.inputs.items():
+    def _names_inputs(self, key: str) -> bool:
+        """Whether instance.variable ``key`` names inputs (a scalar, an element or a whole vector)."""
+        m = ELEMENT.match(key)
+        inst = self.instances.get(m.group(1)) if m else None
+        names = inst.expand(m.group(2) + (m.group(3) or "").replace(" ", "")) if inst else []
+        return bool(names) and all(inst.variables[n].causality == "input" for n in names)
+
+    def _resolve_inputs(self, set_inputs: dict | None = None):
+        """The signal of every unconnected input: the scenario's [inputs], then the command line's --set
+        of inputs (``set_inputs``, {instance.input: value}, later entries winning)."""
+        given = [(key, value, None) for key, value in self.scen.inputs.items()]
+        given += [(key, value, f"--set {key}") for key, value in (set_inputs or {}).items()]
+        for key, value, origin in given:
             if not ELEMENT.match(key):
                 raise self.scen.error(f"input {key!r} is not of the form instance.variable", key)
             inst, base = self._split(key, f"input {key}")
             names = inst.expand(base)
             if not names or any(inst.variables[n].causality != "input" for n in names):
                 raise self.scen.error(f"input {key}: {inst.name} has no input {base!r}", key)
-            for n, sig in zip(names, input_signal(self.scen, key, value, len(names))):
+            for n, sig in zip(names, input_signal(self.scen, key, value, len(names), origin)):
                 if (inst.name, n) in self.links:
-                    raise self.scen.error(f"input {key}: {inst.name}.{n} is also connected; give one or the "
-                                          f"other", key)
+                    conn = self.link_text[(inst.name, n)]
+                    if origin:
+                        raise ScenarioError(f"{origin}: {inst.name}.{n} is connected ({conn!r} in "
+                                            f"{self.scen.path}); a connected input takes its source's "
+                                            f"value, only an unconnected one can be set")
+                    raise self.scen.error(f"input {key}: {inst.name}.{n} is also connected ({conn!r}); give "
+                                          f"one or the other", key)
                 self.signals[(inst.name, n)] = sig
         for inst in self.instances.values():
             for n in inst.names("input"):
