@@ -21,6 +21,11 @@ def _floats(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
 
 
+def _law(text: str) -> int | str:
+    """--law: a steering law's code or its name (cmgphysics.steering.LAWS resolves either)."""
+    return int(text) if text.strip().isdigit() else text.strip()
+
+
 def _array(key: str | None, h_wheel: float, skew_deg: float | None):
     """The array of --array (None: the FMUs'), --h-wheel and --skew (None: the array's own); a value it
     cannot take is the user's mistake."""
@@ -61,7 +66,7 @@ def cmd_reference(args) -> int:
     from .plots import open_loop_figure
     from .scenario import steps_problem
     try:
-        law = resolve_law(int(args.law) if args.law.isdigit() else args.law)
+        law = resolve_law(args.law)
     except ValueError as exc:
         raise UsageError(f"--law {args.law}: {exc}") from None
     t_end = OPEN_LOOP_CASES[args.case][2]
@@ -474,7 +479,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "both starts and the repositioning time.  Nothing is co-simulated (in-process).")
     pl.add_argument("scenario", nargs="?", help="open-loop scenario TOML (CmgArray + SteeringLaw); optional with --torque")
     pl.add_argument("--torque", type=float, nargs=3, metavar=("X", "Y", "Z"), help="constant request, N.m")
-    pl.add_argument("--law", type=int, help="steering law code (default: the scenario's, else the FMU's)")
+    pl.add_argument("--law", type=_law, help="steering law, code or name, e.g. 8 or dsea (default: the scenario's, "
+                                             "else the FMU's)")
     pl.add_argument("--sigma0", type=_floats, help="start gimbal angles, comma-separated (rad unless --deg)")
     pl.add_argument("--deg", action="store_true", help="--sigma0 is in degrees")
     pl.add_argument("--set", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
@@ -487,7 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ref = sub.add_parser("reference", help="run a thesis open-loop case monolithically and plot it")
     ref.add_argument("case", choices=["sim1", "sim2"])
-    ref.add_argument("--law", default="scaled_null_motion", help="steering law code or name")
+    ref.add_argument("--law", type=_law, default="scaled_null_motion", help="steering law code or name")
     ref.add_argument("--dt", type=float, default=1e-3, help="RK4 step, s")
     ref.add_argument("--out", default="out", help="folder for the figure")
     ref.set_defaults(func=cmd_reference)

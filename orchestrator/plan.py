@@ -52,6 +52,7 @@ def problem(args):
 
     from .reference import roles
     from .scenario import input_signal, load_scenario, parse_set
+    from .wiring import named_value
 
     if args.scenario:
         scen = load_scenario(args.scenario)
@@ -89,6 +90,14 @@ def problem(args):
     if not (step > 0 and math.isfinite(step)) or step > 1.0:
         raise PlanError(f"--step {step!r} must be positive and at most 1 s")
     flat = _flatten(params)
+    models = {cmg: CmgArray.__name__, st: SteeringLaw.__name__}
+    for key, value in flat.items():         # a law by name: its code, as in a co-simulation
+        inst, name = key.split(".", 1)
+        try:
+            flat[key] = named_value(models[inst], name, value) if inst in models else value
+        except ValueError as exc:
+            given = "--law" if args.law is not None and key == f"{st}.law" else where
+            raise PlanError(f"{given}: {exc}") from None
     hw = _configured(CmgArray, flat, cmg, where)
     law = _configured(SteeringLaw, flat, st, where)
     if not (np.allclose(hw.array.a, law.array.a) and np.allclose(hw.array.w, law.array.w)):

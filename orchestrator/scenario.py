@@ -413,6 +413,8 @@ def input_signal(scen: Scenario, key: str, value, n: int, origin: str | None = N
         raise error(f"input {key}: time must be a non-empty increasing list")
     if n == 1 and V.ndim == 1:
         V = V[:, None]
+    if not isinstance(value, dict) and V.size != n:
+        raise error(f"input {key}: {n} value(s) needed, got {V.size}")
     if V.shape != (t.size, n):
         raise error(f"input {key}: expected {t.size} row(s) of {n} value(s), got shape {V.shape}")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(V))):

@@ -109,7 +109,7 @@ def read_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
     ``rebuild``: False checks against the FMUs in fmu_dir as they are (a sweep's snapshot).
     Raises SweepError (file:line: message) before anything runs.
     """
-    from .wiring import Wiring
+    from .wiring import Wiring, named_value
     from .build import ensure_fmus
     from .scenario import MASTERS, ScenarioError, load_scenario, read_toml
 
@@ -182,9 +182,12 @@ def read_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
         _resolve_variable(sw, sim, v)
     if "slews" in data:
         _parse_slews(sw, sim, data["slews"])
+    for key, value in sw.parameters.items():      # a law by name: its code (the runs' law column)
+        sw.parameters[key] = _named(sw, sim, key, value, f"[parameters] {key!r}")
     sw.law_key = f"{steering[0]}.law"
     law_var = sim.instances[steering[0]].variables["law"]
-    sw.base_law = int(sw.parameters.get(sw.law_key, scen.parameters.get(sw.law_key, law_var.start)))
+    sw.base_law = int(sw.parameters.get(sw.law_key, named_value(
+        "SteeringLaw", "law", scen.parameters.get(sw.law_key, law_var.start))))   # the scenario's: wired above
 
     return sw
 
@@ -240,6 +243,25 @@ def _vector(sw: Sweep, v: Variable, value, what: str) -> list:
     return v.typed(vals)
 
 
+def _named(sw: Sweep, sim, key: str, value, where: str):
+    """value of sweep entry ``key`` (instance.variable) with a name for a parameter that takes names (a
+    steering law) turned into its code by the one resolution, orchestrator.wiring.named_value; a
+    vector's elements one by one."""
+    from .scenario import ELEMENT
+    from .wiring import named_value
+    m = ELEMENT.match(key)
+    inst = sim.instances.get(m.group(1)) if m else None
+    if inst is None:
+        return value
+    names = inst.expand(m.group(2) + (m.group(3) or "").replace(" ", ""))
+    try:
+        if isinstance(value, list) and len(value) == len(names):
+            return [named_value(inst.md.modelName, n, x) for n, x in zip(names, value)]
+        return named_value(inst.md.modelName, names[0], value) if len(names) == 1 else value
+    except ValueError as exc:
+        raise sw.error(f"{where}: {exc}", key) from None
+
+
 def _resolve_variable(sw: Sweep, sim, v: Variable):
     from .scenario import ELEMENT
     m = ELEMENT.match(v.key)
@@ -275,6 +297,9 @@ def _resolve_variable(sw: Sweep, sim, v: Variable):
     v.names = [f"{inst_name}.{n}" for n in scalars]
 
     s = v.spec
+    for k in ("grid", "values"):          # a law by name: its code
+        if k in s and isinstance(s[k], list):
+            s[k] = [_named(sw, sim, v.key, x, f"[vary] {v.key!r}") for x in s[k]]
     if v.how == "grid":
         s["grid"] = [_vector(sw, v, x, "grid value") for x in s["grid"]]
         return

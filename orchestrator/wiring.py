@@ -77,6 +77,20 @@ def _law_names() -> dict[str, int]:
 NAMED = {("SteeringLaw", "law"): _law_names}
 
 
+def named_value(model: str, variable: str, value):
+    """``value`` of parameter ``variable`` (a scalar name) of ``model``, a name turned into its code
+    (NAMED: steering.law = "dsea" is 8); any other value as it is.  ValueError naming the choices
+    for a name the parameter does not take.  Every place that takes a law, by code or by name,
+    resolves it here."""
+    if not isinstance(value, str) or (model, variable) not in NAMED:
+        return value
+    choices = NAMED[(model, variable)]()
+    if value not in choices:
+        raise ValueError(f"{variable} = {value!r} is none of its choices: "
+                         + ", ".join(f"{c} {name}" for name, c in choices.items()))
+    return choices[value]
+
+
 class Wiring:
     """A scenario resolved against its FMUs' model descriptions (no FMU loaded)."""
 
@@ -182,12 +196,10 @@ class Wiring:
             raise self.scen.error(f"{where}: {len(names)} value(s) needed, got {len(flat)}", needle)
         for n, x in zip(names, flat):
             typ = inst.variables[n].type
-            if isinstance(x, str) and (inst.md.modelName, n) in NAMED:
-                choices = NAMED[(inst.md.modelName, n)]()
-                if x not in choices:
-                    raise self.scen.error(f"{where}: {n} = {x!r} is none of its choices: "
-                                          + ", ".join(f"{c} {name}" for name, c in choices.items()), needle)
-                x = choices[x]
+            try:
+                x = named_value(inst.md.modelName, n, x)
+            except ValueError as exc:
+                raise self.scen.error(f"{where}: {exc}", needle) from None
             if isinstance(x, bool) and typ != "Boolean" or not isinstance(x, (int, float, bool)):
                 raise self.scen.error(f"{where}: {n} needs a number, got {x!r}", needle)
             if typ == "Integer" and float(x) != int(x):
