@@ -105,19 +105,36 @@ def parses(csv):
 
 
 RUN = ("run", SCEN / "rest_to_rest.toml", "--stop", "20")
+#: what result.csv holds: everything at every step, or a few variables every 0.1 s (not a divisor of the
+#: checkpoint period 0.75 s: a checkpoint falls between two rows of result.csv)
+OUTPUT = {"every step": (), "thinned": ("--output-interval", "0.1", "--variables", "spacecraft.*,cmg.gimbal_angle")}
+
+
+def summary_of(folder):
+    """summary.json but for what differs between two runs of the same thing (the wall time, the folder)."""
+    s = json.loads((folder / "summary.json").read_text())
+    return {k: v for k, v in s.items() if k not in ("wall_time_s", "figures")}
 
 
 @pytest.fixture(scope="module")
 def uninterrupted(fmu_dir, tmp_path_factory):
-    out = tmp_path_factory.mktemp("whole")
-    r = cmgsim(*RUN, "--fmus", fmu_dir, "--out", out)
-    assert r.returncode == 0, r.stderr
-    return (out / "result.csv").read_bytes()
+    """The folder of the uninterrupted run, by output choice (each run once, when first asked for)."""
+    folders = {}
+
+    def folder(output):
+        if output not in folders:
+            out = tmp_path_factory.mktemp("whole")
+            r = cmgsim(*RUN, *OUTPUT[output], "--fmus", fmu_dir, "--out", out)
+            assert r.returncode == 0, r.stderr
+            folders[output] = out
+        return folders[output]
+    return folder
 
 
 @pytest.mark.slow
-def test_sigterm_leaves_a_checkpoint_and_resume_is_bit_identical(fmu_dir, tmp_path, uninterrupted):
-    proc = start(*RUN, "--fmus", fmu_dir, "--out", tmp_path, "--checkpoint-every", "2")
+@pytest.mark.parametrize("output", OUTPUT)
+def test_sigterm_leaves_a_checkpoint_and_resume_is_bit_identical(fmu_dir, tmp_path, uninterrupted, output):
+    proc = start(*RUN, *OUTPUT[output], "--fmus", fmu_dir, "--out", tmp_path, "--checkpoint-every", "0.75")
     wait_for(tmp_path / "checkpoint.json", proc)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=300)
@@ -129,13 +146,16 @@ def test_sigterm_leaves_a_checkpoint_and_resume_is_bit_identical(fmu_dir, tmp_pa
     assert r.returncode == 0, r.stderr
     after = (tmp_path / "result.csv").read_bytes()
     assert after.startswith(before)                         # appended, not rewritten
-    assert after == uninterrupted                           # and bit for bit the uninterrupted run
+    assert after == (uninterrupted(output) / "result.csv").read_bytes()    # and bit for bit the uninterrupted run
+    # the summary read every step, also of the steps before the checkpoint, whatever result.csv holds
+    assert summary_of(tmp_path) == summary_of(uninterrupted("every step"))
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("output", OUTPUT)
 def test_a_killed_run_leaves_a_parseable_result_and_resumes_from_its_last_checkpoint(fmu_dir, tmp_path,
-                                                                                      uninterrupted):
-    proc = start(*RUN, "--fmus", fmu_dir, "--out", tmp_path, "--checkpoint-every", "1")
+                                                                                      uninterrupted, output):
+    proc = start(*RUN, *OUTPUT[output], "--fmus", fmu_dir, "--out", tmp_path, "--checkpoint-every", "0.75")
     wait_for(tmp_path / "checkpoint.json", proc)
     _time.sleep(1.0)
     proc.kill()                                             # SIGKILL: no handler runs
@@ -144,7 +164,17 @@ def test_a_killed_run_leaves_a_parseable_result_and_resumes_from_its_last_checkp
     assert len(rows) >= 2
     r = cmgsim("resume", tmp_path)
     assert r.returncode == 0, r.stderr
-    assert (tmp_path / "result.csv").read_bytes() == uninterrupted
+    assert (tmp_path / "result.csv").read_bytes() == (uninterrupted(output) / "result.csv").read_bytes()
+    assert summary_of(tmp_path) == summary_of(uninterrupted("every step"))
+
+
+def test_a_checkpoint_without_its_rows_is_a_clear_error(fmu_dir, tmp_path):
+    r = cmgsim("run", SCEN / "sim1_constant_torque.toml", "--stop", "0.5", "--checkpoint-every", "0.1",
+               "--output-interval", "0.05", "--fmus", fmu_dir, "--out", tmp_path)
+    assert r.returncode == 0, r.stderr
+    (tmp_path / "checkpoint_rows.f64").unlink()
+    r = cmgsim("resume", tmp_path)
+    assert r.returncode == 2 and "checkpoint_rows.f64 (every row of the run) is missing" in r.stderr, r.stderr
 
 
 def files(folder):
@@ -273,6 +303,42 @@ CASES = [
     ("unknown law name in --set", SIM1, None, ("--set", "steering.law=four"),
      ["law = 'four' is none of its choices: 0 pseudoinverse"]),
     ("negative checkpoint period", SIM1, None, ("--checkpoint-every", "-1"), ["--checkpoint-every -1.0 must be positive"]),
+    # what result.csv holds
+    ("output interval that is no whole number of steps", SIM1, ("[inputs]", "[output]\ninterval = 0.012\n\n[inputs]"),
+     (), ["scenario.toml:30: [output] interval = 0.012 is not a whole multiple of the communication step, "
+          "step = 0.005 in [experiment] (2.4 steps)"]),
+    ("output interval shorter than the step", SIM1, ("[inputs]", "[output]\ninterval = 0.001\n\n[inputs]"), (),
+     ["[output] interval = 0.001 is not a whole multiple of the communication step"]),
+    ("--output-interval against the file's step", SIM1, None, ("--output-interval", "0.0125"),
+     ["scenario.toml:14: --output-interval 0.0125 is not a whole multiple of the communication step, step = 0.005 "
+      "in [experiment] (2.5 steps)"]),
+    ("--output-interval against --step", SIM1, None, ("--step", "0.01", "--output-interval", "0.025"),
+     ["error: --output-interval 0.025 is not a whole multiple of the communication step, --step 0.01 (2.5 steps)"]),
+    ("zero --output-interval", SIM1, None, ("--output-interval", "0"),
+     ["--output-interval 0.0 must be a positive number of seconds"]),
+    ("a --variables pattern that matches nothing", SIM1, None, ("--variables", "cmg.gimbal_angle,cmg.gimbal_angel"),
+     ["--variables 'cmg.gimbal_angel' matches no input or output; the variables are steering.torque_cmd,"]),
+    ("an [output] variables pattern that matches nothing", SIM1,
+     ("[inputs]", '[output]\nvariables = ["cmg.*", "spacecraft.*"]\n\n[inputs]'), (),
+     ["scenario.toml:30: [output] variables: 'spacecraft.*' matches no input or output"]),
+    ("[output] variables that is not a list", SIM1, ("[inputs]", '[output]\nvariables = "cmg.*"\n\n[inputs]'), (),
+     ["scenario.toml:30: [output] variables must be a non-empty list of patterns"]),
+    ("an unknown [output] key", SIM1, ("[inputs]", '[output]\nevery = 0.1\n\n[inputs]'), (),
+     ["scenario.toml:30: unknown key 'every' in [output]; expected interval or variables"]),
+    ("the record key, which was never read", SIM1, ("[experiment]", 'record = ["*"]\n\n[experiment]'), (),
+     ["scenario.toml:11: record is not a scenario key; choose the columns of result.csv with [output] variables"]),
+    # --set of an input
+    ("--set of a connected input", R2R, None, ("--set", "steering.torque_cmd=1,0,0"),
+     ["error: --set steering.torque_cmd: steering.torque_cmd[1] is connected ('spacecraft.torque_cmd -> "
+      "steering.torque_cmd' in ", "only an unconnected one can be set"]),
+    ("--set of an element of a connected input", R2R, None, ("--set", "steering.torque_cmd[2]=1"),
+     ["error: --set steering.torque_cmd[2]: steering.torque_cmd[2] is connected"]),
+    ("--set of an input with too few values", SIM1, None, ("--set", "steering.torque_cmd=1,0"),
+     ["error: --set steering.torque_cmd: 3 value(s) needed, got 2"]),
+    ("--set of an input to a name", SIM1, None, ("--set", "steering.torque_cmd=big"),
+     ["error: --set steering.torque_cmd: times and values must be numbers"]),
+    ("--set of a non-finite input", SIM1, None, ("--set", "steering.torque_cmd[1]=nan"),
+     ["error: --set steering.torque_cmd[1]: times and values must be finite"]),
 ]
 
 
