@@ -165,6 +165,55 @@ def test_the_law_is_given_by_name_or_code_alike(fmu_dir):
         assert by_name.params[("steering", "law")] == by_code.params[("steering", "law")] == code
 
 
+def test_a_sweep_file_takes_the_law_by_name_or_code_alike(tmp_path, fmu_dir):
+    """[parameters] and [vary] (grid or choice) of a sweep file: a name is its code, in the runs and in
+    their law column, through the same resolution as --set."""
+    from cmgphysics.steering import LAW_NAMES
+    from orchestrator.run_list import run_specs
+    from orchestrator.sweep_file import SweepError, read_sweep
+
+    def specs(body):
+        p = write(tmp_path, f'scenario = "{SCEN / "sim1_constant_torque.toml"}"\n' + body, "sweep.toml")
+        return run_specs(read_sweep(p, fmu_dir, rebuild=False), fmu_dir)
+    fixed = specs('[parameters]\n"steering.law" = "dsea"\n[vary]\n"steering.C" = {grid = [1.0, 2.0]}\n')
+    assert [(s["law"], dict(s["overrides"])["steering.law"]) for s in fixed] == [(LAW_NAMES["dsea"],) * 2] * 2
+    grid = specs('[vary]\n"steering.law" = {grid = ["sda", 0, "odsr"]}\n')
+    assert [s["law"] for s in grid] == [LAW_NAMES["sda"], 0, LAW_NAMES["odsr"]]
+    assert [dict(s["overrides"])["steering.law"] for s in grid] == [s["law"] for s in grid]
+    drawn = specs('runs = 20\n[vary]\n"steering.law" = {distribution = "choice", values = ["dsea", "pseudoinverse"]}\n')
+    assert {s["law"] for s in drawn} == {LAW_NAMES["dsea"], 0}
+    with pytest.raises(SweepError, match=r"sweep.toml:3: \[vary\] 'steering.law': law = 'dsee' is none of its "
+                                         r"choices: 0 pseudoinverse"):
+        specs('[vary]\n"steering.law" = {grid = ["dsee", 0]}\n')
+    with pytest.raises(SweepError, match=r"sweep.toml:3: \[parameters\] 'steering.law': law = 'dsee' is none"):
+        specs('[parameters]\n"steering.law" = "dsee"\n')
+
+
+def test_plan_takes_the_law_by_name_or_code_alike(tmp_path):
+    """--law and a scenario's "steering.law" name a law as --set does."""
+    from argparse import Namespace
+
+    from orchestrator.cli import build_parser
+    from orchestrator.plan import PlanError, problem
+    args = build_parser().parse_args(["plan", "--torque", "1", "0", "0", "--law", "dsea"])
+    assert problem(args)[1].code == problem(Namespace(**{**vars(args), "law": 8}))[1].code == 8
+    named = write(tmp_path, GOOD.replace('"steering.law" = 4 ', '"steering.law" = "odsr" '), "named.toml")
+    assert problem(build_parser().parse_args(["plan", str(named)]))[1].name == "odsr"
+    with pytest.raises(PlanError, match="--law: law = 'dsee' is none of its choices: 0 pseudoinverse"):
+        problem(build_parser().parse_args(["plan", "--torque", "1", "0", "0", "--law", "dsee"]))
+
+
+def test_reference_takes_the_law_by_name_or_code_alike(tmp_path, capsys):
+    from orchestrator.cli import main
+    printed = []
+    for text in ("0", "pseudoinverse"):
+        assert main(["reference", "sim1", "--law", text, "--dt", "0.01", "--out", str(tmp_path)]) == 0
+        printed.append(capsys.readouterr().out)
+    assert printed[0] == printed[1] and printed[0].startswith("sim1 with pseudoinverse: ")
+    assert main(["reference", "sim1", "--law", "9", "--out", str(tmp_path)]) == 2
+    assert "--law 9: unknown steering law 9; choose one of: 0 pseudoinverse" in capsys.readouterr().err
+
+
 def test_an_unknown_law_name_is_refused_with_the_choices(tmp_path, fmu_dir):
     r = cmgsim("run", SCEN / "sim1_constant_torque.toml", "--set", "steering.law=pseudo_inverse",
                "--fmus", fmu_dir, "--out", tmp_path)
