@@ -315,6 +315,12 @@ def test_an_fmu_failing_mid_run_names_itself_the_time_and_its_message(tmp_path, 
     assert "Traceback" not in r.stderr
     data = np.loadtxt(tmp_path / "out" / "result.csv", delimiter=",", skiprows=1)
     assert data[-1, 0] == pytest.approx(0.5) and data.shape[0] == 101    # what was computed so far
+    # a thinned result.csv ends with the last point computed too, between two output intervals
+    r = cmgsim("run", tmp_path / "bad.toml", "--fmus", fmu_dir, "--out", tmp_path / "thinned",
+               "--output-interval", "0.03")
+    assert r.returncode == 1 and "failed in doStep at t = 0.5 s" in r.stderr, r.stderr
+    thinned = np.loadtxt(tmp_path / "thinned" / "result.csv", delimiter=",", skiprows=1)
+    assert np.array_equal(thinned, data[[*range(0, 100, 6), 100]], equal_nan=True)     # 0, 0.03, ..., 0.48, then 0.5
 
 
 TALLY = '''
