@@ -21,6 +21,11 @@ def _floats(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
 
 
+def _law(text: str) -> int | str:
+    """--law: a steering law's code or its name (cmgphysics.steering.LAWS resolves either)."""
+    return int(text) if text.strip().isdigit() else text.strip()
+
+
 def _array(key: str | None, h_wheel: float, skew_deg: float | None):
     """The array of --array (None: the FMUs'), --h-wheel and --skew (None: the array's own); a value it
     cannot take is the user's mistake."""
@@ -223,9 +228,17 @@ def cmd_run(args) -> int:
         overrides = [parse_set(x) for x in args.set]
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
+    variables = None if args.variables is None else [p for text in args.variables for p in _patterns(text)]
     return _simulate(run_scenario, args.scenario, overrides, args.out, args.step, args.master, args.fmus,
                      checkpoint_every=args.checkpoint_every, stop_time=args.stop,
-                     figures=_figure_format(args).as_dict())
+                     figures=_figure_format(args).as_dict(),
+                     output_interval=args.output_interval, variables=variables)
+
+
+def _patterns(text: str) -> list[str]:
+    """--variables 'spacecraft.*,cmg.gimbal_angle': the patterns, split at commas outside brackets."""
+    import re
+    return [p.strip() for p in re.split(r",(?![^\[]*\])", text) if p.strip()]
 
 
 def cmd_resume(args) -> int:
@@ -432,8 +445,16 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="co-simulate a scenario through the FMUs")
     r.add_argument("scenario", help="scenario TOML file (see scenarios/)")
     r.add_argument("--set", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
-                   help="override a parameter (repeatable; vectors as 1,2,3)")
+                   help="set a parameter, or an unconnected input to a constant (repeatable; vectors as 1,2,3, "
+                        "an element as inst.var[2]=1)")
     r.add_argument("--out", help="output folder (default out/<scenario name>)")
+    r.add_argument("--output-interval", type=float, metavar="T",
+                   help="seconds between the rows of result.csv, a whole multiple of the step (default: the "
+                        "scenario's [output] interval, else every step); the first and last rows are always written")
+    r.add_argument("--variables", action="append", metavar="PATTERNS",
+                   help="the columns of result.csv: glob patterns over instance.variable, comma-separated or "
+                        "repeated, a vector by its base name, e.g. 'spacecraft.*,cmg.gimbal_angle' (default: the "
+                        "scenario's [output] variables, else all); the summary and figures still read everything")
     r.add_argument("--step", type=float, help="communication step, s")
     r.add_argument("--stop", type=float, help="stop time, s (default: the scenario's)")
     r.add_argument("--master", choices=["gauss-seidel", "jacobi"], help="master algorithm")
@@ -491,7 +512,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "both starts and the repositioning time.  Nothing is co-simulated (in-process).")
     pl.add_argument("scenario", nargs="?", help="open-loop scenario TOML (CmgArray + SteeringLaw); optional with --torque")
     pl.add_argument("--torque", type=float, nargs=3, metavar=("X", "Y", "Z"), help="constant request, N.m")
-    pl.add_argument("--law", type=int, help="steering law code (default: the scenario's, else the FMU's)")
+    pl.add_argument("--law", type=_law, help="steering law, code or name, e.g. 8 or dsea (default: the scenario's, "
+                                             "else the FMU's)")
     pl.add_argument("--sigma0", type=_floats, help="start gimbal angles, comma-separated (rad unless --deg)")
     pl.add_argument("--deg", action="store_true", help="--sigma0 is in degrees")
     pl.add_argument("--set", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
