@@ -230,6 +230,14 @@ def cmd_env(args) -> int:
 def cmd_describe(args) -> int:
     from .build import FMUS, ensure_fmus
     from .describe import tables_markdown, update_readme
+    if args.columns_doc:
+        from .columns import DOC_END, DOC_START, definitions_markdown
+        try:
+            changed = update_readme(Path(args.columns_doc), definitions_markdown(), DOC_START, DOC_END)
+        except (OSError, ValueError) as exc:
+            raise UsageError(str(exc)) from None
+        print(f"{args.columns_doc}: {'updated' if changed else 'already up to date'}")
+        return 0
     folder = ensure_fmus(Path(args.fmus))
     tables = tables_markdown({spec.model: folder / f"{spec.model}.fmu" for spec in FMUS})
     if args.readme:
@@ -267,7 +275,7 @@ def cmd_sweep(args) -> int:
         print(f"cmgsim: interrupted{why}; the finished runs are in {out}/runs.csv: continue with --resume",
               file=sys.stderr)
         return 130
-    print(f"{args.sweep}: {res.ran} run(s) in {res.wall_time_s:.1f} s on {res.workers}"
+    print(f"{args.sweep}: {res.count_text}; ran {res.ran} in {res.wall_time_s:.1f} s on {res.workers}"
           + (f", {res.skipped} already in runs.csv" if res.skipped else "")
           + f"; {res.failed} failed; {res.skipped + res.ran}/{res.total} done")
     print(f"  wrote {res.out_dir}/runs.csv" + ("" if res.complete else "; the rest with --resume")
@@ -427,6 +435,8 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("describe", help="the FMUs' variable tables (Markdown), from their modelDescription")
     d.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built there if missing)")
     d.add_argument("--readme", help="update the generated block of this README instead of printing")
+    d.add_argument("--columns-doc", metavar="PAGE",
+                   help="instead, update the table of runs.csv's columns in this page (docs/sweeps.md)")
     d.set_defaults(func=cmd_describe)
 
     sw = sub.add_parser("sweep", help="Monte Carlo sweep: many co-simulations of one scenario",

@@ -1,9 +1,17 @@
-"""The outcome columns of a sweep's runs.csv, each defined once: the rows, the report and the docs
-are generated from this table (:func:`definitions_markdown`).
+"""The columns of a sweep's runs.csv, each defined once (name, unit, meaning): the rows, the report's
+last section and the table in docs/sweeps.md are generated from this registry
+(:func:`definitions_markdown`; ``cmgsim describe --columns-doc docs/sweeps.md`` rewrites the docs' block).
 
-Definitions name the thresholds of :mod:`cmgphysics.thresholds` in braces; they are filled in when the
-text is generated.  This module imports nothing heavy (the command line builds its parser from the
-sweep module, which takes OUTCOME_COLUMNS from here).
+A row is: ``run_id``, ``draw``, ``law``; one column per varied scalar (:data:`VARIED`); with [slews]
+the :data:`SLEW` columns; then the :data:`OUTCOME` columns.  Definitions name the thresholds of
+:mod:`cmgphysics.thresholds` in braces; they are filled in when the text is generated.
+
+Columns an earlier version wrote under another name are read under their present name
+(:func:`present_names`, used by every reader of runs.csv): :data:`RENAMED`, and the copy of ``law``
+that was written as a varied value ``<instance>.law`` when the law was varied, which is dropped.
+
+This module imports nothing heavy (the command line builds its parser from the sweep module, which
+takes the names from here).
 """
 from __future__ import annotations
 
@@ -13,95 +21,147 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class Column:
     name: str
-    kind: str           #: "number" (empty when undefined) or "text"
+    kind: str           #: "number" (empty when undefined), "integer" or "text"
+    unit: str           #: "1" for a plain number, "-" for text and codes
     definition: str
 
 
-COLUMNS = (
-    Column("outcome", "text",
+#: the columns every row starts with
+LEADING = (
+    Column("run_id", "integer", "-", "the run's number: draw x (number of grid points) + grid index"),
+    Column("draw", "integer", "-",
+           "the random draw, 0 to runs - 1: runs of the same draw share every random value (and slew), so two "
+           "grid points, e.g. two laws, are compared run by run"),
+    Column("law", "integer", "-",
+           "the steering law's code (cmgphysics.steering.LAWS): the SteeringLaw's `law`, varied or not"),
+)
+
+#: one column per scalar of each variable in [vary], in the sweep file's order (the law excepted: `law`)
+VARIED = Column("<instance>.<variable>[i]", "number", "the variable's",
+                "the value of one varied scalar in this run (a vector or matrix variable gives one column per "
+                "element); its unit is the FMU variable's (`cmgsim describe`)")
+
+#: the columns [slews] adds after the varied values (cmgphysics.slews; orchestrator.sweep)
+SLEW = (
+    Column("slew.axis[1]", "number", "1", "the slew's rotation axis (unit vector, body axes), x component"),
+    Column("slew.axis[2]", "number", "1", "y component"),
+    Column("slew.axis[3]", "number", "1", "z component"),
+    Column("slew.angle_deg", "number", "deg", "the slew's angle"),
+    Column("slew.momentum_ratio", "number", "1",
+           "the ideal torque actuator's peak momentum on this slew over the envelope's distance along it"),
+    Column("slew.scale", "number", "1", "the scale s applied to the Spacecraft's I, k and K to give that ratio"),
+    Column("slew.ideal_settling_time", "number", "s",
+           "the settling time of the same slew with an ideal torque actuator"),
+)
+
+OUTCOME = (
+    Column("outcome", "text", "-",
            "`internal_singularity` if at the first singular point (m_rel < {SINGULAR_M_REL}) u . h < "
            "{INTERNAL_FRACTION} x the envelope's extent along u, `saturation` if at or beyond it; without a "
-           "singular point `stalled` if the torque error exceeds {TORQUE_LOST} at the stop time, else `ok`; "
-           "`failed: <message>` if the co-simulation failed"),
-    Column("min_m", "number",
-           "minimum of the steering law's manipulability output m = sqrt(det J J^T) (eq. 4.3), in "
-           "(N.m.s)^3: not scale-free, compare min_m_rel"),
-    Column("min_m_rel", "number",
+           "singular point `stalled` if the torque error e (see `t_first_err_gt_10pct`) exceeds {TORQUE_LOST} "
+           "at the stop time (`t_lost_for_good` is then set), else `ok`; `failed: <message>` if the "
+           "co-simulation failed"),
+    Column("min_m", "number", "(N.m.s)^3",
+           "minimum of the steering law's manipulability output m = sqrt(det J J^T) (eq. 4.3): not "
+           "scale-free, compare min_m_rel"),
+    Column("min_m_rel", "number", "1",
            "minimum of m_rel = m / h_ref^3, m of the CmgArray's working gimbals, h_ref its mean wheel "
            "momentum (= m for 1 N.m.s wheels)"),
-    Column("t_first_singular", "number", "first time m_rel < {SINGULAR_M_REL} (s; empty if never)"),
-    Column("h_at_first_singular", "number", "\\|h\\| there (N.m.s)"),
-    Column("hu_at_first_singular", "number",
+    Column("t_first_singular", "number", "s", "first time m_rel < {SINGULAR_M_REL} (empty if never)"),
+    Column("h_at_first_singular", "number", "N.m.s", "\\|h\\| there"),
+    Column("hu_at_first_singular", "number", "N.m.s",
            "u . h there, u the singular direction (left singular vector of J's smallest singular value, "
            "u . h >= 0)"),
-    Column("envelope_at_first_singular", "number",
+    Column("envelope_at_first_singular", "number", "N.m.s",
            "the saturation envelope's extent along u there, sum_i h_i \\|g_i x u\\| (working gimbals, "
            "shifted by the failed ones' momentum)"),
-    Column("n_encounters", "number",
+    Column("n_encounters", "number", "count",
            "singular encounters: maximal runs of consecutive points with m_rel < {SINGULAR_M_REL}"),
-    Column("n_internal", "number", "encounters whose class is not saturation"),
-    Column("n_elliptic", "number",
+    Column("n_internal", "number", "count", "encounters whose class is not saturation"),
+    Column("n_elliptic", "number", "count",
            "encounters classed elliptic at their minimum m_rel: not saturation, Q = N^T P N definite (eq. 3.7; "
            "N the null space of J's nearest rank-2 matrix, P = diag(u . h_i))"),
-    Column("n_hyperbolic", "number", "encounters classed hyperbolic: Q indefinite (escapable by null motion)"),
-    Column("n_degenerate", "number", "encounters classed degenerate: Q (nearly) singular"),
-    Column("n_saturation", "number",
+    Column("n_hyperbolic", "number", "count",
+           "encounters classed hyperbolic: Q indefinite (escapable by null motion)"),
+    Column("n_degenerate", "number", "count", "encounters classed degenerate: Q (nearly) singular"),
+    Column("n_saturation", "number", "count",
            "encounters classed saturation: u . h >= {INTERNAL_FRACTION} x the envelope's extent along u"),
-    Column("first_encounter_class", "text", "class of the first encounter (empty if none)"),
-    Column("time_in_singular", "number",
-           "total duration of the encounters (s; each from its first point to the first point after it, "
+    Column("first_encounter_class", "text", "-", "class of the first encounter (empty if none)"),
+    Column("time_in_singular", "number", "s",
+           "total duration of the encounters (each from its first point to the first point after it, "
            "or to the end of the run)"),
-    Column("trapped", "text",
+    Column("trapped", "text", "-",
            "class of the encounter the run ends in (m_rel never rose above {SINGULAR_M_REL} again); "
            "empty if every encounter escaped"),
-    Column("t_torque_lost", "number",
+    Column("t_first_err_gt_10pct", "number", "s",
            "first time the torque error e = \\|delivered - requested\\| / \\|requested\\| exceeds "
-           "{TORQUE_LOST} (s; empty if never; delivered = cmg.torque, requested = the steering law's "
+           "{TORQUE_LOST} (empty if never; delivered = cmg.torque, requested = the steering law's "
            "torque_cmd; points with \\|requested\\| <= {REQUEST_FLOOR} x its largest are not judged)"),
-    Column("torque_lost_time", "number", "time with e > {TORQUE_LOST} over the whole run (s; sum of the steps "
-                                         "ending at such points)"),
-    Column("torque_err_rms", "number", "RMS of e over the points before the first saturation encounter"),
-    Column("torque_err_peak", "number", "largest e over the points before the first saturation encounter"),
-    Column("time_err_gt_10pct", "number",
-           "time with e > {TORQUE_LOST} before the first saturation encounter (s; sum of steps)"),
-    Column("t_lost_for_good", "number",
-           "the time from which e > {TORQUE_LOST} at every point to the end (s; empty if the run ends below)"),
-    Column("envelope_reached", "number",
+    Column("time_err_gt_10pct_total", "number", "s",
+           "time with e > {TORQUE_LOST} over the whole run (sum of the steps ending at such points)"),
+    Column("torque_err_rms", "number", "1", "RMS of e over the points before the first saturation encounter"),
+    Column("torque_err_peak", "number", "1", "largest e over the points before the first saturation encounter"),
+    Column("time_err_gt_10pct", "number", "s",
+           "time with e > {TORQUE_LOST} before the first saturation encounter (sum of steps)"),
+    Column("t_lost_for_good", "number", "s",
+           "the time from which e > {TORQUE_LOST} at every point to the end (empty if the run ends below)"),
+    Column("envelope_reached", "number", "1",
            "largest reach = (h . r) / rho(r) before t_lost_for_good (the whole run if empty), r the unit "
            "request, rho(r) the distance from the origin to the saturation envelope along r; empty for a "
            "request of more than {MAX_REACH_DIRECTIONS} directions (closed loop)"),
-    Column("t_reach_95", "number", "first time reach >= {GOAL_REACH} (s; empty if never)"),
-    Column("time_err_to_95", "number",
-           "time with e > {TORQUE_LOST} on the way to t_reach_95 (s; the steps ending at or before it); "
+    Column("t_reach_95", "number", "s", "first time reach >= {GOAL_REACH} (empty if never)"),
+    Column("time_err_to_95", "number", "s",
+           "time with e > {TORQUE_LOST} on the way to t_reach_95 (the steps ending at or before it); "
            "time_err_gt_10pct where the run never reaches {GOAL_REACH}"),
-    Column("goal_met", "number",
-           "1 if t_reach_95 <= {GOAL_T_REACH} s and time_err_to_95 <= {GOAL_T_ERR} s (the steering benchmark's goal), "
-           "else 0; empty where reach is not computed"),
-    Column("max_h", "number", "largest \\|h\\| (N.m.s)"),
-    Column("max_h_frac", "number", "that \\|h\\| over the envelope's distance from the origin along h"),
-    Column("final_att_error", "number", "closed loop: attitude error at the stop time (rad)"),
-    Column("settling_time", "number",
+    Column("goal_met", "number", "1",
+           "1 if t_reach_95 <= {GOAL_T_REACH} s and time_err_to_95 <= {GOAL_T_ERR} s (the steering benchmark's "
+           "goal), else 0; empty where reach is not computed"),
+    Column("max_h", "number", "N.m.s", "largest \\|h\\|"),
+    Column("max_h_frac", "number", "1", "that \\|h\\| over the envelope's distance from the origin along h"),
+    Column("final_att_error", "number", "rad", "closed loop: attitude error at the stop time"),
+    Column("settling_time", "number", "s",
            "closed loop: first time after which the attitude error stays within {SETTLE_DEG} deg to the end "
-           "(s; 0 if never outside, empty if not settled)"),
-    Column("settling_delay", "number",
-           "closed-loop random slews ([slews]): settling_time minus the same slew's with an ideal actuator "
-           "(slew.ideal_settling_time; s; empty if either has not settled)"),
-    Column("wall_time_s", "number", "wall time of the run in its worker (s, FMU unpacking included)"),
+           "(0 if never outside, empty if not settled)"),
+    Column("settling_delay", "number", "s",
+           "closed-loop random slews ([slews]): settling_time minus slew.ideal_settling_time (empty if either "
+           "has not settled)"),
+    Column("wall_time_s", "number", "s", "wall time of the run in its worker (FMU unpacking included)"),
 )
 
-OUTCOME_COLUMNS = [c.name for c in COLUMNS]
-NUMERIC = tuple(c.name for c in COLUMNS if c.kind == "number")
+#: every column defined here, in a row's order (VARIED stands for the varied values)
+COLUMNS = (*LEADING, VARIED, *SLEW, *OUTCOME)
+LEADING_COLUMNS = [c.name for c in LEADING]
+SLEW_COLUMNS = tuple(c.name for c in SLEW)
+OUTCOME_COLUMNS = [c.name for c in OUTCOME]
+NUMERIC = tuple(c.name for c in OUTCOME if c.kind == "number")
+
+#: columns an earlier version wrote, by their present names (present_names reads them so)
+RENAMED = {"t_torque_lost": "t_first_err_gt_10pct", "torque_lost_time": "time_err_gt_10pct_total"}
+#: an earlier version also wrote a varied law as a varied value <instance>.law, a copy of `law`
+REPEATED_LAW = ".law"
 
 
-def definitions() -> dict[str, str]:
-    """{column: definition} with the thresholds filled in."""
+def present_names(header: list[str]) -> list[str | None]:
+    """Each column of a runs.csv header under its present name (RENAMED); None for a copy of `law` that
+    an earlier version wrote as the varied value <instance>.law (present rows do not repeat it)."""
+    return [None if name.endswith(REPEATED_LAW) and "law" in header else RENAMED.get(name, name)
+            for name in header]
+
+
+def definitions() -> dict[str, tuple[str, str]]:
+    """{column: (unit, definition)} with the thresholds filled in."""
     from cmgphysics import scoring, thresholds
     values = {k: getattr(thresholds, k) for k in dir(thresholds) if k.isupper()}
     values["MAX_REACH_DIRECTIONS"] = scoring.MAX_REACH_DIRECTIONS
-    return {c.name: c.definition.format(**values) for c in COLUMNS}
+    return {c.name: (c.unit, c.definition.format(**values)) for c in COLUMNS}
+
+
+#: the generated block of a Markdown page (docs/sweeps.md) that holds definitions_markdown()
+DOC_START = "<!-- runs-csv-columns:start (generated by `cmgsim describe --columns-doc docs/sweeps.md`) -->"
+DOC_END = "<!-- runs-csv-columns:end -->"
 
 
 def definitions_markdown() -> str:
-    """The columns as a Markdown table (column, definition)."""
-    return "| column | definition |\n|---|---|\n" + "".join(
-        f"| `{name}` | {text} |\n" for name, text in definitions().items())
+    """The columns as a Markdown table (column, unit, definition)."""
+    return "| column | unit | definition |\n|---|---|---|\n" + "".join(
+        f"| `{name}` | {unit} | {text} |\n" for name, (unit, text) in definitions().items())

@@ -1,4 +1,5 @@
-"""Variable tables of the FMUs, generated from their modelDescription.xml (for the README)."""
+"""Generated documentation blocks: the FMUs' variable tables, from their modelDescription.xml (for the
+README), and the table of runs.csv's columns (orchestrator.columns, for docs/sweeps.md)."""
 from __future__ import annotations
 
 import re
@@ -41,13 +42,19 @@ def tables_markdown(paths: dict[str, Path]) -> str:
     return "\n".join(out).rstrip() + "\n"
 
 
-def update_readme(readme: Path, tables: str) -> bool:
-    """Replace the generated block of the README; True if it changed."""
+def generated_block(text: str, start: str = START, end: str = END) -> str | None:
+    """The body of a page's generated block (between its start and end markers), None if it has none."""
+    m = re.search(re.escape(start) + r"\n(.*?)" + re.escape(end), text, re.S)
+    return None if m is None else m.group(1)
+
+
+def update_readme(readme: Path, tables: str, start: str = START, end: str = END) -> bool:
+    """Replace the generated block of the README (or of another page, by its markers); True if it changed."""
     text = readme.read_text(encoding="utf-8")
-    pattern = re.compile(re.escape(START) + r".*?" + re.escape(END), re.S)
+    pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
     if not pattern.search(text):
-        raise ValueError(f"{readme} has no {START} ... {END} block")
-    new = pattern.sub(lambda _: f"{START}\n{tables}{END}", text)
+        raise ValueError(f"{readme} has no {start} ... {end} block")
+    new = pattern.sub(lambda _: f"{start}\n{tables}{end}", text)
     if new != text:
         readme.write_text(new, encoding="utf-8")
     return new != text

@@ -114,9 +114,9 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict, score=None) -> 
         sub, _, h_failed = working(array, sigma[k], mask(k))
         out["max_h_frac"] = float(hn[k] / radial_extent(sub, h[k], h_failed))
     missed = sc.torque_err > TORQUE_LOST
-    out["torque_lost_time"] = float(np.sum(np.diff(t)[missed[1:]]))
+    out["time_err_gt_10pct_total"] = float(np.sum(np.diff(t)[missed[1:]]))
     if missed.any():
-        out["t_torque_lost"] = float(t[np.argmax(missed)])
+        out["t_first_err_gt_10pct"] = float(t[np.argmax(missed)])
     if sc.t_lost_for_good is not None:
         out["outcome"] = "stalled"
     i = sc.first_singular_index

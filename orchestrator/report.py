@@ -10,7 +10,7 @@ Per steering law, over the runs that did not fail:
   cmgphysics.thresholds.TORQUE_LOST) and the fraction that did none of these;
 * the fraction that never came within 10 % of the envelope (max |h| < FAR_FRACTION = 0.9 of the
   envelope's distance along h: the momentum the array could not use);
-* the median time the torque was lost (missed by more than 10 %);
+* the median time with more than 10 % torque error over the whole run;
 * medians of the momentum used (max |h|, and that |h| over the envelope's distance along h), of
   min m_rel, of the time to the first singular point (over the runs that had one), of the settling
   time (closed-loop sweeps, over the runs that settled) and of the wall time per run.
@@ -23,7 +23,7 @@ with more than 10 % torque error, and medians of the RMS torque error, the envel
 t_reach_95.  A third compares every two laws on the goal over the draws both ran (the draw and every
 varied value but the law equal): the pairs where only A met it, only B, and the exact McNemar p-value
 (two-sided binomial test of the discordant pairs, p = 1/2).  report.md ends with the definitions of
-runs.csv's columns.
+runs.csv's columns (orchestrator.columns: name, unit, meaning).
 
 Rows are grouped by law and, where the sweep has grids besides the law's (a tuning sweep), by the
 setting of those grid variables too (:func:`grid_columns`).
@@ -146,7 +146,7 @@ class LawStats:
     settled: int
     closed_loop: int       #: runs with an attitude error
     median_wall_time_s: float | None
-    median_torque_lost_time: float | None = None
+    median_time_err_total: float | None = None
     far: int = 0           #: max |h| < FAR_FRACTION x the envelope's distance along h
     label: str = ""        #: the law, and the setting of the other grid variables if any
 
@@ -192,7 +192,7 @@ def law_stats(rows: list[dict]) -> list[LawStats]:
             _median(r["max_h"] for r in good), _median(r["max_h_frac"] for r in good),
             _median(r["min_m_rel"] for r in good), _median(r["t_first_singular"] for r in sing), len(sing),
             _median(r["settling_time"] for r in settled), len(settled), len(closed),
-            _median(r["wall_time_s"] for r in mine), _median(r["torque_lost_time"] for r in good),
+            _median(r["wall_time_s"] for r in mine), _median(r["time_err_gt_10pct_total"] for r in good),
             sum(r["max_h_frac"] is not None and r["max_h_frac"] < FAR_FRACTION for r in good), label))
     return out
 
@@ -242,7 +242,7 @@ def markdown_table(stats: list[LawStats]) -> str:
     head = ["law", "runs", "internal singularity before saturation", "saturation first", "stalled (no m_rel < 0.05)",
             "none of these", "failed", f"max \\|h\\| < {FAR_FRACTION} envelope", "median max \\|h\\| (N.m.s)",
             "median max \\|h\\| / envelope along h", "median min m_rel", "median t of first m_rel < 0.05",
-            "median time torque lost"]
+            "median time with error > 10 % (whole run)"]
     if closed:
         head.append("median settling time (settled)")
     head.append("median wall time per run")
@@ -252,7 +252,7 @@ def markdown_table(stats: list[LawStats]) -> str:
                  _frac(s, s.stalled), _frac(s, s.clear), str(s.failed), _frac(s, s.far), _num(s.median_max_h, ".3f"),
                  _num(s.median_max_h_frac, ".3f"), _num(s.median_min_m, ".2g"),
                  "-" if s.median_t_first_singular is None else f"{s.median_t_first_singular:.3f} s ({s.singular})",
-                 _num(s.median_torque_lost_time, ".2f", " s")]
+                 _num(s.median_time_err_total, ".2f", " s")]
         if closed:
             cells.append("-" if s.median_settling_time is None else
                          f"{s.median_settling_time:.2f} s ({s.settled}/{s.closed_loop})")

@@ -3,6 +3,10 @@
 Rows are written whole and flushed one at a time, so an interruption loses no finished run; a last line
 cut off mid-write is ignored when read and dropped when the file is appended to again (that run is run
 again).  Floats are written with repr, so every value round-trips exactly.
+
+Columns are read under their present names (:func:`orchestrator.columns.present_names`): a runs.csv
+written by an earlier version reads as today's, and appending to one (``cmgsim sweep --resume``)
+rewrites it under today's names first.
 """
 from __future__ import annotations
 
@@ -26,15 +30,23 @@ def _whole_lines(text: str) -> str:
 
 
 def read_rows(path) -> tuple[list[str], list[dict]]:
-    """(header, rows as {column: text}) of a runs.csv; a last line cut off mid-write is ignored."""
+    """(header, rows as {column: text}) of a runs.csv under the present column names; a last line cut
+    off mid-write is ignored."""
+    from .columns import present_names
     lines = list(csv.reader(_whole_lines(Path(path).read_text(encoding="utf-8")).splitlines()))
     if not lines:
         return [], []
-    header, rows = lines[0], []
+    names = present_names(lines[0])
+    header, rows = [n for n in names if n is not None], []
     for line in lines[1:]:
-        if len(line) == len(header):
-            rows.append(dict(zip(header, line)))
+        if len(line) == len(names):
+            rows.append({n: x for n, x in zip(names, line) if n is not None})
     return header, rows
+
+
+def _written_header(path: Path) -> list[str]:
+    with open(path, newline="", encoding="utf-8") as fh:
+        return next(csv.reader(fh), [])
 
 
 class RowWriter:
@@ -43,6 +55,11 @@ class RowWriter:
     def __init__(self, path: Path, columns: list[str]):
         self.columns = columns
         new = not path.is_file() or path.stat().st_size == 0
+        if not new and _written_header(path) != columns:
+            header, rows = read_rows(path)        # an earlier version's names: rewrite under today's
+            if header != columns:
+                raise ValueError(f"{path}: its columns {header} are not {columns}")
+            replace_rows(path, header, rows)
         if not new:
             text = path.read_text(encoding="utf-8")
             whole = _whole_lines(text)

@@ -4,7 +4,8 @@ A sweep file (TOML; see sweeps/*.toml) names a base scenario and what varies::
 
     description = "..."
     scenario = "../scenarios/sim1_constant_torque.toml"   # relative to the sweep file
-    runs = 500                 # random draws (default 1); the run list is every grid point x every draw
+    runs = 500                 # random draws (default 1): the sweep runs every grid point for every
+                               # draw, here 500 x 6 = 3000 runs (docs/sweeps.md)
     seed = 1                   # default 0
 
     [experiment]               # optional, on top of the scenario's: stop_time, step, master
@@ -104,13 +105,14 @@ from .sweep_file import SweepError
 @dataclass
 class SweepResult:
     out_dir: Path
-    total: int          #: runs in the sweep
+    total: int          #: runs in the sweep: draws x grid points
     skipped: int        #: already in runs.csv (resume)
     ran: int            #: run now
     failed: int         #: of those, outcome failed
     wall_time_s: float
     workers: str
     complete: bool
+    count_text: str = ""   #: how the total comes about: runs (draws) x grid points (Sweep.count_text)
 
 
 def _worker_main(conn):
@@ -368,8 +370,11 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
                 raise SweepError(f"{out}: cannot resume: {what} changed since its rows were written; "
                                  f"start a new --out")
         header, rows = existing
-        if header != sw.columns:
-            raise SweepError(f"{csv_path}: its columns are not this sweep's; start a new --out")
+        if header != sw.columns:       # read under today's names (orchestrator.columns.RENAMED)
+            extra, missing = [c for c in header if c not in sw.columns], [c for c in sw.columns if c not in header]
+            what = (f"it has column {extra[0]!r}, which this sweep does not write" if extra else
+                    f"it has no column {missing[0]!r}" if missing else "its columns are in another order")
+            raise SweepError(f"{csv_path}: cannot resume: {what}; start a new --out")
         if retry_failed:
             rows = [r for r in rows if not r["outcome"].startswith("failed")]
             replace_rows(csv_path, header, rows)
@@ -417,4 +422,4 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
     label = f"{workers} worker process{'es' if workers != 1 else ''}" if scheduler is None else \
         f"Dask scheduler {scheduler if isinstance(scheduler, str) else 'client'}"
     return SweepResult(out, sw.total, len(done), ran, failed, round(time.perf_counter() - t0, 3), label,
-                       len(done) + ran == sw.total)
+                       len(done) + ran == sw.total, count_text=sw.count_text)

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .columns import OUTCOME_COLUMNS
+from .columns import LEADING_COLUMNS, OUTCOME_COLUMNS, SLEW_COLUMNS
 from .errors import UserError
 
 DISTRIBUTIONS = {
@@ -25,9 +25,6 @@ TOP_KEYS = ("description", "scenario", "runs", "seed", "experiment", "parameters
 SLEW_KEYS = ("angle_deg", "momentum_ratio")
 #: the Spacecraft parameters [slews] sets
 SLEW_SETS = ("q0", "I", "k", "K")
-#: the columns [slews] adds to runs.csv, after the varied values
-SLEW_COLUMNS = ("slew.axis[1]", "slew.axis[2]", "slew.axis[3]", "slew.angle_deg", "slew.momentum_ratio",
-                "slew.scale", "slew.ideal_settling_time")
 EXPERIMENT_KEYS = ("stop_time", "step", "master")
 
 
@@ -94,8 +91,16 @@ class Sweep:
 
     @property
     def columns(self) -> list[str]:
-        return (["run_id", "draw", "law"] + [n for v in self.vary for n in v.names]
+        """runs.csv's columns (orchestrator.columns): a varied law is not repeated after `law`."""
+        return (LEADING_COLUMNS + [n for v in self.vary for n in v.names if n != self.law_key]
                 + (list(SLEW_COLUMNS) if self.slews else []) + OUTCOME_COLUMNS)
+
+    @property
+    def count_text(self) -> str:
+        """The number of runs as it comes about: '3000 runs (runs = 500 draws x 6 grid points)'."""
+        g = len(self.grid_points)
+        return f"{self.total} run{'s' if self.total != 1 else ''} (runs = {self.runs} draw{'s' if self.runs != 1 else ''}" \
+               f" x {g} grid point{'s' if g != 1 else ''})"
 
 
 def _is_number(x) -> bool:
