@@ -233,7 +233,7 @@ step = 0.01
     # 10 % torque error for 0.21 s before (the rate limit binds from 2.99 s, docs/thesis_results.md)
     assert (snm["n_encounters"], snm["n_internal"], snm["n_saturation"]) == (1, 0, 1)
     assert snm["first_encounter_class"] == "saturation" and snm["trapped"] == "saturation"
-    assert 0.1 < snm["time_err_gt_10pct"] < 0.3 and snm["time_err_gt_10pct"] < snm["torque_lost_time"]
+    assert 0.1 < snm["time_err_gt_10pct"] < 0.3 and snm["time_err_gt_10pct"] < snm["time_err_gt_10pct_total"]
     assert snm["envelope_reached"] > 0.95 and 2.9 < snm["t_reach_95"] < 3.2 and snm["goal_met"] == 1
 
 
@@ -252,9 +252,9 @@ step = 0.01
 """
     ej, snm = (run_one(s) for s in run_specs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir))
     assert ej["outcome"] == "stalled" and ej["min_m"] > 1.0 and ej["t_first_singular"] is None
-    assert 0.2 < ej["t_torque_lost"] < 0.6 and ej["max_h"] < 0.7
-    assert ej["torque_lost_time"] == pytest.approx(1.0 - ej["t_torque_lost"], abs=0.02)
-    assert snm["outcome"] == "ok" and snm["t_torque_lost"] is None and snm["torque_lost_time"] == 0.0
+    assert 0.2 < ej["t_first_err_gt_10pct"] < 0.6 and ej["max_h"] < 0.7
+    assert ej["time_err_gt_10pct_total"] == pytest.approx(1.0 - ej["t_first_err_gt_10pct"], abs=0.02)
+    assert snm["outcome"] == "ok" and snm["t_first_err_gt_10pct"] is None and snm["time_err_gt_10pct_total"] == 0.0
     assert snm["max_h"] == pytest.approx(1.0, abs=0.01)
 
 
@@ -333,14 +333,14 @@ def test_two_workers_give_the_rows_of_one(one_worker, small, fmu_dir, tmp_path):
     rows = by_id(tmp_path)
     same_rows(rows, one_worker)
     for r in rows.values():
-        assert r["law"] == r["steering.law"]
+        assert "steering.law" not in r             # the varied law is `law`, not repeated
         assert r["outcome"] in ("ok", "internal_singularity", "saturation", "stalled")
         assert 0 < float(r["min_m"]) and float(r["max_h"]) < 1.5 + 0.02          # 1.5 s of 1 N.m at most
     # seed 7, draw 3: the pseudoinverse meets an internal singular point within the 1.5 s; the scaled
     # null motion law (C = 1.43) does not, but passes the gimbal-rate limit and misses the request by
     # more than 10 % for a moment (t = 1.1-1.3 s)
     assert rows[6]["outcome"] == "internal_singularity" and rows[7]["outcome"] == "ok"
-    assert 1.0 < float(rows[7]["t_torque_lost"]) < 1.2 and 0 < float(rows[7]["torque_lost_time"]) < 0.3
+    assert 1.0 < float(rows[7]["t_first_err_gt_10pct"]) < 1.2 and 0 < float(rows[7]["time_err_gt_10pct_total"]) < 0.3
     assert float(rows[6]["hu_at_first_singular"]) < INTERNAL_FRACTION * float(rows[6]["envelope_at_first_singular"])
 
 
@@ -494,7 +494,7 @@ def test_report_table_has_the_right_fractions_and_medians(tmp_path):
     assert s4.median_settling_time is None and s4.closed_loop == 0
     s3 = stats[3]
     assert (s3.internal, s3.stalled, s3.clear) == (1, 2, 0) and s3.median_max_h == pytest.approx(0.7)
-    assert s3.median_torque_lost_time == pytest.approx(3.6)
+    assert s3.median_time_err_total == pytest.approx(3.6)   # read under its old name
 
     table, figures = write_report(tmp_path)
     lines = table.splitlines()
@@ -524,12 +524,12 @@ def test_report_settling_column_for_closed_loop_rows(tmp_path):
 def _scored_csv(folder: Path, rows: list[dict]):
     """A runs.csv of today's columns (orchestrator.columns), one varied value ``steering.C``."""
     from orchestrator.columns import OUTCOME_COLUMNS
-    cols = ["run_id", "draw", "law", "steering.law", "steering.C"] + OUTCOME_COLUMNS
+    cols = ["run_id", "draw", "law", "steering.C"] + OUTCOME_COLUMNS
     with open(folder / "runs.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, cols, lineterminator="\n")
         w.writeheader()
         for k, r in enumerate(rows):
-            w.writerow({"run_id": k, "steering.law": r["law"], "wall_time_s": 0.5, **r})
+            w.writerow({"run_id": k, "wall_time_s": 0.5, **r})
 
 
 def test_wilson_interval_and_exact_mcnemar():
@@ -581,21 +581,72 @@ def test_report_scores_goal_fraction_and_paired_comparison(tmp_path):
     text = (tmp_path / "report.md").read_text()
     assert "| 0 pseudoinverse | 97 law 97 | 10 | 0 | 6 | 0.0312 |" in text
     assert "| 97 law 97 | 0.800 (8/10; 0.490-0.943) |" in text
-    assert "| `time_err_gt_10pct` | time with e > 0.1 before the first saturation encounter" in text
+    assert "| `time_err_gt_10pct` | s | time with e > 0.1 before the first saturation encounter" in text
 
 
 def test_every_column_is_defined_once_with_its_thresholds(fmu_dir, tmp_path):
-    from orchestrator.columns import COLUMNS, OUTCOME_COLUMNS, definitions, definitions_markdown
-    assert len(set(OUTCOME_COLUMNS)) == len(OUTCOME_COLUMNS) == len(COLUMNS)
+    from orchestrator.columns import (COLUMNS, LEADING_COLUMNS, OUTCOME_COLUMNS, RENAMED, SLEW_COLUMNS, VARIED,
+                                      definitions, definitions_markdown)
+    names = [c.name for c in COLUMNS]
+    assert len(set(names)) == len(names) == len(LEADING_COLUMNS) + 1 + len(SLEW_COLUMNS) + len(OUTCOME_COLUMNS)
     text = definitions()
-    assert all("{" not in d and "}" not in d for d in text.values())
-    assert "m_rel < 0.05" in text["n_encounters"] and "0.95" in text["t_reach_95"]
+    assert all("{" not in d and "}" not in d and u for u, d in text.values())
+    assert "m_rel < 0.05" in text["n_encounters"][1] and "0.95" in text["t_reach_95"][1]
+    assert text["t_first_err_gt_10pct"][0] == text["time_err_gt_10pct_total"][0] == "s"
     assert definitions_markdown().count("\n") == len(COLUMNS) + 2
-    # a row has exactly these outcome columns
-    row = run_one(run_specs(load_sweep(write(tmp_path, f'scenario = "{SIM1}"\n[experiment]\nstop_time = 0.2\n'),
-                                       fmu_dir), fmu_dir)[0])
+    # the old names map onto present ones, and no present column keeps an old name
+    assert set(RENAMED.values()) <= set(names) and not set(RENAMED) & set(names)
+    # a row has exactly these outcome columns; every column of a sweep with a varied law is defined,
+    # the law once
+    sweep = write(tmp_path, f'scenario = "{SIM1}"\n[experiment]\nstop_time = 0.2\n'
+                            f'[vary]\n"steering.law" = {{grid = [0, 4]}}\n"steering.C" = {{grid = [1.0, 2.0]}}\n')
+    sw = load_sweep(sweep, fmu_dir)
+    assert sw.columns == LEADING_COLUMNS + ["steering.C"] + OUTCOME_COLUMNS
+    assert sw.count_text == "4 runs (runs = 1 draw x 4 grid points)"
+    row = run_one(run_specs(sw, fmu_dir)[0])
     assert [k for k in row if k in OUTCOME_COLUMNS] == OUTCOME_COLUMNS
     assert row["outcome"] == "ok" and row["n_encounters"] == 0 and row["first_encounter_class"] is None
+    assert VARIED.name.startswith("<instance>.")
+
+
+def test_the_docs_column_table_is_the_generated_one():
+    from orchestrator.columns import DOC_END, DOC_START, definitions_markdown
+    from orchestrator.describe import generated_block
+    block = generated_block((ROOT / "docs" / "sweeps.md").read_text(), DOC_START, DOC_END)
+    assert block == definitions_markdown(), "run `cmgsim describe --columns-doc docs/sweeps.md`"
+
+
+def _as_older_version(path: Path):
+    """Rewrite a runs.csv as an earlier cmgsim wrote it: the law repeated as steering.law after `law`,
+    and the two torque-error columns under their old names."""
+    from orchestrator.columns import RENAMED
+    old = {v: k for k, v in RENAMED.items()}
+    lines = list(csv.reader(path.read_text().splitlines()))
+    k = lines[0].index("law")
+    out = [[*line[:k + 1], "steering.law" if i == 0 else line[k], *line[k + 1:]] for i, line in enumerate(lines)]
+    out[0] = [old.get(c, c) for c in out[0]]
+    with open(path, "w", newline="") as fh:
+        csv.writer(fh, lineterminator="\n").writerows(out)
+
+
+def test_an_older_runs_csv_is_reported_and_resumed_under_todays_names(one_worker, small, fmu_dir, tmp_path):
+    first = run_sweep(small, tmp_path, workers=1, limit=3, fmu_dir=fmu_dir)
+    assert first.ran == 3
+    _as_older_version(tmp_path / "runs.csv")
+    assert "t_torque_lost" in (tmp_path / "runs.csv").read_text().splitlines()[0]
+    report_rows = load_runs(tmp_path)
+    assert all("steering.law" not in r and "t_first_err_gt_10pct" in r for r in report_rows)
+    assert [r["time_err_gt_10pct_total"] for r in report_rows] == \
+        [float(one_worker[r["run_id"]]["time_err_gt_10pct_total"]) for r in report_rows]
+    again = run_sweep(small, tmp_path, workers=1, resume=True, fmu_dir=fmu_dir)
+    assert (again.skipped, again.ran, again.complete) == (3, 5, True)
+    same_rows(by_id(tmp_path), one_worker)
+    assert (tmp_path / "runs.csv").read_text().splitlines()[0] == ",".join(load_sweep(small, fmu_dir).columns)
+    # a column this sweep does not write is refused, named
+    text = (tmp_path / "runs.csv").read_text().splitlines()
+    (tmp_path / "runs.csv").write_text("\n".join([text[0] + ",steering.extra"] + [x + ",1" for x in text[1:]]) + "\n")
+    with pytest.raises(SweepError, match="cannot resume: it has column 'steering.extra', which this sweep does not"):
+        run_sweep(small, tmp_path, workers=1, resume=True, fmu_dir=fmu_dir)
 
 
 def test_zero_momentum_draws(fmu_dir, tmp_path):
@@ -653,7 +704,7 @@ def test_sweep_and_report_commands(small, fmu_dir, tmp_path, capsys):
                                 "--fmus", str(fmu_dir)])
     assert args.func(args) == 0
     said = capsys.readouterr().out
-    assert "2 run(s)" in said and "2/8 done" in said and "--resume" in said
+    assert "8 runs (runs = 4 draws x 2 grid points); ran 2 in" in said and "2/8 done" in said and "--resume" in said
     assert len(by_id(out)) == 2
     with pytest.raises(UsageError, match="pass --resume"):
         args.func(args)
