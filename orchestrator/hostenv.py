@@ -8,6 +8,10 @@ Python that has numpy and scipy (PYTHONHOME, PYTHONPATH).
 Ecos (PyPI ecospy) needs libtbb.so.12, which PyPI's ``tbb`` wheel installs into the
 environment's ``lib/`` folder (not on the loader's search path): :func:`import_ecospy`
 loads it first, and the ``ecos`` program gets that folder through LD_LIBRARY_PATH.
+
+The ``ecos`` program's result CSV names its columns ``instance::variable[TYPE]``, and a matrix
+element's name holds an unquoted comma (``spacecraft::I[1,2][REAL]``), so a plain CSV reader splits
+it in two: :func:`read_ecos_csv` reads it.
 """
 from __future__ import annotations
 
@@ -82,3 +86,37 @@ def ecos_executable() -> Path:
         if prog.is_file() and not os.access(prog, os.X_OK):
             prog.chmod(prog.stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
     return exe
+
+
+def ecos_csv_header(line: str) -> list[str]:
+    """The column names of an Ecos result CSV's header line, as written: a name such as
+    ``spacecraft::I[1,2][REAL]`` holds a comma of its own (its brackets are open at that comma)."""
+    names, part = [], ""
+    for token in line.strip().split(","):
+        part = f"{part},{token}" if part else token
+        if part.count("[") == part.count("]"):
+            names.append(part.strip())
+            part = ""
+    if part:
+        raise ValueError(f"an Ecos CSV header with unbalanced brackets at {part!r}")
+    return names
+
+
+def cmgsim_name(ecos_name: str) -> str:
+    """``cmg::gimbal_angle[1][REAL]`` as cmgsim names it, ``cmg.gimbal_angle[1]`` (``time`` as it is)."""
+    name = ecos_name.replace("::", ".", 1)
+    if name.endswith("]") and "[" in name and name[name.rindex("[") + 1:-1].isupper():
+        name = name[:name.rindex("[")]          # the type suffix: [REAL], [INTEGER], [BOOLEAN]
+    return name
+
+
+def read_ecos_csv(path) -> dict:
+    """The result CSV of ``ecos simulate`` as {name: numpy column}, named as cmgsim names them
+    (``time``, ``cmg.gimbal_angle[1]``, ``spacecraft.I[1,2]``, ...)."""
+    import numpy as np
+    with open(path, encoding="utf-8") as fh:
+        header = ecos_csv_header(fh.readline())
+        data = np.loadtxt(fh, delimiter=",", ndmin=2)
+    if data.size and data.shape[1] != len(header):
+        raise ValueError(f"{path}: {data.shape[1]} values per row, {len(header)} column names")
+    return {cmgsim_name(n): data[:, k] if data.size else np.empty(0) for k, n in enumerate(header)}

@@ -111,15 +111,19 @@ def ecos_rows(sim, names, steps):
     return np.array(rows)
 
 
-def ecos_header(line: str) -> list[str]:
-    """Column names of an Ecos CSV; names such as 'spacecraft::I[1,1][REAL]' hold commas themselves."""
-    names, part = [], ""
-    for token in line.strip().split(","):
-        part = f"{part},{token}" if part else token
-        if part.count("[") == part.count("]"):
-            names.append(part.strip())
-            part = ""
-    return names
+def test_an_ecos_csv_header_with_commas_in_its_names_is_read(tmp_path):
+    """Ecos names a matrix element I[1,2] without quotes: a plain CSV reader sees two columns."""
+    from orchestrator.hostenv import read_ecos_csv
+    path = tmp_path / "r.csv"
+    path.write_text("time,spacecraft::I[1,1][REAL],spacecraft::I[1,2][REAL],steering::law[INTEGER],"
+                    "cmg::gimbal_angle[1][REAL]\n0.000000,15.000000,0.500000,4,0.000000\n"
+                    "0.010000,15.000000,0.500000,4,0.012500\n")
+    cols = read_ecos_csv(path)
+    assert list(cols) == ["time", "spacecraft.I[1,1]", "spacecraft.I[1,2]", "steering.law", "cmg.gimbal_angle[1]"]
+    assert cols["spacecraft.I[1,2]"].tolist() == [0.5, 0.5] and cols["cmg.gimbal_angle[1]"][1] == 0.0125
+    path.write_text("time,spacecraft::I[1,2][REAL\n0.0,1.0\n")
+    with pytest.raises(ValueError, match="unbalanced brackets"):
+        read_ecos_csv(path)
 
 
 #: the same algorithm on the same FMUs: only the order of floating-point operations may differ
@@ -147,7 +151,7 @@ def test_ecos_in_process_agrees_with_cmgsim_jacobi(ssp, fmu_dir, tmp_path_factor
 @pytest.mark.slow
 def test_ecos_command_line_runs_the_fmus_with_the_printed_environment(ssp, fmu_dir, tmp_path, tmp_path_factory):
     """`ecos simulate` is not a Python host: it runs the FMUs only with `cmgsim env`'s LD_PRELOAD."""
-    from orchestrator.hostenv import ecos_executable
+    from orchestrator.hostenv import ecos_executable, read_ecos_csv
     exports = subprocess.run(["cmgsim", "env"], capture_output=True, text=True, check=True,
                              env=dict(os.environ, PATH=os.path.dirname(__import__("sys").executable) + os.pathsep
                                       + os.environ.get("PATH", ""))).stdout
@@ -161,13 +165,11 @@ def test_ecos_command_line_runs_the_fmus_with_the_printed_environment(ssp, fmu_d
     r = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     csv = tmp_path / f"{ssp.stem}.csv"
-    with open(csv) as fh:
-        header = ecos_header(fh.readline())
-    data = np.loadtxt(csv, delimiter=",", skiprows=1)
-    col = {c.split("[REAL]")[0].replace("::", "."): i for i, c in enumerate(header)}
-    x_e = np.column_stack([data[:, col[n]] for n in SIGMA + Q])
+    cols = read_ecos_csv(csv)
+    assert cols["spacecraft.I[1,1]"][0] > 0 and "spacecraft.I[1,2]" in cols    # names with commas read whole
+    x_e = np.column_stack([cols[n] for n in SIGMA + Q])
     t_o, x_o = ours(fmu_dir, tmp_path_factory, h)
-    assert np.allclose(data[:, col["time"]], t_o, atol=1e-9)
+    assert np.allclose(cols["time"], t_o, atol=1e-9)
     # Ecos writes six decimals ("%f"): each value is ours rounded, within half a unit of the 6th decimal
     assert np.max(np.abs(x_e - x_o)) <= 0.5e-6 * (1 + 1e-6) + SAME_ALGORITHM
     # and without the preload the same program cannot run them: the FMUs' front cannot load pythonfmu's
@@ -178,9 +180,7 @@ def test_ecos_command_line_runs_the_fmus_with_the_printed_environment(ssp, fmu_d
                        timeout=600)
     out = r.stdout + r.stderr
     assert out.count("fmi2Fatal cannot load pythonfmu's binary") == 3 and "undefined symbol" in out, out[-3000:]
-    with open(csv) as fh:
-        fh.readline()
-        assert not np.loadtxt(fh, delimiter=",")[:, 2:].any()
+    assert not np.column_stack(list(read_ecos_csv(csv).values()))[:, 2:].any()
 
 
 def test_readme_variable_tables_are_the_generated_ones(fmu_paths):
