@@ -97,10 +97,14 @@ class Sweep:
 
     @property
     def count_text(self) -> str:
-        """The number of runs as it comes about: '3000 runs (runs = 500 draws x 6 grid points)'."""
-        g = len(self.grid_points)
-        return f"{self.total} run{'s' if self.total != 1 else ''} (runs = {self.runs} draw{'s' if self.runs != 1 else ''}" \
-               f" x {g} grid point{'s' if g != 1 else ''})"
+        return count_text(self.runs, len(self.grid_points))
+
+
+def count_text(runs: int, grid_points: int) -> str:
+    """The number of runs of a sweep as it comes about: '3000 runs (runs = 500 draws x 6 grid points)'."""
+    def n(k, what):
+        return f"{k} {what}{'s' if k != 1 else ''}"
+    return f"{n(runs * grid_points, 'run')} (runs = {n(runs, 'draw')} x {n(grid_points, 'grid point')})"
 
 
 def _is_number(x) -> bool:

@@ -315,6 +315,42 @@ def test_envelope_distance_along_a_direction():
     assert max(below) <= 1 + 1e-12 and min(below) < INTERNAL_FRACTION
 
 
+def test_the_benchmarks_envelope_range_is_the_codes():
+    """docs/steering_benchmark.md gives the distance from the origin to the envelope over all
+    directions: smallest along a gimbal axis (the other three discs only), largest along z."""
+    from cmgphysics.singularity import radial_extent
+    arr = pyramid(1.0)
+    low = min(radial_extent(arr, s * g) for g in arr.axes.T for s in (1, -1))
+    high = radial_extent(arr, [0.0, 0.0, 1.0])
+    rng = np.random.default_rng(11)
+    for u in rng.standard_normal((200, 3)):
+        assert low - 1e-9 <= radial_extent(arr, u) <= high + 1e-9
+    text = (ROOT / "docs" / "steering_benchmark.md").read_text()
+    assert f"its distance from the origin is {low:.2f}-{high:.2f} N.m.s" in " ".join(text.split())
+
+
+def test_the_docs_state_each_sweeps_run_count_as_runs_x_grid_points():
+    """Every `cmgsim sweep sweeps/X.toml` in docs/ and the README carries its count as the CLI says it,
+    'N runs (runs = R draws x G grid points)', and that is the file's runs x grid points."""
+    import re
+    import tomllib
+    from orchestrator.sweep_file import count_text
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    seen = 0
+    for page in pages:
+        for line in page.read_text().splitlines():
+            m = re.match(r"\s+cmgsim sweep (sweeps/\S+\.toml)\b(.*)", line)
+            if not m:
+                continue
+            data = tomllib.loads((ROOT / m.group(1)).read_text())
+            runs = data.get("runs", 1)
+            grid = math.prod(len(v["grid"]) for v in data.get("vary", {}).values() if "grid" in v)
+            said = "# " + count_text(runs, grid)
+            assert said in m.group(2), f"{page.name}: {line.strip()!r} should say {said!r}"
+            seen += 1
+    assert seen >= 10
+
+
 def test_settling_time_definition():
     t = np.arange(6.0)
     deg = math.radians(1.0)
