@@ -440,8 +440,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=cmd_describe)
 
     sw = sub.add_parser("sweep", help="Monte Carlo sweep: many co-simulations of one scenario",
-                              description="Run every run of a sweep file (see sweeps/) as an independent "
-                                          "co-simulation; rows stream to OUT/runs.csv.")
+                              description="Run every run of a sweep file (see sweeps/ and docs/sweeps.md) as an "
+                                          "independent co-simulation: every grid point for each of the file's "
+                                          "`runs` random draws, runs x grid points in all; rows stream to "
+                                          "OUT/runs.csv.")
     sw.add_argument("sweep", help="sweep TOML file (see sweeps/)")
     sw.add_argument("--out", help="output folder (default out/<sweep name>)")
     sw.add_argument("--workers", type=int, help="local worker processes (default: one per core)")

@@ -153,7 +153,10 @@ def definitions() -> dict[str, tuple[str, str]]:
     from cmgphysics import scoring, thresholds
     values = {k: getattr(thresholds, k) for k in dir(thresholds) if k.isupper()}
     values["MAX_REACH_DIRECTIONS"] = scoring.MAX_REACH_DIRECTIONS
-    return {c.name: (c.unit, c.definition.format(**values)) for c in COLUMNS}
+    old = {new: name for name, new in RENAMED.items()}
+    return {c.name: (c.unit, c.definition.format(**values)
+                     + (f"; named `{old[c.name]}` in a runs.csv of an earlier version" if c.name in old else ""))
+            for c in COLUMNS}
 
 
 #: the generated block of a Markdown page (docs/sweeps.md) that holds definitions_markdown()

@@ -30,7 +30,7 @@ setting of those grid variables too (:func:`grid_columns`).
 
 A sweep with [slews] (closed-loop random slews) gets a section *Closed-loop slews*: per law the slews
 completed (settled within SETTLE_DEG by the stop time), the settling delay against the ideal actuator,
-the torque error and completion per momentum-ratio bin (RATIO_BINS), the paired comparisons of
+the torque error and completion per momentum-ratio bin (RATIO_BINS; with its 95 % interval), the paired comparisons of
 completion, and the figure ``closed_loop.png`` (settling delay against the momentum ratio).
 
 Figures (matplotlib, Agg): where runs are scored on the goal (open loop), ``goal.png`` (per law the
@@ -77,7 +77,7 @@ def grid_columns(rows: list[dict]) -> list[str]:
     a grid besides the law's (a random draw is the same for every grid point of its draw)."""
     from .columns import OUTCOME_COLUMNS
     skip = {"run_id", "draw", "law", *OUTCOME_COLUMNS}
-    cols = [c for c in (rows[0] if rows else {}) if c not in skip and not c.endswith(".law")]
+    cols = [c for c in (rows[0] if rows else {}) if c not in skip]
     first: dict = {}
     grid = set()
     for r in rows:
@@ -327,7 +327,7 @@ def _pair_key(r: dict, grid: list[str]) -> tuple:
     every varied value but the law's and the grid's."""
     from .columns import OUTCOME_COLUMNS
     skip = {"run_id", "law", *OUTCOME_COLUMNS, *grid}
-    return tuple((k, v) for k, v in sorted(r.items()) if k not in skip and not k.endswith(".law"))
+    return tuple((k, v) for k, v in sorted(r.items()) if k not in skip)
 
 
 @dataclass
@@ -425,7 +425,9 @@ def closed_loop_table(rows: list[dict]) -> str:
         per_bin = []
         for k in range(len(bins)):
             sel = [r for r in good if _ratio_bin(r) == k]
-            per_bin.append(f"{sum(map(slew_completed, sel))}/{len(sel)}" if sel else "-")
+            done_here = sum(map(slew_completed, sel))
+            per_bin.append(f"{done_here}/{len(sel)} ({'{:.2f}-{:.2f}'.format(*wilson_interval(done_here, len(sel)))})"
+                           if sel else "-")
         on_time = sum(bool(slew_on_time(r)) for r in good)
         out.append([label, fraction_text(len(done), len(good)), fraction_text(on_time, len(good)),
                     _num(_median(delay), ".2f", " s"),

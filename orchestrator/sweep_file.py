@@ -1,7 +1,7 @@
 """The sweep file: its schema, read and checked against the base scenario's FMUs.
 
-The format is described in :mod:`orchestrator.sweep` (the user's entry point); the runs the file
-defines are :mod:`orchestrator.run_list`'s.
+The format is described for users in docs/sweeps.md (and in :mod:`orchestrator.sweep`'s docstring);
+the runs the file defines, ``runs`` draws x the grid points, are :mod:`orchestrator.run_list`'s.
 """
 from __future__ import annotations
 

@@ -189,7 +189,7 @@ def test_report_closed_loop_section(tmp_path):
     table = closed_loop_table(runs)
     assert "| 0 pseudoinverse | 0.500 (2/4; 0.150-0.850) | 0.250 (1/4; 0.046-0.699) | 1.25 s |" in table
     assert "| 8 dsea | 1.000 (4/4; 0.510-1.000) | 0.250 (1/4; 0.046-0.699) | 1.85 s |" in table
-    assert table.splitlines()[2].endswith("| 1/1 | 1/1 | - | 0/1 | 0/1 |")
+    assert table.splitlines()[2].endswith("| 1/1 (0.21-1.00) | 1/1 (0.21-1.00) | - | 0/1 (0.00-0.79) | 0/1 (0.00-0.79) |")
     (p,) = paired(runs, slew_completed)
     assert (p.pairs, p.a_only, p.b_only) == (4, 0, 2)
     (p,) = paired(runs, slew_on_time)          # delays 1.0, 1.5 against 1.0, 1.2, 2.5, 4.0: on time in draw 0 only
