@@ -9,7 +9,8 @@ co-simulation benchmark's runs.csv where one is found (--benchmark DIR).
 
     PYTHONPATH=. .venv/bin/python sweeps/preferred_angles.py [--runs 200] [--laws 4,0,2,8,1]
                   [--benchmark out/benchmark_open_loop] [--tuned out/benchmark_dsea_tuned] [--out out/preferred_angles]
-    ... sweeps/preferred_angles.py --fixed 0.55 --laws 0,4,8      # one start (x, -x, x, -x) for every direction
+    ... sweeps/preferred_angles.py --fixed 0.55 --laws 0,4,1,8    # one start (x, -x, x, -x) for every direction,
+                                                                 # paired with the benchmark's runs from sigma = 0
     ... sweeps/preferred_angles.py --check out/preferred_angles   # the moved starts through the FMUs
 
 Writes OUT/runs.csv (one row per law and direction) and OUT/summary.md.  One process; about 10 min
@@ -103,17 +104,25 @@ def main(argv=None) -> int:
         return check_cosim(Path(a.check))
     laws = [int(x) for x in a.laws.split(",")]
     dirs = directions(Path(a.sweep), a.runs)
-    if a.fixed is not None:
-        from cmgphysics.planning import score_start
-        s0 = a.fixed * np.array([1.0, -1.0, 1.0, -1.0])
-        for law in laws:
-            k = sum(score_start(pyramid(1.0), law, tau, s0, PARAMS.get(law, SteeringParams())).goal_met
-                    for tau in dirs)
-            print(f"law {law} {LAWS[law].name} from ({a.fixed}, -{a.fixed}, {a.fixed}, -{a.fixed}) rad: "
-                  f"goal met {frac(k, len(dirs))}", flush=True)
-        return 0
     bench = benchmark_rows(Path(a.benchmark), {0, 1, 2, 3, 4, 5, 6, 7})   # its law 8 is the paper's setting
     bench.update(benchmark_rows(Path(a.tuned), {8}))
+    if a.fixed is not None:
+        from cmgphysics.planning import score_start
+        from orchestrator.report import mcnemar_exact
+        s0 = a.fixed * np.array([1.0, -1.0, 1.0, -1.0])
+        for law in laws:
+            met = [bool(score_start(pyramid(1.0), law, tau, s0, PARAMS.get(law, SteeringParams())).goal_met)
+                   for tau in dirs]
+            line = (f"law {law} {LAWS[law].name} from ({a.fixed}, -{a.fixed}, {a.fixed}, -{a.fixed}) rad: "
+                    f"goal met {frac(sum(met), len(dirs))}")
+            if all((law, d) in bench for d in range(len(dirs))):     # paired with the co-simulated sigma = 0
+                start = [bench[(law, d)]["goal_met"] == "1" for d in range(len(dirs))]
+                won = sum(m and not s for m, s in zip(met, start))
+                lost = sum(s and not m for m, s in zip(met, start))
+                line += (f"; against the benchmark's runs from sigma = 0 ({frac(sum(start), len(dirs))}): "
+                         f"{won} won, {lost} lost, exact McNemar p = {mcnemar_exact(won, lost):.2g}")
+            print(line, flush=True)
+        return 0
     arr = pyramid(1.0)
     t0 = time.perf_counter()
     manifold = null_manifold(arr, np.zeros(4))

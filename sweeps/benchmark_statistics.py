@@ -1,0 +1,145 @@
+"""The intervals and paired tests of docs/steering_benchmark.md that compare runs across sweeps, or
+fractions `cmgsim report` does not tabulate, from the benchmark sweeps' runs.csv files (read only).
+
+    PYTHONPATH=. .venv/bin/python sweeps/benchmark_statistics.py [--out out]
+
+OUT holds the sweeps' output folders, named as in the docs' commands (out/benchmark_open_loop, ...);
+a folder that is missing is skipped.  Every fraction is printed with its 95 % Wilson interval and
+every comparison as the exact McNemar test of the directions (or starts, or slews) where exactly one
+of the two met the goal: the statistics of orchestrator.report.  Runs are paired by their draw and
+their drawn values, which the sweeps share by their seed.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from orchestrator.report import fraction_text, load_runs, mcnemar_exact
+
+#: the grid values that select a setting within a tuning sweep (read as numbers)
+SETTINGS = ("steering.sda_sv_min", "steering.dsea_d0", "steering.C", "steering.p", "steering.alpha0")
+
+
+def goal(r: dict) -> bool:
+    return r["goal_met"] == 1
+
+
+def reached(r: dict) -> bool:
+    return r["t_reach_95"] is not None and r["goal_met"] is not None and r["t_reach_95"] <= 4.0
+
+
+def internal(r: dict) -> bool:
+    return (r["n_internal"] or 0) > 0
+
+
+def _key(r: dict) -> tuple:
+    """What two runs of different laws or sweeps share when they ran the same draw."""
+    return (r["draw"], r.get("steering.torque_cmd[1]"), r.get("cmg.gimbal_angle0[1]"), r.get("slew.axis[1]"))
+
+
+class Sweeps:
+    def __init__(self, out: Path):
+        self.out, self.cache = out, {}
+
+    def runs(self, name: str, **where) -> list[dict] | None:
+        if name not in self.cache:
+            if not (self.out / name / "runs.csv").is_file():
+                print(f"({self.out / name}: no runs.csv, skipped)")
+                self.cache[name] = None
+            else:
+                rows = [r for r in load_runs(self.out / name) if not r["outcome"].startswith("failed")]
+                for r in rows:
+                    r["draw"] = int(r["draw"])
+                    r.update({k: float(r[k]) for k in SETTINGS if k in r})
+                self.cache[name] = rows
+        rows = self.cache[name]
+        return None if rows is None else [r for r in rows if all(r.get(k) == v for k, v in where.items())]
+
+
+def fraction(label: str, rows, success=goal):
+    if rows is not None:
+        print(f"  {label}: {fraction_text(sum(map(success, rows)), len(rows))}")
+
+
+def pair(label: str, a, b, success=goal):
+    """A against B on the draws both ran: pairs, A-only, B-only and the exact McNemar p-value."""
+    if a is None or b is None:
+        return
+    ma, mb = {_key(r): success(r) for r in a}, {_key(r): success(r) for r in b}
+    common = ma.keys() & mb.keys()
+    a_only = sum(ma[k] and not mb[k] for k in common)
+    b_only = sum(mb[k] and not ma[k] for k in common)
+    print(f"  {label}: {len(common)} pairs, A-only {a_only}, B-only {b_only}, p = {mcnemar_exact(a_only, b_only):.2g}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default="out", help="the folder holding the sweeps' output folders")
+    s = Sweeps(Path(ap.parse_args(argv).out))
+    bench = "benchmark_open_loop"
+
+    print("Open loop: each regularized inverse against every other law (goal)")
+    for a in (1, 2, 7):
+        for b in (0, 3, 4, 5, 6, 8):
+            pair(f"{a} against {b}", s.runs(bench, law=a), s.runs(bench, law=b))
+    fraction("the extended Jacobian stalled", s.runs(bench, law=3), lambda r: r["outcome"] == "stalled")
+
+    print("Other starts: reached 95 % of the envelope by 4 s; DSEA and SDA at the paper's setting")
+    for name in ("benchmark_zero_momentum_starts", "benchmark_hyperbolic_start"):
+        for law in range(9):
+            fraction(f"{name} law {law}", s.runs(name, law=law), reached)
+        for a in (6, 8):
+            for b in (3, 5):
+                pair(f"{name}: {a} against {b}", s.runs(name, law=a), s.runs(name, law=b))
+    for name in ("benchmark_other_starts_1000", "benchmark_hyperbolic_start_1000"):
+        fraction(f"{name} DSEA (sda_sv_min = 0.05)", s.runs(name, law=8), reached)
+
+    print("Closed loop: runs with an internal encounter")
+    for law in (0, 1, 4, 7, 8):
+        fraction(f"law {law}", s.runs("benchmark_closed_loop", law=law), internal)
+
+    print("DSEA tuning (goal, of the first 100 directions)")
+    setting = lambda sv, d0: s.runs("dsea_tuning", **{"steering.sda_sv_min": sv, "steering.dsea_d0": d0})
+    for sv in (0.05, 0.10, 0.15, 0.25):
+        for d0 in (3.0, 6.0):
+            fraction(f"sda_sv_min = {sv}, d0 = {d0}", setting(sv, d0))
+        pair(f"sda_sv_min = {sv}: d0 = 3 against 6", setting(sv, 3.0), setting(sv, 6.0))
+    for sv in (0.10, 0.15, 0.25):
+        pair(f"d0 = 3: sda_sv_min = 0.05 against {sv}", setting(0.05, 3.0), setting(sv, 3.0))
+
+    print("The thesis's law over C and p (goal, of the first 100 directions)")
+    for C in (0.5, 1.0, 2.0, 4.0):
+        for p in (0.5, 1.0, 1.5, 2.0):
+            fraction(f"C = {C}, p = {p}", s.runs("thesis_law_tuning", **{"steering.C": C, "steering.p": p}))
+    best = s.runs("thesis_law_tuning", **{"steering.C": 2.0, "steering.p": 1.0})
+    first = None if s.runs(bench) is None else [r for r in s.runs(bench) if r["draw"] < 100]
+    if first is not None:
+        fraction("benchmark setting C = 1.25, p = 1.5", [r for r in first if r["law"] == 4])
+        pair("C = 2, p = 1 against SR", best, [r for r in first if r["law"] == 1])
+        pair("C = 2, p = 1 against C = 1.25, p = 1.5", best, [r for r in first if r["law"] == 4])
+    pair("C = 2, p = 1 against DSEA, sda_sv_min = 0.05", best, setting(0.05, 3.0))
+
+    print("The SR inverse over alpha0 (goal, of the first 100 directions)")
+    default = s.runs("sr_tuning", **{"steering.alpha0": 0.01})
+    for a in (0.002, 0.005, 0.01, 0.02, 0.05):
+        fraction(f"alpha0 = {a}", s.runs("sr_tuning", **{"steering.alpha0": a}))
+        if a != 0.01:
+            pair(f"alpha0 = 0.01 against {a}", default, s.runs("sr_tuning", **{"steering.alpha0": a}))
+
+    print("DSEA with sda_sv_min = 0.05 on all 1000 directions")
+    tuned = s.runs("benchmark_dsea_tuned")
+    fraction("goal", tuned)
+    fraction("reached 95 % by 4 s", tuned, reached)
+    if tuned is not None and s.runs(bench) is not None:
+        later = [r for r in tuned if r["draw"] >= 100]
+        fraction("goal, directions 100-999", later)
+        fraction("SR, directions 100-999", [r for r in s.runs(bench, law=1) if r["draw"] >= 100])
+        for b in (0, 1, 4, 7, 8):
+            pair(f"tuned DSEA against {b}", tuned, s.runs(bench, law=b))
+            pair(f"  on directions 100-999", later, [r for r in s.runs(bench, law=b) if r["draw"] >= 100])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
