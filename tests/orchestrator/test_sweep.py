@@ -652,6 +652,22 @@ def test_the_docs_column_table_is_the_generated_one():
     assert block == definitions_markdown(), "run `cmgsim describe --columns-doc docs/sweeps.md`"
 
 
+def test_describe_columns_doc_rewrites_the_column_table(tmp_path, capsys):
+    from orchestrator.columns import DOC_END, DOC_START, definitions_markdown
+    from orchestrator.describe import generated_block
+    from orchestrator.errors import UsageError
+    page = tmp_path / "page.md"
+    page.write_text(f"# Columns\n\n{DOC_START}\n| stale |\n{DOC_END}\nafter\n")
+    args = parser().parse_args(["describe", "--columns-doc", str(page)])
+    assert args.func(args) == 0 and "updated" in capsys.readouterr().out
+    text = page.read_text()
+    assert generated_block(text, DOC_START, DOC_END) == definitions_markdown() and text.endswith(f"{DOC_END}\nafter\n")
+    assert args.func(args) == 0 and "already up to date" in capsys.readouterr().out
+    page.write_text("no block here\n")
+    with pytest.raises(UsageError, match="has no <!-- runs-csv-columns:start"):
+        args.func(args)
+
+
 def _as_older_version(path: Path):
     """Rewrite a runs.csv as an earlier cmgsim wrote it: the law repeated as steering.law after `law`,
     and the two torque-error columns under their old names."""
