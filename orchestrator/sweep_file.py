@@ -1,7 +1,7 @@
 """The sweep file: its schema, read and checked against the base scenario's FMUs.
 
-The format is described in :mod:`orchestrator.sweep` (the user's entry point); the runs the file
-defines are :mod:`orchestrator.run_list`'s.
+The format is described for users in docs/sweeps.md (and in :mod:`orchestrator.sweep`'s docstring);
+the runs the file defines, ``runs`` draws x the grid points, are :mod:`orchestrator.run_list`'s.
 """
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .columns import OUTCOME_COLUMNS
+from .columns import LEADING_COLUMNS, OUTCOME_COLUMNS, SLEW_COLUMNS
 from .errors import UserError
 
 DISTRIBUTIONS = {
@@ -25,9 +25,6 @@ TOP_KEYS = ("description", "scenario", "runs", "seed", "experiment", "parameters
 SLEW_KEYS = ("angle_deg", "momentum_ratio")
 #: the Spacecraft parameters [slews] sets
 SLEW_SETS = ("q0", "I", "k", "K")
-#: the columns [slews] adds to runs.csv, after the varied values
-SLEW_COLUMNS = ("slew.axis[1]", "slew.axis[2]", "slew.axis[3]", "slew.angle_deg", "slew.momentum_ratio",
-                "slew.scale", "slew.ideal_settling_time")
 EXPERIMENT_KEYS = ("stop_time", "step", "master")
 
 
@@ -94,8 +91,20 @@ class Sweep:
 
     @property
     def columns(self) -> list[str]:
-        return (["run_id", "draw", "law"] + [n for v in self.vary for n in v.names]
+        """runs.csv's columns (orchestrator.columns): a varied law is not repeated after `law`."""
+        return (LEADING_COLUMNS + [n for v in self.vary for n in v.names if n != self.law_key]
                 + (list(SLEW_COLUMNS) if self.slews else []) + OUTCOME_COLUMNS)
+
+    @property
+    def count_text(self) -> str:
+        return count_text(self.runs, len(self.grid_points))
+
+
+def count_text(runs: int, grid_points: int) -> str:
+    """The number of runs of a sweep as it comes about: '3000 runs (runs = 500 draws x 6 grid points)'."""
+    def n(k, what):
+        return f"{k} {what}{'s' if k != 1 else ''}"
+    return f"{n(runs * grid_points, 'run')} (runs = {n(runs, 'draw')} x {n(grid_points, 'grid point')})"
 
 
 def _is_number(x) -> bool:
