@@ -10,7 +10,7 @@ Per steering law, over the runs that did not fail:
   cmgphysics.thresholds.TORQUE_LOST) and the fraction that did none of these;
 * the fraction that never came within 10 % of the envelope (max |h| < FAR_FRACTION = 0.9 of the
   envelope's distance along h: the momentum the array could not use);
-* the median time the torque was lost (missed by more than 10 %);
+* the median time with more than 10 % torque error over the whole run;
 * medians of the momentum used (max |h|, and that |h| over the envelope's distance along h), of
   min m_rel, of the time to the first singular point (over the runs that had one), of the settling
   time (closed-loop sweeps, over the runs that settled) and of the wall time per run.
@@ -23,14 +23,14 @@ with more than 10 % torque error, and medians of the RMS torque error, the envel
 t_reach_95.  A third compares every two laws on the goal over the draws both ran (the draw and every
 varied value but the law equal): the pairs where only A met it, only B, and the exact McNemar p-value
 (two-sided binomial test of the discordant pairs, p = 1/2).  report.md ends with the definitions of
-runs.csv's columns.
+runs.csv's columns (orchestrator.columns: name, unit, meaning).
 
 Rows are grouped by law and, where the sweep has grids besides the law's (a tuning sweep), by the
 setting of those grid variables too (:func:`grid_columns`).
 
 A sweep with [slews] (closed-loop random slews) gets a section *Closed-loop slews*: per law the slews
 completed (settled within SETTLE_DEG by the stop time), the settling delay against the ideal actuator,
-the torque error and completion per momentum-ratio bin (RATIO_BINS), the paired comparisons of
+the torque error and completion per momentum-ratio bin (RATIO_BINS; with its 95 % interval), the paired comparisons of
 completion, and the figure ``closed_loop.png`` (settling delay against the momentum ratio).
 
 Figures (matplotlib, Agg): where runs are scored on the goal (open loop), ``goal.png`` (per law the
@@ -77,7 +77,7 @@ def grid_columns(rows: list[dict]) -> list[str]:
     a grid besides the law's (a random draw is the same for every grid point of its draw)."""
     from .columns import OUTCOME_COLUMNS
     skip = {"run_id", "draw", "law", *OUTCOME_COLUMNS}
-    cols = [c for c in (rows[0] if rows else {}) if c not in skip and not c.endswith(".law")]
+    cols = [c for c in (rows[0] if rows else {}) if c not in skip]
     first: dict = {}
     grid = set()
     for r in rows:
@@ -146,7 +146,7 @@ class LawStats:
     settled: int
     closed_loop: int       #: runs with an attitude error
     median_wall_time_s: float | None
-    median_torque_lost_time: float | None = None
+    median_time_err_total: float | None = None
     far: int = 0           #: max |h| < FAR_FRACTION x the envelope's distance along h
     label: str = ""        #: the law, and the setting of the other grid variables if any
 
@@ -192,7 +192,7 @@ def law_stats(rows: list[dict]) -> list[LawStats]:
             _median(r["max_h"] for r in good), _median(r["max_h_frac"] for r in good),
             _median(r["min_m_rel"] for r in good), _median(r["t_first_singular"] for r in sing), len(sing),
             _median(r["settling_time"] for r in settled), len(settled), len(closed),
-            _median(r["wall_time_s"] for r in mine), _median(r["torque_lost_time"] for r in good),
+            _median(r["wall_time_s"] for r in mine), _median(r["time_err_gt_10pct_total"] for r in good),
             sum(r["max_h_frac"] is not None and r["max_h_frac"] < FAR_FRACTION for r in good), label))
     return out
 
@@ -242,7 +242,7 @@ def markdown_table(stats: list[LawStats]) -> str:
     head = ["law", "runs", "internal singularity before saturation", "saturation first", "stalled (no m_rel < 0.05)",
             "none of these", "failed", f"max \\|h\\| < {FAR_FRACTION} envelope", "median max \\|h\\| (N.m.s)",
             "median max \\|h\\| / envelope along h", "median min m_rel", "median t of first m_rel < 0.05",
-            "median time torque lost"]
+            "median time with error > 10 % (whole run)"]
     if closed:
         head.append("median settling time (settled)")
     head.append("median wall time per run")
@@ -252,7 +252,7 @@ def markdown_table(stats: list[LawStats]) -> str:
                  _frac(s, s.stalled), _frac(s, s.clear), str(s.failed), _frac(s, s.far), _num(s.median_max_h, ".3f"),
                  _num(s.median_max_h_frac, ".3f"), _num(s.median_min_m, ".2g"),
                  "-" if s.median_t_first_singular is None else f"{s.median_t_first_singular:.3f} s ({s.singular})",
-                 _num(s.median_torque_lost_time, ".2f", " s")]
+                 _num(s.median_time_err_total, ".2f", " s")]
         if closed:
             cells.append("-" if s.median_settling_time is None else
                          f"{s.median_settling_time:.2f} s ({s.settled}/{s.closed_loop})")
@@ -327,7 +327,7 @@ def _pair_key(r: dict, grid: list[str]) -> tuple:
     every varied value but the law's and the grid's."""
     from .columns import OUTCOME_COLUMNS
     skip = {"run_id", "law", *OUTCOME_COLUMNS, *grid}
-    return tuple((k, v) for k, v in sorted(r.items()) if k not in skip and not k.endswith(".law"))
+    return tuple((k, v) for k, v in sorted(r.items()) if k not in skip)
 
 
 @dataclass
@@ -425,7 +425,9 @@ def closed_loop_table(rows: list[dict]) -> str:
         per_bin = []
         for k in range(len(bins)):
             sel = [r for r in good if _ratio_bin(r) == k]
-            per_bin.append(f"{sum(map(slew_completed, sel))}/{len(sel)}" if sel else "-")
+            done_here = sum(map(slew_completed, sel))
+            per_bin.append(f"{done_here}/{len(sel)} ({'{:.2f}-{:.2f}'.format(*wilson_interval(done_here, len(sel)))})"
+                           if sel else "-")
         on_time = sum(bool(slew_on_time(r)) for r in good)
         out.append([label, fraction_text(len(done), len(good)), fraction_text(on_time, len(good)),
                     _num(_median(delay), ".2f", " s"),
@@ -436,7 +438,7 @@ def closed_loop_table(rows: list[dict]) -> str:
     return _markdown(head, out)
 
 
-def closed_loop_figure(rows: list[dict], path: Path) -> Path:
+def closed_loop_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     """Per law: the settling delay against the ideal actuator over the momentum ratio (completed slews),
     and the slews not completed marked at the top."""
     from .plots import pyplot, save_figure
@@ -457,7 +459,7 @@ def closed_loop_figure(rows: list[dict], path: Path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, fmt)
 
 
 def _panels(n: int):
@@ -471,7 +473,7 @@ def _panels(n: int):
     return fig, list(axes.flat[:n])
 
 
-def min_m_figure(rows: list[dict], path: Path) -> Path:
+def min_m_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     import numpy as np
     from .plots import save_figure
     from cmgphysics.thresholds import SINGULAR_M_REL
@@ -492,10 +494,10 @@ def min_m_figure(rows: list[dict], path: Path) -> Path:
     if laws:
         axes[0].legend(fontsize=8)
     fig.suptitle("Minimum scale-free manipulability m_rel = m / h_ref^3 per run")
-    return save_figure(fig, path)
+    return save_figure(fig, path, fmt)
 
 
-def h_envelope_figure(rows: list[dict], path: Path) -> Path:
+def h_envelope_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     import numpy as np
     from .plots import save_figure
     from cmgphysics.thresholds import INTERNAL_FRACTION
@@ -522,10 +524,10 @@ def h_envelope_figure(rows: list[dict], path: Path) -> Path:
         ax.set_ylabel("u.h at first m_rel < 0.05 (N.m.s)")
         ax.legend(fontsize=7, loc="lower right")
     fig.suptitle("Momentum along the singular direction u at the first m_rel < 0.05, against the envelope along u")
-    return save_figure(fig, path)
+    return save_figure(fig, path, fmt)
 
 
-def goal_figure(rows: list[dict], path: Path) -> Path:
+def goal_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     """Per law (and setting): the fraction that met the goal and the fraction trapped at an internal
     singularity, each with its 95 % Wilson interval."""
     import numpy as np
@@ -552,10 +554,10 @@ def goal_figure(rows: list[dict], path: Path) -> Path:
     ax.grid(axis="x", alpha=0.3)
     ax.legend(fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=1, frameon=False)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, fmt)
 
 
-def error_time_figure(rows: list[dict], path: Path) -> Path:
+def error_time_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     """Per law (and setting): the distribution of the time with more than 10 % torque error on the way
     to 95 % of the envelope (time_err_to_95, an empirical CDF), with the goal's bound."""
     import numpy as np
@@ -578,11 +580,12 @@ def error_time_figure(rows: list[dict], path: Path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, fmt)
 
 
-def write_report(folder: Path) -> tuple[str, list[Path]]:
-    """Write folder/report.md and the figures; return (the Markdown, figure paths)."""
+def write_report(folder: Path, fmt=None) -> tuple[str, list[Path]]:
+    """Write folder/report.md and the figures (``fmt``: an orchestrator.plots.FigureFormat, default
+    PNG); return (the Markdown, figure paths)."""
     from cmgphysics.thresholds import INTERNAL_FRACTION, SETTLE_DEG, SINGULAR_M_REL, TORQUE_LOST
 
     from .columns import definitions_markdown
@@ -611,12 +614,12 @@ def write_report(folder: Path) -> tuple[str, list[Path]]:
     scores = scores_table(score_stats(rows))
     pairs = paired_goal(rows)
     scored = any(r.get("goal_met") is not None for r in rows)       # open loop: the benchmark's goal
-    figures = ([goal_figure(rows, folder / "goal.png"), error_time_figure(rows, folder / "error_time.png")]
-               if scored else []) + [min_m_figure(rows, folder / "min_m_hist.png"),
-                                     h_envelope_figure(rows, folder / "h_vs_envelope.png")]
+    figures = ([goal_figure(rows, folder / "goal.png", fmt), error_time_figure(rows, folder / "error_time.png", fmt)]
+               if scored else []) + [min_m_figure(rows, folder / "min_m_hist.png", fmt),
+                                     h_envelope_figure(rows, folder / "h_vs_envelope.png", fmt)]
     slews = ""
     if is_slew_sweep(rows):
-        figures.insert(0, closed_loop_figure(rows, folder / "closed_loop.png"))
+        figures.insert(0, closed_loop_figure(rows, folder / "closed_loop.png", fmt))
         from cmgphysics.thresholds import ON_TIME_S
         completion, on_time = paired(rows, slew_completed), paired(rows, slew_on_time)
         slews = ("\n## Closed-loop slews\n\nA slew is *completed* when its attitude error is within "

@@ -1,7 +1,7 @@
 """The sweep file: its schema, read and checked against the base scenario's FMUs.
 
-The format is described in :mod:`orchestrator.sweep` (the user's entry point); the runs the file
-defines are :mod:`orchestrator.run_list`'s.
+The format is described for users in docs/sweeps.md (and in :mod:`orchestrator.sweep`'s docstring);
+the runs the file defines, ``runs`` draws x the grid points, are :mod:`orchestrator.run_list`'s.
 """
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .columns import OUTCOME_COLUMNS
+from .columns import LEADING_COLUMNS, OUTCOME_COLUMNS, SLEW_COLUMNS
 from .errors import UserError
 
 DISTRIBUTIONS = {
@@ -25,9 +25,6 @@ TOP_KEYS = ("description", "scenario", "runs", "seed", "experiment", "parameters
 SLEW_KEYS = ("angle_deg", "momentum_ratio")
 #: the Spacecraft parameters [slews] sets
 SLEW_SETS = ("q0", "I", "k", "K")
-#: the columns [slews] adds to runs.csv, after the varied values
-SLEW_COLUMNS = ("slew.axis[1]", "slew.axis[2]", "slew.axis[3]", "slew.angle_deg", "slew.momentum_ratio",
-                "slew.scale", "slew.ideal_settling_time")
 EXPERIMENT_KEYS = ("stop_time", "step", "master")
 
 
@@ -97,8 +94,20 @@ class Sweep:
 
     @property
     def columns(self) -> list[str]:
-        return (["run_id", "draw", "law"] + [n for v in self.vary for n in v.names]
+        """runs.csv's columns (orchestrator.columns): a varied law is not repeated after `law`."""
+        return (LEADING_COLUMNS + [n for v in self.vary for n in v.names if n != self.law_key]
                 + (list(SLEW_COLUMNS) if self.slews else []) + OUTCOME_COLUMNS)
+
+    @property
+    def count_text(self) -> str:
+        return count_text(self.runs, len(self.grid_points))
+
+
+def count_text(runs: int, grid_points: int) -> str:
+    """The number of runs of a sweep as it comes about: '3000 runs (runs = 500 draws x 6 grid points)'."""
+    def n(k, what):
+        return f"{k} {what}{'s' if k != 1 else ''}"
+    return f"{n(runs * grid_points, 'run')} (runs = {n(runs, 'draw')} x {n(grid_points, 'grid point')})"
 
 
 def _is_number(x) -> bool:
@@ -112,7 +121,7 @@ def read_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
     ``rebuild``: False checks against the FMUs in fmu_dir as they are (a sweep's snapshot).
     Raises SweepError (file:line: message) before anything runs.
     """
-    from .wiring import Wiring, builtin_models
+    from .wiring import Wiring, builtin_models, named_value
     from .build import ensure_fmus
     from .scenario import MASTERS, ScenarioError, load_scenario, read_toml
 
@@ -192,13 +201,12 @@ def read_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
         _resolve_variable(sw, sim, v)
     if "slews" in data:
         _parse_slews(sw, sim, data["slews"])
+    for key, value in sw.parameters.items():      # a law by name: its code (the runs' law column)
+        sw.parameters[key] = _named(sw, sim, key, value, f"[parameters] {key!r}")
     sw.law_key = f"{steering[0]}.law"
     law_var = sim.instances[steering[0]].variables["law"]
-    law = sw.parameters.get(sw.law_key, scen.parameters.get(sw.law_key, law_var.start))
-    if isinstance(law, str):                  # by name, as the wiring takes it (the base wiring checked it)
-        from cmgphysics.steering import LAW_NAMES
-        law = LAW_NAMES[law]
-    sw.base_law = int(law)
+    sw.base_law = int(sw.parameters.get(sw.law_key, named_value(
+        "SteeringLaw", "law", scen.parameters.get(sw.law_key, law_var.start))))   # the scenario's: wired above
 
     return sw
 
@@ -280,6 +288,25 @@ def _vector(sw: Sweep, v: Variable, value, what: str) -> list:
     return v.typed(vals)
 
 
+def _named(sw: Sweep, sim, key: str, value, where: str):
+    """value of sweep entry ``key`` (instance.variable) with a name for a parameter that takes names (a
+    steering law) turned into its code by the one resolution, orchestrator.wiring.named_value; a
+    vector's elements one by one."""
+    from .scenario import ELEMENT
+    from .wiring import named_value
+    m = ELEMENT.match(key)
+    inst = sim.instances.get(m.group(1)) if m else None
+    if inst is None:
+        return value
+    names = inst.expand(m.group(2) + (m.group(3) or "").replace(" ", ""))
+    try:
+        if isinstance(value, list) and len(value) == len(names):
+            return [named_value(inst.md.modelName, n, x) for n, x in zip(names, value)]
+        return named_value(inst.md.modelName, names[0], value) if len(names) == 1 else value
+    except ValueError as exc:
+        raise sw.error(f"{where}: {exc}", key) from None
+
+
 def _resolve_variable(sw: Sweep, sim, v: Variable):
     from .scenario import ELEMENT
     if v.key == ARRAY_KEY and v.text:        # checked by _array_grid; each run's wiring checks the rest
@@ -317,6 +344,9 @@ def _resolve_variable(sw: Sweep, sim, v: Variable):
     v.names = [f"{inst_name}.{n}" for n in scalars]
 
     s = v.spec
+    for k in ("grid", "values"):          # a law by name: its code
+        if k in s and isinstance(s[k], list):
+            s[k] = [_named(sw, sim, v.key, x, f"[vary] {v.key!r}") for x in s[k]]
     if v.how == "grid":
         s["grid"] = [_vector(sw, v, x, "grid value") for x in s["grid"]]
         return
