@@ -85,8 +85,17 @@ def simulate_open_loop(array: RotorArray, law, torque: Callable[[float], np.ndar
 
 def simulate_closed_loop(array: RotorArray, law, body: sc.SpacecraftModel, q0, omega0,
                          t_end: float, dt: float = 1e-3, sigma0=None,
-                         params: SteeringParams = SteeringParams(), record_every: int = 10) -> Trajectory:
-    """Spacecraft, Lyapunov law, steering and array in one ODE (rest-to-rest, motion-to-rest)."""
+                         params: SteeringParams = SteeringParams(), record_every: int = 10,
+                         torque_ext: Callable[[float], np.ndarray] | None = None,
+                         target: Callable[[float], tuple] | None = None) -> Trajectory:
+    """Spacecraft, Lyapunov law, steering and array in one ODE (rest-to-rest, motion-to-rest).
+
+    torque_ext(t): an external torque on the body, body frame (eq. 6.3b with it added); target(t): the
+    target as (q_target, omega_target in target axes), for the tracking form of eq. 6.5
+    (:func:`cmgphysics.spacecraft.tracking_error`); without it, body.q_target, fixed.  Both are read at
+    the start of each RK4 step and held over it, as the Spacecraft FMU holds its inputs over a
+    communication step.
+    """
     law = resolve_law(law)
     n = array.n
     I = body.inertia
@@ -94,28 +103,36 @@ def simulate_closed_loop(array: RotorArray, law, body: sc.SpacecraftModel, q0, o
     sigma = np.zeros(n) if sigma0 is None else np.asarray(sigma0, dtype=float)
     y = np.concatenate((sigma, sc.normalize_quaternion(q0, "q0"), np.asarray(omega0, dtype=float)))
 
+    held = {"ext": None, "target": (body.q_target, None)}       # the inputs over the current step
+
+    def hold(t):
+        held["ext"] = None if torque_ext is None else np.asarray(torque_ext(t), dtype=float)
+        if target is not None:
+            q_t, w_t = target(t)
+            held["target"] = (sc.normalize_quaternion(q_t, "q_target"), w_t)
+
     def parts(t, y):
         s, beta, w = y[:n], y[n:n + 4], y[n + 4:]
-        qe = sc.error_quaternion(beta, body.q_target)
-        tau = sc.control_torque(qe, w, body.k, body.K)
+        qe, we = sc.tracking_error(beta, w, *held["target"])
+        tau = sc.control_torque(qe, we, body.k, body.K)
         h, J = array.momentum_jacobian(s.tolist())
         res = steer(law, array, s, tau, t, params, J, memory)
         hdot = np.array(linalg.matvec(J, res.rate.tolist()))
-        return s, beta, w, qe, tau, res, hdot, np.array(h)
+        return s, beta, w, qe, we, tau, res, hdot, np.array(h)
 
     def f(t, y):
-        s, beta, w, _, _, res, hdot, h = parts(t, y)
-        bd, wd = sc.rigid_body_rhs(I, I_inv, beta, w, h, hdot)
+        s, beta, w, _, _, _, res, hdot, h = parts(t, y)
+        bd, wd = sc.rigid_body_rhs(I, I_inv, beta, w, h, hdot, held["ext"])
         return np.concatenate((res.rate, bd, wd))
 
     rows, extra = [], {"q": [], "omega": [], "V": [], "att_error": [], "H_inertial": []}
 
     def record(t, y):
-        s, beta, w, qe, tau, res, hdot, h = parts(t, y)
+        s, beta, w, qe, we, tau, res, hdot, h = parts(t, y)
         rows.append((t, s.copy(), res.rate, tau, hdot, h, res.m, res.det_je))
         extra["q"].append(beta.copy())
         extra["omega"].append(w.copy())
-        extra["V"].append(sc.lyapunov(qe, w, I, body.k))
+        extra["V"].append(sc.lyapunov(qe, we, I, body.k))
         extra["att_error"].append(sc.principal_angle(qe))
         extra["H_inertial"].append(sc.rotation_matrix(beta) @ sc.body_momentum(I, w, h))
 
@@ -123,12 +140,14 @@ def simulate_closed_loop(array: RotorArray, law, body: sc.SpacecraftModel, q0, o
     nsteps = int(round(t_end / dt))
     for k in range(nsteps):
         t = k * dt
+        hold(t)
         if k % record_every == 0:
             record(t, y)
-        after = parts(t, y)[5].memory if law.stateful else None
+        after = parts(t, y)[6].memory if law.stateful else None
         y = sc.rk4_step(f, t, y, dt)
         y[n:n + 4] /= np.linalg.norm(y[n:n + 4])
         memory = after
+    hold(nsteps * dt)
     record(nsteps * dt, y)
     traj = _trajectory(rows)
     traj.extra = {k: np.array(v) for k, v in extra.items()}

@@ -145,7 +145,9 @@ def lyapunov(beta_err, omega, I, k: float = 1.0) -> float:
 
 
 def control_torque(beta_err, omega, k: float, K) -> np.ndarray:
-    """Requested CMG output torque h_dot = k bv + K omega, eq. 6.5 (V_dot = -omega^T K omega)."""
+    """Requested CMG output torque h_dot = k bv + K omega, eq. 6.5 (V_dot = -omega^T K omega).
+
+    For a moving target pass the rate error of :func:`tracking_error` as ``omega``."""
     K = np.asarray(K, dtype=float)
     if K.ndim == 2:
         return k * np.asarray(beta_err[1:], dtype=float) + K @ omega
@@ -153,15 +155,60 @@ def control_torque(beta_err, omega, k: float, K) -> np.ndarray:
     return np.array([k * b + Ki * wi for b, Ki, wi in zip(bv, K.tolist(), w)])
 
 
-def rigid_body_rhs(I, I_inv, beta, omega, h_cmg, h_dot_cmg):
-    """(beta_dot, omega_dot) of eqs. 6.1 and 6.3b."""
-    return quat_rate(beta, omega), omega_dot(I, I_inv, omega, h_cmg, h_dot_cmg)
+def rigid_body_rhs(I, I_inv, beta, omega, h_cmg, h_dot_cmg, torque_ext=None):
+    """(beta_dot, omega_dot) of eqs. 6.1 and 6.3b, with an external torque (body frame) if given."""
+    return quat_rate(beta, omega), omega_dot(I, I_inv, omega, h_cmg, h_dot_cmg, torque_ext)
+
+
+def tracking_error(beta, omega, beta_target, omega_target=None) -> tuple[np.ndarray, np.ndarray]:
+    """(beta_e, omega_e): the error quaternion beta_target^* (x) beta and the rate error in body axes,
+    omega_e = omega - R(beta_e)^T omega_target, omega_target the target frame's rate in its own axes.
+
+    With these, beta_e obeys eq. 6.1 with omega_e (beta_e_dot = 1/2 beta_e (x) (0, omega_e)), so eqs.
+    6.4-6.5 take (beta_e, omega_e) in place of (beta, omega).  omega_target None or zero (an inertially
+    fixed target) gives omega_e = omega itself, the thesis's law.
+    """
+    qe = error_quaternion(beta, beta_target)
+    if omega_target is None:
+        return qe, np.asarray(omega, dtype=float)
+    wt = _floats(omega_target)
+    if not any(wt):
+        return qe, np.asarray(omega, dtype=float)
+    return qe, np.asarray(omega, dtype=float) - rotation_matrix(qe).T @ np.array(wt)
+
+
+def inertial_momentum(beta, H_body) -> np.ndarray:
+    """The total momentum in inertial axes, H_I = R(beta) H (eq. 6.2 rotated by the attitude of eq. 6.1).
+
+    Without external torque it is constant; with one, dH_I/dt = R(beta) torque_ext
+    (:func:`momentum_balance`)."""
+    return rotation_matrix(_floats(beta)) @ np.asarray(H_body, dtype=float)
+
+
+def momentum_balance(beta, H_body, impulse) -> np.ndarray:
+    """Residual of the angular-momentum balance at each point of a run, N.m.s, inertial axes:
+
+        r(t) = H_I(t) - H_I(0) - P(t),   H_I = R(beta) H,   P(t) = integral_0^t R(beta) torque_ext dt
+
+    (eq. 6.2's H = I omega + h rotated to inertial axes; in body axes dH/dt = torque_ext - omega x H,
+    the external-torque form of eq. 6.3b, so dH_I/dt = R(beta) torque_ext exactly).  beta (K, 4),
+    H_body (K, 3), impulse P (K, 3) with P(0) = 0 (zeros without external torque: r is then the drift
+    of the conserved H_I).  r is zero up to the integration error.
+    """
+    beta = np.atleast_2d(np.asarray(beta, dtype=float))
+    H_body = np.atleast_2d(np.asarray(H_body, dtype=float))
+    b0, b1, b2, b3 = beta.T
+    R = np.stack([np.stack([b0*b0 + b1*b1 - b2*b2 - b3*b3, 2*(b1*b2 - b0*b3), 2*(b1*b3 + b0*b2)], -1),
+                  np.stack([2*(b1*b2 + b0*b3), b0*b0 - b1*b1 + b2*b2 - b3*b3, 2*(b2*b3 - b0*b1)], -1),
+                  np.stack([2*(b1*b3 - b0*b2), 2*(b2*b3 + b0*b1), b0*b0 - b1*b1 - b2*b2 + b3*b3], -1)], -2)
+    H_I = np.einsum("kij,kj->ki", R, H_body)
+    return H_I - H_I[0] - np.atleast_2d(np.asarray(impulse, dtype=float))
 
 
 def propagate_momentum(I_inv, beta, H_body, h_cmg0, h_dot_cmg, dt: float, substeps: int):
     """Advance attitude and total momentum over dt, CMG momentum h(t) = h_cmg0 + h_dot_cmg t.
 
-    Momentum form of eqs. 6.1-6.3b with no external torque: the state is the body
+    Momentum form of eqs. 6.1-6.3b with no external torque (with one: :func:`propagate_disturbed`): the state is the body
     components of H = I omega + h_cmg, which obey dH/dt = -omega x H, and the rate
     follows from the momentum split, omega = I^-1 (H - h_cmg).  |H| is then
     conserved to the integrator's accuracy whatever h_cmg does, and the rate is
@@ -208,6 +255,49 @@ def propagate_momentum(I_inv, beta, H_body, h_cmg0, h_dot_cmg, dt: float, subste
         raise FloatingPointError(f"the attitude quaternion overflowed over the step (|q| = {n!r}); the body "
                                  f"rate is too large for a step of {dt!r} s")
     return np.array([b0 / n, b1 / n, b2 / n, b3 / n]), np.array([H0, H1, H2])
+
+
+def _renormalized(b, dt):
+    n = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2] + b[3] * b[3])
+    if not 0.0 < n < math.inf:
+        raise FloatingPointError(f"the attitude quaternion overflowed over the step (|q| = {n!r}); the body "
+                                 f"rate is too large for a step of {dt!r} s")
+    return np.array([b[0] / n, b[1] / n, b[2] / n, b[3] / n])
+
+
+def propagate_disturbed(I_inv, beta, H_body, h_cmg0, h_dot_cmg, torque_ext, dt: float, substeps: int):
+    """(beta, H, impulse) after dt: :func:`propagate_momentum` with an external torque torque_ext on the
+    body (body frame, held over dt), dH/dt = torque_ext - omega x H (eq. 6.3b with the external torque),
+    and the inertial angular impulse P = integral of R(beta) torque_ext dt over the interval integrated
+    with it by the same RK4 stages, so that H_I(t) - H_I(0) - P(t) (:func:`momentum_balance`) measures
+    the integration error alone.  A zero torque takes the torque-free path (bit for bit) and P = 0.
+    """
+    e = _floats(torque_ext)
+    if not any(e):
+        b, H = propagate_momentum(I_inv, beta, H_body, h_cmg0, h_dot_cmg, dt, substeps)
+        return b, H, np.zeros(3)
+    A = np.asarray(I_inv, dtype=float).tolist()
+    g, d = _floats(h_cmg0), _floats(h_dot_cmg)
+
+    def f(t, y):
+        b0, b1, b2, b3, H0, H1, H2 = y[:7]
+        u = (H0 - g[0] - d[0] * t, H1 - g[1] - d[1] * t, H2 - g[2] - d[2] * t)
+        w0, w1, w2 = (r[0] * u[0] + r[1] * u[1] + r[2] * u[2] for r in A)
+        R = rotation_matrix((b0, b1, b2, b3))            # stage quaternions are unit to O(h^5)
+        return (*beta_dot(b0, b1, b2, b3, w0, w1, w2),
+                e[0] - (w1 * H2 - w2 * H1), e[1] - (w2 * H0 - w0 * H2), e[2] - (w0 * H1 - w1 * H0),
+                *(row[0] * e[0] + row[1] * e[1] + row[2] * e[2] for row in R.tolist()))
+
+    y = [*_floats(beta), *_floats(H_body), 0.0, 0.0, 0.0]
+    h = dt / substeps
+    for k in range(substeps):
+        t = k * h
+        p = f(t, y)
+        q = f(t + 0.5 * h, [a + 0.5 * h * b for a, b in zip(y, p)])
+        r = f(t + 0.5 * h, [a + 0.5 * h * b for a, b in zip(y, q)])
+        u = f(t + h, [a + h * b for a, b in zip(y, r)])
+        y = [a + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4) for a, k1, k2, k3, k4 in zip(y, p, q, r, u)]
+    return _renormalized(y[:4], dt), np.array(y[4:7]), np.array(y[7:])
 
 
 def propagate(I, I_inv, beta, omega, h_cmg0, h_dot_cmg, dt: float, substeps: int):

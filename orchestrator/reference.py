@@ -103,8 +103,11 @@ def reference_run(sim) -> tuple[Trajectory | None, str]:
     t_end = sim.scen.stop_time - sim.scen.start_time
     if "spacecraft" in r:
         body = configured_slave(Spacecraft, sim.applied, r["spacecraft"])
+        drive, why = _spacecraft_inputs(sim, r["spacecraft"], body)
+        if drive is None:
+            return None, why
         traj = simulate_closed_loop(cmg.array, steering.law, body.body, body.q0, body.omega0, t_end,
-                                    DT_CLOSED_LOOP, sigma0, steering.params, record_every=1)
+                                    DT_CLOSED_LOOP, sigma0, steering.params, record_every=1, **drive)
     else:
         st = r["steering"]
         sigs = [sim.signals[(st, f"torque_cmd[{i}]")] for i in (1, 2, 3)]
@@ -115,6 +118,40 @@ def reference_run(sim) -> tuple[Trajectory | None, str]:
         traj = simulate_open_loop(cmg.array, steering.law, torque, t_end, DT_OPEN_LOOP, sigma0, steering.params)
     traj.t = traj.t + sim.scen.start_time
     return traj, ""
+
+
+#: the Spacecraft inputs the monolithic model takes as given signals (from [inputs]), by keyword of
+#: simulate_closed_loop
+SPACECRAFT_SIGNALS = ("torque_ext", "q_target_cmd", "omega_target")
+
+
+def _spacecraft_inputs(sim, craft: str, body) -> tuple[dict | None, str]:
+    """simulate_closed_loop's torque_ext and target from the Spacecraft's unconnected inputs (None where
+    they are left at zero), or (None, why) when another FMU drives one of them."""
+    inst, t0 = sim.instances[craft], sim.scen.start_time
+    sigs = {}
+    for base in SPACECRAFT_SIGNALS:
+        names = inst.expand(base)
+        if any((craft, n) in sim.links for n in names):
+            return None, f"{craft}.{base} is driven by another FMU; the monolithic reference takes it only from [inputs]"
+        sigs[base] = [sim.signals[(craft, n)] for n in names]
+
+    def given(base):
+        return any(np.any(s.values != 0) for s in sigs[base])
+
+    def now(base):
+        return lambda t: np.array([s.at(t0 + t) for s in sigs[base]])
+    drive = {}
+    if given("torque_ext"):
+        drive["torque_ext"] = now("torque_ext")
+    if given("q_target_cmd") or given("omega_target"):
+        q_cmd, w_t = now("q_target_cmd"), now("omega_target")
+
+        def target(t):        # the slave's own rule of which input or parameter is the target
+            body.v["q_target_cmd"][:], body.v["omega_target"][:] = q_cmd(t), w_t(t)
+            return body.target()
+        drive["target"] = target
+    return drive, ""
 
 
 def compare(traj: Trajectory, t: np.ndarray, sigma: np.ndarray, q: np.ndarray | None) -> dict:

@@ -42,3 +42,38 @@ def score_run(columns: list[str], data: np.ndarray, applied: dict, models: dict)
                  column(columns, data, f"{r['steering']}.torque_cmd"), column(columns, data, f"{cmg}.torque"),
                  column(columns, data, f"{cmg}.h"), envelope_array(applied, cmg),
                  column(columns, data, f"{cmg}.failed"))
+
+
+def inertia(applied: dict, craft: str) -> np.ndarray:
+    """The Spacecraft instance's inertia I from its parameters."""
+    return np.array([[float(applied[f"{craft}.I[{i},{j}]"]) for j in (1, 2, 3)] for i in (1, 2, 3)])
+
+
+def momentum_balance(columns: list[str], data: np.ndarray, applied: dict, craft: str) -> dict:
+    """The angular-momentum balance of the Spacecraft instance ``craft`` over the run, from its rows.
+
+    cmgphysics.spacecraft.momentum_balance on H = I omega + h_cmg (each row's omega was computed from
+    that row's h_cmg, so the pair is consistent under either master), q, and the FMU's own impulse_ext
+    (integrated with the state by the same RK4 stages: a quadrature of the recorded points would add its
+    own error, of order step^2).  ``momentum_drift``: the largest |H_I(t) - H_I(0) - impulse_ext(t)|,
+    N.m.s; ``external_impulse``: |impulse_ext| at the end, N.m.s (0 without an external torque).
+    """
+    from cmgphysics.spacecraft import momentum_balance as balance
+    q = column(columns, data, f"{craft}.q")
+    H = column(columns, data, f"{craft}.omega") @ inertia(applied, craft).T + column(columns, data, f"{craft}.h_cmg")
+    impulse = column(columns, data, f"{craft}.impulse_ext")
+    impulse = np.zeros_like(H) if impulse is None else impulse - impulse[0]
+    r = balance(q, H, impulse)
+    return {"momentum_drift": float(np.max(np.linalg.norm(r, axis=1))),
+            "external_impulse": float(np.linalg.norm(impulse[-1]))}
+
+
+def saturation(scored, t: np.ndarray, h: np.ndarray) -> dict:
+    """When the array saturated: ``saturation_time``, the start of the first singular encounter of the
+    saturation class (cmgphysics.scoring: m_rel < SINGULAR_M_REL with the momentum at the envelope along
+    the singular direction), and ``saturation_h``, |h| then, N.m.s; None for both if it never did."""
+    k = next((i for i, e in enumerate(scored.encounters) if e.kind == "saturation"), None) if scored else None
+    if k is None:
+        return {"saturation_time": None, "saturation_h": None}
+    t0 = scored.encounters[k].start
+    return {"saturation_time": t0, "saturation_h": float(np.linalg.norm(h[int(np.searchsorted(t, t0))]))}

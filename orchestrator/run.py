@@ -12,7 +12,7 @@ import numpy as np
 from .build import ensure_fmus
 from .master import CoSimulation, SimulationError, communication_points
 from .recorder import Recorder
-from .results import column, score_run
+from .results import column, momentum_balance, saturation, score_run
 from .scenario import ScenarioError, prepare_scenario
 
 #: attitude error at the stop time below which a maneuver counts as completed, rad (0.057 deg)
@@ -289,6 +289,7 @@ def summarize(sim: CoSimulation, cols: list[str], data: np.ndarray, wall: float)
             s["first_singular_time"], s["first_singular_h"] = float(t[k]), float(np.linalg.norm(h[k]))
     if h is not None:
         s["max_h"] = float(np.max(np.linalg.norm(h, axis=1)))
+        s.update(saturation(scored, t, h))
     failed = column(cols, data, f"{r['cmg']}.failed") if "cmg" in r and len(t) else None
     s["failures"] = [] if failed is None else [
         {"gimbal": i + 1, "time": float(t[np.argmax(failed[:, i] > 0.5)])}
@@ -296,11 +297,7 @@ def summarize(sim: CoSimulation, cols: list[str], data: np.ndarray, wall: float)
     if "spacecraft" in r and len(t):
         sc = r["spacecraft"]
         s["final_att_error"] = float(column(cols, data, f"{sc}.att_error")[-1])
-        I = np.array([[sim.applied[f"{sc}.I[{i},{j}]"] for j in (1, 2, 3)] for i in (1, 2, 3)])
-        w = column(cols, data, f"{sc}.omega")
-        hc = column(cols, data, f"{sc}.h_cmg")
-        H = np.linalg.norm(w @ I.T + hc, axis=1)
-        s["momentum_drift"] = float(np.max(np.abs(H - H[0])))
+        s.update(momentum_balance(cols, data, sim.applied, sc))
         s["completed"] = bool(s["final_att_error"] < COMPLETED_ATT_ERROR)
         if not s["completed"]:
             why = f"attitude error {s['final_att_error']:.3g} rad at t = {t[-1]:g} s"
