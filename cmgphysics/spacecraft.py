@@ -283,10 +283,12 @@ def propagate_disturbed(I_inv, beta, H_body, h_cmg0, h_dot_cmg, torque_ext, dt: 
         b0, b1, b2, b3, H0, H1, H2 = y[:7]
         u = (H0 - g[0] - d[0] * t, H1 - g[1] - d[1] * t, H2 - g[2] - d[2] * t)
         w0, w1, w2 = (r[0] * u[0] + r[1] * u[1] + r[2] * u[2] for r in A)
-        R = rotation_matrix((b0, b1, b2, b3))            # stage quaternions are unit to O(h^5)
+        # R(beta) e = e + 2 b0 (bv x e) + 2 bv x (bv x e), the stage quaternions unit to O(h^5)
+        c0, c1, c2 = b2 * e[2] - b3 * e[1], b3 * e[0] - b1 * e[2], b1 * e[1] - b2 * e[0]
         return (*beta_dot(b0, b1, b2, b3, w0, w1, w2),
                 e[0] - (w1 * H2 - w2 * H1), e[1] - (w2 * H0 - w0 * H2), e[2] - (w0 * H1 - w1 * H0),
-                *(row[0] * e[0] + row[1] * e[1] + row[2] * e[2] for row in R.tolist()))
+                e[0] + 2.0 * (b0 * c0 + b2 * c2 - b3 * c1), e[1] + 2.0 * (b0 * c1 + b3 * c0 - b1 * c2),
+                e[2] + 2.0 * (b0 * c2 + b1 * c1 - b2 * c0))
 
     y = [*_floats(beta), *_floats(H_body), 0.0, 0.0, 0.0]
     h = dt / substeps

@@ -327,3 +327,75 @@ def test_valid_parameters_are_not_refused():
         s.initialize()
         s.step(0.0, 0.01)
         assert s.errors() == []
+
+
+# ------------------------------------------------------------------ Spacecraft: disturbance and commanded target
+
+def test_spacecraft_under_an_external_torque_spins_up_and_reports_the_impulse():
+    """At rest, no array, a body torque about principal axis y: omega = tau t / I_y, and impulse_ext =
+    R(q) (I omega) = tau t (the axis does not move), the closed form to rounding."""
+    tau = np.array([0.0, 0.2, 0.0])
+    s = Driven(configured_slave(Spacecraft, params("spacecraft", I=np.diag([15.0, 12.0, 10.0]), **GAINS),
+                                "spacecraft", "test"))
+    s.set(torque_ext=tau)
+    s.initialize()
+    assert np.array_equal(s.get("impulse_ext"), np.zeros(3))
+    dt = 0.02
+    for k in range(250):
+        s.step(k * dt, dt)
+    np.testing.assert_allclose(s.get("omega"), tau * 5.0 / 12.0, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(s.get("impulse_ext"), tau * 5.0, rtol=1e-13, atol=1e-15)
+    assert sc.principal_angle(s.get("q")) == pytest.approx(0.2 * 5.0 ** 2 / (2 * 12.0), rel=1e-12)
+    H_I = sc.inertial_momentum(s.get("q"), np.diag([15.0, 12.0, 10.0]) @ s.get("omega"))
+    np.testing.assert_allclose(H_I, s.get("impulse_ext"), rtol=0, atol=1e-13)
+
+
+def test_a_commanded_target_equal_to_the_parameter_gives_the_same_run_bit_for_bit():
+    """q_target_cmd = Q_TARGET with the parameter left at its start value, against the parameter
+    q_target = Q_TARGET with q_target_cmd left at zero: the same outputs, to the last bit."""
+    h_cmg, torque = np.array([0.3, -0.1, 0.2]), np.array([0.05, 0.02, -0.04])
+    by_param = spacecraft()
+    by_input = Driven(configured_slave(Spacecraft, params("spacecraft", I=I_BODY, q0=Q0, omega0=OMEGA0, **GAINS),
+                                       "spacecraft", "test"))
+    by_input.set(q_target_cmd=Q_TARGET)
+    for s in (by_param, by_input):
+        s.set(h_cmg=h_cmg, torque_cmg=torque)
+        s.initialize()
+    for k in range(3):
+        for s in (by_param, by_input):
+            s.step(k * 0.1, 0.1)
+            s.set(h_cmg=h_cmg + torque * 0.1 * (k + 1))
+        for name in ("q", "omega", "torque_cmd", "V", "att_error"):
+            assert np.array_equal(by_param.get(name), by_input.get(name)), name
+    assert by_param.get("att_error") > 0.1              # a real error to be equal in
+
+
+def test_the_tracking_law_damps_the_rate_error():
+    """A commanded target with a rate: torque_cmd = k bv_e + K (omega - R(q_e)^T omega_target) and V with
+    the rate error (eqs. 6.4-6.5 on the tracking errors)."""
+    q_t, w_t = np.array([0.8, 0.1, -0.5, 0.3]), np.array([0.05, -0.1, 0.2])
+    s = Driven(configured_slave(Spacecraft, params("spacecraft", I=I_BODY, q0=Q0, omega0=OMEGA0, **GAINS),
+                                "spacecraft", "test"))
+    s.set(q_target_cmd=q_t, omega_target=w_t)
+    s.initialize()
+    qe = sc.error_quaternion(s.get("q"), sc.normalize_quaternion(q_t))
+    we = OMEGA0 - sc.rotation_matrix(qe).T @ w_t
+    np.testing.assert_allclose(s.get("torque_cmd"), GAINS["k"] * qe[1:] + np.array(GAINS["K"]) * we, rtol=0,
+                               atol=1e-15)
+    assert s.get("V") == pytest.approx(sc.lyapunov(qe, we, I_BODY, GAINS["k"]), rel=1e-14)
+    s.set(omega_target=np.zeros(3))          # the same target held still: the thesis's law on omega
+    np.testing.assert_allclose(s.get("torque_cmd"), GAINS["k"] * qe[1:] + np.array(GAINS["K"]) * OMEGA0, rtol=0,
+                               atol=1e-15)
+
+
+@pytest.mark.parametrize("inputs, param, message", [
+    ({"q_target_cmd": [1.0, 0.0, 0.0, 0.1]}, True, "give the target by one of them"),
+    ({"omega_target": [0.0, 0.1, 0.0]}, False, "omega_target = [0.0, 0.1, 0.0] needs a moving target"),
+])
+def test_an_ambiguous_target_is_refused_naming_the_variables(inputs, param, message):
+    s = Driven(configured_slave(Spacecraft, params("spacecraft", **({"q_target": Q_TARGET} if param else {})),
+                                "spacecraft", "test"))
+    s.set(**inputs)
+    s.initialize()
+    assert s.slave.do_step(0.0, 0.01) is False
+    assert any(message in m for m in s.errors()), s.errors()

@@ -273,3 +273,84 @@ def test_a_step_whose_quaternion_overflows_is_refused_not_turned_into_a_zero_qua
         sc.propagate_momentum(I_inv, [1.0, 0.0, 0.0, 0.0], [1e300, 1e300, 0.0], [0.0] * 3, [0.0] * 3, 1.0, 1)
     q, H = sc.propagate_momentum(I_inv, [1.0, 0.0, 0.0, 0.0], [1.0, 2.0, 3.0], [0.0] * 3, [0.0] * 3, 0.01, 1)
     assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-15) and np.all(np.isfinite(H))
+
+
+# --------------------------------------------------------------------------- external torque, tracking
+
+def test_a_body_torque_about_a_principal_axis_spins_a_body_at_rest_as_the_closed_form_says():
+    """No array, the body at rest, a constant body torque tau about principal axis x: the axis stays
+    fixed, so omega = tau t / I_x, the body has turned by tau t^2 / (2 I_x), and H_I = impulse = tau t x;
+    the balance H_I(t) - H_I(0) - impulse is zero to rounding."""
+    I = np.diag([15.0, 12.0, 10.0])
+    I_inv = np.linalg.inv(I)
+    tau, dt = np.array([0.3, 0.0, 0.0]), 0.01
+    q, H, P = np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3)
+    qs, Hs, Ps = [q], [H], [P]
+    for _ in range(1000):
+        q, H, dP = sc.propagate_disturbed(I_inv, q, H, np.zeros(3), np.zeros(3), tau, dt, 2)
+        P = P + dP
+        qs.append(q), Hs.append(H), Ps.append(P)
+    t = 10.0
+    np.testing.assert_allclose(H, tau * t, rtol=1e-13)
+    np.testing.assert_allclose(P, tau * t, rtol=1e-13)
+    np.testing.assert_allclose(I_inv @ H, tau * t / I.diagonal(), rtol=1e-13)
+    # quadratic in time: RK4 integrates it exactly, up to rounding (measured 1e-14 rad off 1 rad)
+    assert sc.principal_angle(q) == pytest.approx(0.3 * t ** 2 / (2 * 15.0), rel=1e-12)
+    assert q[1] > 0 and q[2] == q[3] == 0.0
+    # measured: 1.9e-14 N.m.s against H = 3 N.m.s
+    assert np.max(np.abs(sc.momentum_balance(np.array(qs), np.array(Hs), np.array(Ps)))) < 1e-12
+
+
+@PROPS
+@given(seed=seeds)
+def test_with_an_external_torque_the_inertial_momentum_changes_by_its_inertial_impulse(seed):
+    """A tumbling body with a ramping CMG momentum and a body-fixed torque: H_I changes (by about
+    |tau| t), and H_I(t) - H_I(0) equals the impulse integrated beside it to the integrator's accuracy."""
+    rng = np.random.default_rng(seed)
+    I = random_inertia(rng)
+    I_inv = np.linalg.inv(I)
+    q, w = random_quaternion(rng), rng.normal(size=3) * 0.3
+    h, h_dot, tau = rng.normal(size=3), rng.normal(size=3) * 0.05, rng.normal(size=3) * 0.1
+    H, P = I @ w + h, np.zeros(3)
+    qs, Hs, Ps = [q], [H], [P]
+    for _ in range(40):
+        q, H, dP = sc.propagate_disturbed(I_inv, q, H, h, h_dot, tau, 0.05, 10)
+        h, P = h + 0.05 * h_dot, P + dP
+        qs.append(q), Hs.append(H), Ps.append(P)
+    r = sc.momentum_balance(np.array(qs), np.array(Hs), np.array(Ps))
+    change = np.linalg.norm(sc.inertial_momentum(q, H) - sc.inertial_momentum(qs[0], Hs[0]))
+    assert change > 0.05 * np.linalg.norm(tau) * 2.0          # the torque did move H_I
+    # measured (100 steps): worst 2.5e-11 N.m.s, 1.9e-12 of the largest |H|, over 300 seeds
+    assert np.max(np.linalg.norm(r, axis=1)) <= 1e-10 * np.max(np.linalg.norm(Hs, axis=1))
+
+
+def test_a_zero_external_torque_is_the_torque_free_propagation_bit_for_bit():
+    rng = np.random.default_rng(3)
+    I_inv = np.linalg.inv(random_inertia(rng))
+    q, H, h, hd = random_quaternion(rng), rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+    q1, H1 = sc.propagate_momentum(I_inv, q, H, h, hd, 0.01, 2)
+    q2, H2, P = sc.propagate_disturbed(I_inv, q, H, h, hd, np.zeros(3), 0.01, 2)
+    assert np.array_equal(q1, q2) and np.array_equal(H1, H2) and np.array_equal(P, np.zeros(3))
+
+
+def test_the_tracking_errors_obey_eq_6_1_with_the_rate_error():
+    """A target turning at a constant rate omega_t in its own axes, q_t_dot = 1/2 q_t (x) (0, omega_t):
+    the error quaternion q_t^* (x) q moves as 1/2 q_e (x) (0, omega - R(q_e)^T omega_t), which is what
+    lets eqs. 6.4-6.5 take the rate error (central differences, to their accuracy)."""
+    rng = np.random.default_rng(11)
+    q, q_t = random_quaternion(rng), random_quaternion(rng)
+    w, w_t = rng.normal(size=3) * 0.4, rng.normal(size=3) * 0.4
+    eps = 1e-6
+
+    def errors(s):
+        qs = sc.normalize_quaternion(q + s * sc.quat_rate(q, w))
+        qts = sc.normalize_quaternion(q_t + s * sc.quat_rate(q_t, w_t))
+        return sc.error_quaternion(qs, qts)
+    qe_dot = (errors(eps) - errors(-eps)) / (2 * eps)
+    qe, we = sc.tracking_error(q, w, q_t, w_t)
+    np.testing.assert_allclose(qe_dot, sc.quat_rate(qe, we), rtol=0, atol=1e-9)
+    assert np.linalg.norm(we - w) > 0.1                       # the target's rate did count
+    # a fixed target: the rate error is the body rate itself (the thesis's law), bit for bit
+    for fixed in (None, np.zeros(3)):
+        qe0, we0 = sc.tracking_error(q, w, q_t, fixed)
+        assert np.array_equal(qe0, sc.error_quaternion(q, q_t)) and np.array_equal(we0, w)
