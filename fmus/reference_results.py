@@ -81,6 +81,11 @@ _SIGMA, _DRIFT = np.array([0.4, -0.9, 1.3, 0.2]), np.array([0.05, 0.05, -0.05, -
 _TORQUE = [(t, [0.2 * np.cos(t), 0.15 * np.sin(t), 0.1 + 0.05 * t]) for t in np.linspace(0.0, 2.0, 9)]
 # Spacecraft: coasting with an initial rate while the CMG momentum ramps up and holds
 _H = [0.2, -0.1, 0.15]          # reached at 2 s; torque_cmg = dh/dt = _H / 2 s, then 0 from 2.005 s
+_H_DOT, _H_END, _NONE = list(np.divide(_H, 2.0)), list(np.multiply(_H, 2.005 / 2.0)), [0.0] * 3
+# then a constant external torque, and a commanded target (the inputs left at zero: none, the parameter's)
+_TAU_EXT, _NO_TARGET, _W_TARGET = [0.02, -0.01, 0.03], [0.0] * 4, [0.0, 0.0, 0.1]
+_TARGET = [1.0, 0.0, 0.0, 0.0]
+_TARGET_END = [float(np.cos(0.1 * 0.995 / 2)), 0.0, 0.0, float(np.sin(0.1 * 0.995 / 2))]
 
 CASES = (
     Case("CmgArray", "cmg_array", "piecewise gimbal rate command: constant, a step at 1.005 s, a ramp to 0 "
@@ -96,11 +101,21 @@ CASES = (
          tuple((float(t), {**_vec("torque_cmd", tau), **_vec("gimbal_angle", _SIGMA + _DRIFT * t), **_WORKING})
                for t, tau in _TORQUE)),
     Case("Spacecraft", "spacecraft", "coasting from omega0 = (0.05, -0.02, 0.03) rad/s while the CMG momentum "
-         "ramps to (0.2, -0.1, 0.15) N.m.s over 2 s and holds", 5.0, 0.01, _vec("omega0", [0.05, -0.02, 0.03]),
-         ((0.0, {**_vec("h_cmg", [0.0] * 3), **_vec("torque_cmg", np.divide(_H, 2.0))}),
-          (2.005, {**_vec("h_cmg", np.multiply(_H, 2.005 / 2.0)), **_vec("torque_cmg", np.divide(_H, 2.0))}),
-          (2.005, {**_vec("h_cmg", np.multiply(_H, 2.005 / 2.0)), **_vec("torque_cmg", [0.0] * 3)}),
-          (5.0, {**_vec("h_cmg", np.multiply(_H, 2.005 / 2.0)), **_vec("torque_cmg", [0.0] * 3)}))),
+         "ramps to (0.2, -0.1, 0.15) N.m.s over 2 s and holds; from 3.005 s an external torque (0.02, -0.01, "
+         "0.03) N.m, from 4.005 s a commanded target turning at (0, 0, 0.1) rad/s", 5.0, 0.01,
+         _vec("omega0", [0.05, -0.02, 0.03]),
+         tuple((t, {**_vec("h_cmg", h), **_vec("torque_cmg", tc), **_vec("torque_ext", te), **_vec("q_target_cmd", qt),
+                    **_vec("omega_target", wt)})
+               for t, h, tc, te, qt, wt in (
+                   (0.0, [0.0] * 3, _H_DOT, _NONE, _NO_TARGET, _NONE),
+                   (2.005, _H_END, _H_DOT, _NONE, _NO_TARGET, _NONE),
+                   (2.005, _H_END, _NONE, _NONE, _NO_TARGET, _NONE),
+                   (3.005, _H_END, _NONE, _NONE, _NO_TARGET, _NONE),
+                   (3.005, _H_END, _NONE, _TAU_EXT, _NO_TARGET, _NONE),
+                   (4.005, _H_END, _NONE, _TAU_EXT, _NO_TARGET, _NONE),
+                   (4.005, _H_END, _NONE, _TAU_EXT, _TARGET, _W_TARGET),
+                   # q_target_cmd is interpolated linearly between rows: the target turns at about omega_target
+                   (5.0, _H_END, _NONE, _TAU_EXT, _TARGET_END, _W_TARGET)))),
 )
 
 CASE = {c.model: c for c in CASES}
