@@ -439,3 +439,49 @@ def test_skipped_exchanges_do_not_change_the_result(fmu_dir, tmp_path, monkeypat
     full = run(tmp_path / "full")
     assert calls["set"] > 0 and calls["get"] > 0
     assert lean == full
+
+
+@pytest.mark.slow
+def test_a_constant_disturbance_fills_the_array_until_it_saturates_and_the_summary_says_when(runs):
+    """disturbance_saturation.toml: 0.1 N.m about x while the law holds the identity.  The array absorbs
+    the impulse (dh/dt = torque_ext) until |h| meets the envelope along x, at envelope / torque; the
+    body meanwhile sits at the offset k bv_e = torque_ext; after saturation the disturbance turns it.
+    The momentum balance H_I(t) - H_I(0) = impulse_ext holds throughout."""
+    res = runs("disturbance_saturation")
+    s, t = res.summary, res.data[:, 0]
+    envelope = envelope_extent(pyramid(1.15), [1.0, 0.0, 0.0])             # 3.628 N.m.s
+    # measured: saturated at 36.36 s with |h| = 3.6271 N.m.s (envelope / torque = 36.28 s)
+    assert s["saturation_time"] == pytest.approx(envelope / 0.1, rel=5e-3)
+    assert s["saturation_h"] == pytest.approx(envelope, rel=1e-3)
+    assert s["t_lost_for_good"] <= s["saturation_time"] and s["encounters"][0]["kind"] == "saturation"
+    att = column(res.columns, res.data, "spacecraft.att_error")
+    # before it: the offset 2 asin(torque / k) = 0.1000 rad (measured 0.0991 at 30 s, still settling)
+    assert att[np.argmin(np.abs(t - 30.0))] == pytest.approx(2 * np.arcsin(0.1 / 2.0), rel=0.015)
+    assert s["completed"] is False and s["final_att_error"] > 0.5          # measured 0.73 rad at 50 s
+    # the body turned about x only, so |impulse| = torque x T (measured 5 - 8e-8 N.m.s)
+    assert s["external_impulse"] == pytest.approx(0.1 * 50.0, rel=1e-6)
+    assert s["momentum_drift"] < 1e-12                                      # N.m.s, measured 3.6e-14
+    impulse = column(res.columns, res.data, "spacecraft.impulse_ext")
+    k = np.argmin(np.abs(t - 20.0))
+    np.testing.assert_allclose(impulse[k], [0.1 * t[k], 0.0, 0.0], rtol=0, atol=2e-3)
+    assert s["reference"]["available"]
+
+
+@pytest.mark.slow
+def test_a_commanded_moving_target_is_tracked(runs):
+    """tracking.toml: from rest, a target turning about z at 0.05 rad/s through q_target_cmd and
+    omega_target.  The body settles onto it, turning with it while the array holds -I_z omega_t, and the
+    monolithic reference, given the same inputs, agrees."""
+    res = runs("tracking")
+    s, t = res.summary, res.data[:, 0]
+    att = column(res.columns, res.data, "spacecraft.att_error")
+    assert att.max() > 0.05                                   # a real start-up transient (measured 0.060 rad)
+    # settled: the error left is one communication step of the target's motion, 0.05 rad/s x 0.01 s = 5e-4
+    # rad (the law sees the target set for the step before), plus the table's chords (up to 6.3e-5 rad):
+    # measured 4.9e-4 to 5.6e-4 rad from 30 s on
+    assert np.all(att[t >= 30.0] < 0.05 * 0.01 + 1e-4)
+    assert s["completed"] is True
+    h = column(res.columns, res.data, "cmg.h")
+    np.testing.assert_allclose(h[-1], [0.0, 0.0, -10.0 * 0.05], rtol=0, atol=1e-3)
+    assert s["momentum_drift"] < 1e-12 and s["external_impulse"] == 0.0
+    assert s["reference"]["available"] and s["reference"]["final_attitude_rad"] < 1e-3   # measured 3.7e-4

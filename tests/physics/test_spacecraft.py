@@ -354,3 +354,33 @@ def test_the_tracking_errors_obey_eq_6_1_with_the_rate_error():
     for fixed in (None, np.zeros(3)):
         qe0, we0 = sc.tracking_error(q, w, q_t, fixed)
         assert np.array_equal(qe0, sc.error_quaternion(q, q_t)) and np.array_equal(we0, w)
+
+
+@PROPS
+@given(seed=seeds)
+def test_the_rate_of_v_under_the_tracking_law_is_the_one_docs_theory_gives(seed):
+    """docs/theory.md (moving targets): with dh/dt = k bv_e + K omega_e,
+    V_dot = -omega_e^T K omega_e + omega_e . (tau_ext - omega x H + I (omega_e x C omega_t) - I C omega_t_dot),
+    C = R(beta_e)^T; checked by central differences along the flow of body, array and target."""
+    rng = np.random.default_rng(seed)
+    I = random_inertia(rng)
+    I_inv = np.linalg.inv(I)
+    k, K = 2.0, rng.uniform(1.0, 10.0, 3)
+    q, q_t = random_quaternion(rng), random_quaternion(rng)
+    w, w_t, w_t_dot = (rng.normal(size=3) * 0.3 for _ in range(3))
+    h, tau = rng.normal(size=3), rng.normal(size=3) * 0.1
+
+    def V(s, flow):
+        qs, ws, qts, wts = (x + s * d for x, d in zip((q, w, q_t, w_t), flow))
+        qe, we = sc.tracking_error(qs, ws, qts, wts)
+        return sc.lyapunov(qe, we, I, k)
+
+    qe, we = sc.tracking_error(q, w, q_t, w_t)
+    h_dot = sc.control_torque(qe, we, k, K)
+    flow = (sc.quat_rate(q, w), sc.omega_dot(I, I_inv, w, h, h_dot, tau), sc.quat_rate(q_t, w_t), w_t_dot)
+    eps = 1e-6
+    V_dot = (V(eps, flow) - V(-eps, flow)) / (2 * eps)
+    C = sc.rotation_matrix(qe).T
+    H = I @ w + h
+    expected = -we @ (K * we) + we @ (tau - np.cross(w, H) + I @ np.cross(we, C @ w_t) - I @ C @ w_t_dot)
+    assert V_dot == pytest.approx(expected, rel=1e-6, abs=1e-9)
