@@ -352,9 +352,13 @@ def format_summary(s: dict, out_dir) -> str:
                      f"{num(s.get('envelope_reached'), '.3f')}")
     for f in s.get("failures", []):
         lines.append(f"  gimbal {f['gimbal']} failed at t = {f['time']:g} s")
+    if s.get("saturation_time") is not None:
+        lines.append(f"  the array saturated at t = {s['saturation_time']:.3f} s, |h| = {s['saturation_h']:.4f} N.m.s")
     if s.get("final_att_error") is not None:
-        lines.append(f"  final attitude error {s['final_att_error']:.3e} rad; momentum drift "
-                     f"{s['momentum_drift']:.2e} N.m.s; maneuver "
+        ext = s.get("external_impulse") or 0.0
+        lines.append(f"  final attitude error {s['final_att_error']:.3e} rad; momentum "
+                     + (f"balance residual {s['momentum_drift']:.2e} N.m.s against an external impulse of "
+                        f"{ext:.4g} N.m.s" if ext else f"drift {s['momentum_drift']:.2e} N.m.s") + "; maneuver "
                      + ("completed" if s["completed"] else f"NOT completed: {s['why_not_completed']}"))
     ref = s.get("reference")
     if ref:

@@ -19,8 +19,8 @@ torque the same RK4 stages integrate its inertial impulse, output as impulse_ext
 R(q) H - R(q0) H0 = impulse_ext to the integrator's accuracy.
 Over a communication step the CMG inputs are held as a pair: torque_cmg constant
 and the momentum ramping with it, h_cmg(t) = h_cmg + torque_cmg (t - t_k).
-Classical RK4 with equal internal steps of at most 5 ms.  |H| is conserved to
-the integrator's accuracy however the CMG momentum that arrives at the next
+Classical RK4 with equal internal steps of at most 5 ms.  Without an external
+torque |H| is conserved to the integrator's accuracy however the CMG momentum that arrives at the next
 communication point differs from the ramp (the coupling error goes into omega,
 not into the momentum), and omega, torque_cmd and V follow the h_cmg input
 directly (declared as direct feedthrough).  H0 = I omega0 + h_cmg(t0).
