@@ -22,27 +22,31 @@ from .columns import OUTCOME_COLUMNS
 _ONE_AT_A_TIME = threading.Lock()
 
 
-def run_one(spec: dict, stop=None) -> dict:
+def run_one(spec: dict, files: dict, stop=None, tmp_root=None) -> dict:
     """One run of a sweep: co-simulate in a temporary folder (deleted afterwards) and return its row.
 
+    ``files``: {digest: path} of the files the spec names by digest (its scenario and the FMU of each
+    instance; :mod:`orchestrator.content`).  ``tmp_root``: the folder to make the temporary one in
+    (the local pool's scratch folder, which the sweep removes at its end; else the system's).
     Never raises for a failing run: its outcome is ``failed: <message>``.  ``stop``: as for
     run_scenario, polled between steps; a stopped run raises run.Interrupted (not a finished run, no row).
     """
     with _ONE_AT_A_TIME:
-        return _run_one(spec, stop)
+        return _run_one(spec, files, stop, tmp_root)
 
 
-def _run_one(spec: dict, stop) -> dict:
+def _run_one(spec: dict, files: dict, stop, tmp_root) -> dict:
     from .run import Interrupted, run_scenario
     row = _blank_row(spec)
     t0 = time.perf_counter()
-    root = spec.get("tmp_root")          # the sweep's scratch folder, removed by the sweep at its end
-    tmp = tempfile.mkdtemp(prefix="cmgsim-run-", dir=root if root and os.path.isdir(root) else None)
+    tmp = tempfile.mkdtemp(prefix="cmgsim-run-", dir=tmp_root if tmp_root and os.path.isdir(tmp_root) else None)
+    fmus = {inst: str(files[h]) for inst, h in spec["fmus"].items()}
     try:
-        res = run_scenario(spec["scenario"], spec["overrides"], out_dir=Path(tmp) / "run", step=spec["step"],
-                           master=spec["master"], fmu_dir=spec["fmu_dir"], figures=False, compare_reference=False,
-                           stop_time=spec["stop_time"], inputs=spec["inputs"], stop=stop,
-                           rebuild=False)    # the sweep's snapshot as it is: never rebuilt under the runs
+        # every instance is given its FMU file (the sweep's snapshot as it is: never rebuilt under the
+        # runs), so no FMU is looked for in fmu_dir, the run's own empty folder
+        res = run_scenario(files[spec["scenario"]], spec["overrides"], out_dir=Path(tmp) / "run", step=spec["step"],
+                           master=spec["master"], fmu_dir=tmp, fmus=fmus, figures=False, compare_reference=False,
+                           stop_time=spec["stop_time"], inputs=spec["inputs"], stop=stop, rebuild=False)
         row.update(outcome(res.columns, res.data, res.summary, res.score))
         ideal = spec["values"].get("slew.ideal_settling_time")
         if ideal is not None and row["settling_time"] is not None:

@@ -31,14 +31,15 @@ class RunResult:
 def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_dir="build/fmus",
                  progress=None, figures=True, compare_reference=True, stop_time=None,
                  inputs: dict | None = None, checkpoint_every: float | None = None,
-                 rebuild: bool = True, stop=None) -> RunResult:
+                 rebuild: bool = True, stop=None, fmus: dict[str, str] | None = None) -> RunResult:
     """Co-simulate a scenario file; see `cmgsim run --help`.
 
     ``overrides``: (instance.variable, value) parameter settings on top of the scenario's;
     ``inputs``: {instance.input: value or table} replacing or adding scenario [inputs] entries;
     ``checkpoint_every``: simulated seconds between checkpoints (out_dir/checkpoint.json);
     ``rebuild``: False uses the FMUs in fmu_dir as they are (no check against the sources, no build;
-    a missing one is a ScenarioError naming it).
+    a missing one is a ScenarioError naming it);
+    ``fmus``: {instance: absolute .fmu path} replacing the scenario's [fmus] entries.
 
     Reports and stops through callbacks (the caller presents and decides; the run installs no signal
     handler):
@@ -57,13 +58,13 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     """
     if checkpoint_every is not None and not checkpoint_every > 0:
         raise ScenarioError(f"--checkpoint-every {checkpoint_every!r} must be positive (simulated seconds)")
-    scen = prepare_scenario(path, step, master, stop_time, inputs)
+    scen = prepare_scenario(path, step, master, stop_time, inputs, fmus)
     out = Path(out_dir) if out_dir is not None else Path("out") / Path(path).stem
     fmu_dir = ensure_fmus(Path(fmu_dir)) if rebuild else Path(fmu_dir)
     sim = CoSimulation(scen, fmu_dir, list(overrides))
     plan = {"scenario": str(Path(path).resolve()), "overrides": list(overrides), "step": scen.step,
             "master": scen.master, "stop_time": scen.stop_time, "inputs": inputs or {},
-            "fmu_dir": str(Path(fmu_dir).resolve()), "checkpoint_every": checkpoint_every,
+            "fmu_dir": str(Path(fmu_dir).resolve()), "fmus": dict(fmus or {}), "checkpoint_every": checkpoint_every,
             "figures": figures, "compare_reference": compare_reference}
     return _execute(sim, out, plan, progress, stop, resume=None)
 
@@ -83,7 +84,8 @@ def resume_run(out_dir, progress=None, stop=None) -> RunResult:
         plan = ck["plan"]
     except (json.JSONDecodeError, KeyError) as exc:
         raise ScenarioError(f"{ck_path}: not a cmgsim checkpoint ({exc})") from None
-    scen = prepare_scenario(plan["scenario"], plan["step"], plan["master"], plan["stop_time"], plan["inputs"])
+    scen = prepare_scenario(plan["scenario"], plan["step"], plan["master"], plan["stop_time"], plan["inputs"],
+                            plan.get("fmus"))
     sim = CoSimulation(scen, Path(plan["fmu_dir"]), [tuple(o) for o in plan["overrides"]])
     if not (out / "result.csv").is_file():
         raise ScenarioError(f"{out}: result.csv is missing; the checkpoint cannot be resumed")

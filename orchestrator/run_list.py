@@ -25,7 +25,7 @@ def load_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
     sw = read_sweep(path, fmu_dir, rebuild)
     draws = _draws(sw)
     for g, point in enumerate(sw.grid_points):
-        spec = _spec(sw, g, point, 0, draws, fmu_dir)
+        spec = _spec(sw, g, point, 0, draws, None)
         try:
             trial = prepare_scenario(sw.scenario, sw.experiment.get("step"), sw.experiment.get("master"),
                                      sw.experiment.get("stop_time"), spec["inputs"])
@@ -112,7 +112,7 @@ def _draws(sw: Sweep) -> dict[str, np.ndarray]:
     return out
 
 
-def _spec(sw: Sweep, g: int, point: tuple, r: int, draws: dict, fmu_dir) -> dict:
+def _spec(sw: Sweep, g: int, point: tuple, r: int, draws: dict, content) -> dict:
     values, overrides, inputs = {}, list(sw.parameters.items()), dict(sw.inputs)
     chosen = dict(zip((v.key for v in sw.grid), point))
     for v in sw.vary:
@@ -129,15 +129,18 @@ def _spec(sw: Sweep, g: int, point: tuple, r: int, draws: dict, fmu_dir) -> dict
         overrides += slews["overrides"][r]
     law = next((val for k, val in overrides if k == sw.law_key), sw.base_law)
     return {"run_id": r * len(sw.grid_points) + g, "draw": r, "law": int(law), "values": values,
-            "scenario": str(sw.scenario), "fmu_dir": str(fmu_dir), "overrides": overrides, "inputs": inputs,
+            "scenario": None if content is None else content.scenario,    # (None: load_sweep's trial)
+            "fmus": None if content is None else content.fmus,
+            "overrides": overrides, "inputs": inputs,
             "step": sw.experiment.get("step"), "stop_time": sw.experiment.get("stop_time"),
             "master": sw.experiment.get("master")}
 
 
-def run_specs(sw: Sweep, fmu_dir) -> list[dict]:
-    """Every run of the sweep, in run_id order."""
+def run_specs(sw: Sweep, content) -> list[dict]:
+    """Every run of the sweep, in run_id order; its files (scenario, FMUs) are named by their digests
+    in ``content`` (:func:`orchestrator.content.sweep_content`), so that a spec is small and means the
+    same on any machine: its varied values, parameter settings, inputs and experiment fields."""
     draws, points = _draws(sw), sw.grid_points
-    specs = [_spec(sw, g, p, r, draws, Path(fmu_dir).resolve()) for r in range(sw.runs)
-             for g, p in enumerate(points)]
+    specs = [_spec(sw, g, p, r, draws, content) for r in range(sw.runs) for g, p in enumerate(points)]
     assert [s["run_id"] for s in specs] == list(range(len(specs)))
     return specs

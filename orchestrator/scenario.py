@@ -226,13 +226,20 @@ def load_scenario(path: str | Path) -> Scenario:
     return scen
 
 
-def prepare_scenario(path, step=None, master=None, stop_time=None, inputs: dict | None = None) -> Scenario:
+def prepare_scenario(path, step=None, master=None, stop_time=None, inputs: dict | None = None,
+                     fmus: dict[str, str] | None = None) -> Scenario:
     """The scenario file with the experiment fields given on the command line (or by a sweep file)
     on top: ``step``, ``master``, ``stop_time`` (None keeps the file's; Scenario.given records the
     option, to blame it) and ``inputs``, {instance.input: value or table} replacing or adding [inputs]
-    entries.  The experiment is checked by CoSimulation (check_experiment), not here.
+    entries.  ``fmus``: {instance: absolute .fmu path} replacing [fmus] entries (a sweep's run on a
+    worker, with the FMUs it was sent).  The experiment is checked by CoSimulation (check_experiment),
+    not here.
     """
     scen = load_scenario(path)
+    for inst, fmu in (fmus or {}).items():
+        if inst not in scen.fmus:
+            raise scen.error(f"no instance {inst!r} to give the FMU {fmu}")
+        scen.fmus[inst] = str(fmu)
     for key, option, value in (("step", "--step", step), ("master", "--master", master),
                                ("stop_time", "--stop", stop_time)):
         if value is not None:

@@ -52,9 +52,11 @@ ordered draw by draw (all grid points of draw 0, then of draw 1, ...) and
 Each run is one call of :func:`orchestrator.outcome.run_one` (a co-simulation with its own FMU
 instances in a temporary folder, removed afterwards) in a worker process: a local
 process pool (default: one worker per core) or, with ``scheduler``, an existing Dask
-distributed cluster (its workers need cmgsim installed and must see the scenario and
-``OUT/fmus`` at the same paths, i.e. a shared file system; a run holds a process-wide
-lock, so a worker with several threads still runs one co-simulation at a time).  Rows
+distributed cluster.  A run's spec names the scenario and the FMUs by content (their sha256,
+:mod:`orchestrator.content`), so a Dask worker needs only cmgsim installed and no disk shared
+with the client: each worker is sent the scenario's text and the FMUs' bytes once and keeps
+them by hash, every run sends only its spec, and its row comes back as data (a run holds a
+process-wide lock, so a worker with several threads still runs one co-simulation at a time).  Rows
 are appended to ``OUT/runs.csv`` as runs finish (the order differs between
 schedulers; ``run_id`` identifies a row); ``resume`` skips the run_ids already there.
 ``OUT/fmus/`` holds the FMUs every run of the sweep uses (a copy made when it starts,
@@ -76,11 +78,11 @@ those of the working gimbals, shifted by the momentum h_f of the failed ones, wh
 The code, by job: :mod:`orchestrator.sweep_file` (the schema, read and checked),
 :mod:`orchestrator.run_list` (draws, [slews] and the run list), :mod:`orchestrator.outcome` (one run
 and its row), :mod:`orchestrator.runs_csv` (runs.csv), this module (the process pool, Dask, the FMU
-snapshot and the hashes that resume checks); the commands are in :mod:`orchestrator.cli`.
+snapshot and the hashes that resume checks), :mod:`orchestrator.content` (the files of the runs by hash);
+the commands are in :mod:`orchestrator.cli`.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -89,6 +91,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .content import digest, materialize, sweep_content
 from .outcome import failed_row, run_one
 from .run_list import load_sweep, run_specs
 from .runs_csv import RowWriter, read_rows, replace_rows
@@ -113,8 +116,11 @@ class SweepResult:
     complete: bool
 
 
-def _worker_main(conn):
-    """A worker process: run the specs that arrive on conn, one at a time, and send back each row."""
+def _worker_main(conn, files: dict, scratch: str | None):
+    """A worker process: run the specs that arrive on conn, one at a time, and send back each row.
+
+    ``files``: {digest: path} of the sweep's files on this disk; ``scratch``: the folder for the runs'
+    temporary folders."""
     # one worker per core: BLAS threads inside a worker would only compete with the other workers
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
@@ -132,7 +138,7 @@ def _worker_main(conn):
             continue
         try:
             with Signals() as signals:     # this process's SIGTERM or SIGINT stops the run between steps
-                row = run_one(msg, stop=signals.stop)
+                row = run_one(msg, files, stop=signals.stop, tmp_root=scratch)
             conn.send(("row", row))
         except Interrupted as exc:         # SIGTERM or Ctrl-C during a run: no row, stop
             conn.send(("interrupted", str(exc)))
@@ -148,9 +154,10 @@ class _Worker:
     dies, however it dies, leaves no lock held: concurrent.futures.ProcessPoolExecutor can hang for
     good when a worker is killed while taking work from its shared queue)."""
 
-    def __init__(self, ctx):
+    def __init__(self, ctx, files: dict | None = None, scratch: str | None = None):
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_worker_main, args=(child,), daemon=True, name="cmgsim-sweep-worker")
+        self.proc = ctx.Process(target=_worker_main, args=(child, files or {}, scratch), daemon=True,
+                                name="cmgsim-sweep-worker")
         self.proc.start()
         child.close()
         self.spec = None
@@ -179,8 +186,11 @@ def _workers_start(ctx) -> bool:
         w.stop(wait=1.0)
 
 
-def _run_pool(specs: list[dict], workers: int, emit):
+def _run_pool(specs: list[dict], workers: int, emit, files: dict, scratch: str):
     """Run specs in `workers` worker processes (spawned), one run each at a time; emit(row) as each ends.
+
+    The workers share this disk: they find the files the specs name by digest at ``files``, {digest:
+    path}, and make the runs' temporary folders in ``scratch``.
 
     A run whose worker dies (a crash inside an FMU, or killed) is run once more in a fresh worker;
     if that one dies too, the run becomes a failed row, unless a fresh worker cannot even answer a
@@ -194,7 +204,7 @@ def _run_pool(specs: list[dict], workers: int, emit):
 
     ctx = multiprocessing.get_context("spawn")     # fresh interpreters: no FMU state inherited
     pending, deaths, interrupted = deque(specs), Counter(), 0
-    pool = [_Worker(ctx) for _ in range(workers)]
+    pool = [_Worker(ctx, files, scratch) for _ in range(workers)]
     try:
         while True:
             for w in pool:
@@ -232,13 +242,13 @@ def _run_pool(specs: list[dict], workers: int, emit):
                     pending.appendleft(w.spec)
                     w.spec = None
                     w.conn.close()
-                    pool[k] = _Worker(ctx)
+                    pool[k] = _Worker(ctx, files, scratch)
                     continue
                 if w.proc.is_alive():
                     continue
                 spec, w.spec = w.spec, None       # the worker died during this run
                 w.conn.close()
-                pool[k] = _Worker(ctx)
+                pool[k] = _Worker(ctx, files, scratch)
                 deaths[spec["run_id"]] += 1
                 if deaths[spec["run_id"]] < 2:
                     pending.appendleft(spec)
@@ -259,8 +269,23 @@ def _run_pool(specs: list[dict], workers: int, emit):
             w.stop(wait=5.0 if w.proc.is_alive() else 0.1)
 
 
-def _run_dask(specs: list[dict], scheduler, emit):
-    """Run specs on a Dask distributed cluster (an address or a Client); emit(row) as each finishes."""
+def _run_shipped(spec: dict, bundle: dict) -> dict:
+    """A run on a Dask worker: the bundle's files written to this worker's disk (once; content.materialize),
+    then the run, whose row comes back as data."""
+    return run_one(spec, materialize(bundle))
+
+
+def _run_dask(specs: list[dict], scheduler, emit, content):
+    """Run specs on a Dask distributed cluster (an address or a Client); emit(row) as each finishes.
+
+    The workers need to share no disk with this process: the scenario's text and the FMUs' bytes
+    (content.bundle()) go to every worker once, scattered with broadcast=True, so that each worker
+    holds them in memory for the sweep (a worker that joins later fetches them from a peer the first
+    time it is given a run) and writes them to its own disk once, by digest; every run's task carries
+    only its spec, which names them by digest, and returns its row.  (A WorkerPlugin would also reach
+    later workers, but stays registered on the scheduler, bytes and all, after the sweep;
+    Client.upload_file is for Python modules.)
+    """
     try:
         from dask.distributed import Client, as_completed
     except ImportError:
@@ -275,9 +300,11 @@ def _run_dask(specs: list[dict], scheduler, emit):
             raise SweepError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({exc})") from None
     else:
         client = scheduler
+    bundle = None
     try:
-        futures = client.map(run_one, specs, key=[f"cmgsim-run-{s['run_id']}-{os.getpid()}-{id(specs)}"
-                                                   for s in specs], pure=False)
+        [bundle] = client.scatter([content.bundle()], broadcast=True, hash=False)
+        futures = client.map(_run_shipped, specs, bundle=bundle, pure=False,
+                             key=[f"cmgsim-run-{s['run_id']}-{os.getpid()}-{id(specs)}" for s in specs])
         by_key = {f.key: s for f, s in zip(futures, specs)}
         for fut in as_completed(futures):
             try:
@@ -289,19 +316,14 @@ def _run_dask(specs: list[dict], scheduler, emit):
             emit(row)
             fut.release()
     finally:
+        if bundle is not None:
+            bundle.release()
         if own:
             client.close()
 
 
-def _sha256(*parts: bytes) -> str:
-    h = hashlib.sha256()
-    for p in parts:
-        h.update(hashlib.sha256(p).digest())
-    return h.hexdigest()
-
-
 def _fmu_hashes(folder: Path) -> dict[str, str]:
-    return {f.name: _sha256(f.read_bytes()) for f in sorted(Path(folder).glob("*.fmu"))}
+    return {f.name: digest(f.read_bytes()) for f in sorted(Path(folder).glob("*.fmu"))}
 
 
 def _snapshot_fmus(fmu_dir, dest: Path) -> Path:
@@ -353,8 +375,8 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
     sw = load_sweep(sweep_path, fmus, rebuild=False) if continuing else load_sweep(sweep_path, fmu_dir)
     meta = {"sweep": str(Path(sweep_path).resolve()), "description": sw.description,
             "scenario": str(sw.scenario), "runs": sw.total, "seed": sw.seed,
-            "sweep_sha256": _sha256(sw.text.encode()),
-            "scenario_sha256": _sha256(sw.scenario.read_bytes()), "columns": sw.columns,
+            "sweep_sha256": digest(sw.text.encode()),
+            "scenario_sha256": digest(sw.scenario.read_bytes()), "columns": sw.columns,
             "thresholds": _thresholds()}
     done: set[int] = set()
     if existing is not None:
@@ -384,13 +406,13 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
         meta["fmus"] = _fmu_hashes(fmus)
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
 
-    todo = [s for s in run_specs(sw, fmus) if s["run_id"] not in done]
+    content = sweep_content(sw.scenario, fmus)
+    todo = [s for s in run_specs(sw, content) if s["run_id"] not in done]
     if limit is not None:
         todo = todo[:max(limit, 0)]
-    # the runs' temporary folders go in here, so that one left by a killed worker goes too
-    scratch = tempfile.mkdtemp(prefix="cmgsim-sweep-")
-    for s in todo:
-        s["tmp_root"] = scratch
+    # the local pool's runs make their temporary folders in here, so that one left by a killed worker
+    # goes too (a Dask worker uses its own disk)
+    scratch = tempfile.mkdtemp(prefix="cmgsim-sweep-") if scheduler is None else None
     writer = RowWriter(csv_path, sw.columns)
     progress = progress or (lambda done, total, failed: None)
     failed = 0
@@ -408,12 +430,13 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
         progress(len(done), sw.total, 0)
         if todo:
             if scheduler is None:
-                _run_pool(todo, min(workers, len(todo)), emit)
+                _run_pool(todo, min(workers, len(todo)), emit, content.paths, scratch)
             else:
-                _run_dask(todo, scheduler, emit)
+                _run_dask(todo, scheduler, emit, content)
     finally:
         writer.close()
-        shutil.rmtree(scratch, ignore_errors=True)
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
     label = f"{workers} worker process{'es' if workers != 1 else ''}" if scheduler is None else \
         f"Dask scheduler {scheduler if isinstance(scheduler, str) else 'client'}"
     return SweepResult(out, sw.total, len(done), ran, failed, round(time.perf_counter() - t0, 3), label,

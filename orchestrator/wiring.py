@@ -60,7 +60,8 @@ class Instance:
         return [n for n in self.variables if n.split("[")[0] == base and "[" in n]
 
 
-def _fmu_path(scen: Scenario, model: str, fmu_dir: Path) -> Path:
+def fmu_path(scen: Scenario, model: str, fmu_dir: Path) -> Path:
+    """The .fmu file of an instance's [fmus] entry: a path (relative to the scenario) or a model of fmu_dir."""
     if model.endswith(".fmu"):
         p = Path(model)
         return p if p.is_absolute() else (scen.path.parent / p)
@@ -87,7 +88,7 @@ class Wiring:
         check_experiment(scen)
         self.instances: dict[str, Instance] = {}
         for inst, model in scen.fmus.items():
-            path = _fmu_path(scen, model, Path(fmu_dir))
+            path = fmu_path(scen, model, Path(fmu_dir))
             if not path.is_file():
                 raise scen.error(f"instance {inst}: no FMU at {path}", inst)
             try:

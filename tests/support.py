@@ -68,3 +68,12 @@ def fd_grad(f, x, step=1e-5):
         d[i] = step
         g[i] = (f(x + d) - f(x - d)) / (2 * step)
     return g
+
+
+def sweep_runs(sw, fmu_dir) -> tuple[list[dict], dict]:
+    """(the run specs of a loaded sweep with the FMUs of fmu_dir, {digest: path} of the files they name),
+    the arguments of orchestrator.outcome.run_one as the local pool gives them."""
+    from orchestrator.content import sweep_content
+    from orchestrator.run_list import run_specs
+    content = sweep_content(sw.scenario, fmu_dir)
+    return run_specs(sw, content), content.paths

@@ -18,12 +18,12 @@ from orchestrator.report import law_stats, load_runs, markdown_table, write_repo
 from cmgphysics.scoring import settling_time
 from cmgphysics.thresholds import INTERNAL_FRACTION
 from orchestrator.outcome import run_one
-from orchestrator.run_list import load_sweep, run_specs
+from orchestrator.run_list import load_sweep
 from orchestrator.runs_csv import read_rows
 from orchestrator.sweep import run_sweep
 from orchestrator.sweep_file import SweepError
 
-from support import ROOT
+from support import ROOT, sweep_runs
 SIM1 = ROOT / "scenarios" / "sim1_constant_torque.toml"
 R2R = ROOT / "scenarios" / "rest_to_rest.toml"
 ELLIPTIC_H = 2 * np.cos(np.deg2rad(54.74))
@@ -82,7 +82,7 @@ def one_worker(small, fmu_dir, tmp_path_factory):
 
 def test_run_list_is_grid_times_draws_fixed_by_the_seed(small, fmu_dir, tmp_path):
     sw = load_sweep(small, fmu_dir)
-    specs = run_specs(sw, fmu_dir)
+    specs, _ = sweep_runs(sw, fmu_dir)
     assert [s["run_id"] for s in specs] == list(range(8))
     assert [s["law"] for s in specs] == [0, 4] * 4                 # draw by draw, every law per draw
     for s in specs:
@@ -95,13 +95,13 @@ def test_run_list_is_grid_times_draws_fixed_by_the_seed(small, fmu_dir, tmp_path
     assert specs[0]["values"]["steering.torque_cmd[1]"] == specs[1]["values"]["steering.torque_cmd[1]"]
     assert specs[0]["values"]["steering.torque_cmd[1]"] != specs[2]["values"]["steering.torque_cmd[1]"]
     # reloading gives the same draws; another seed other ones
-    again = run_specs(load_sweep(small, fmu_dir), fmu_dir)
+    again, _ = sweep_runs(load_sweep(small, fmu_dir), fmu_dir)
     assert [s["values"] for s in again] == [s["values"] for s in specs]
-    other = run_specs(load_sweep(write(tmp_path, SMALL.replace("seed = 7", "seed = 8")), fmu_dir), fmu_dir)
+    other, _ = sweep_runs(load_sweep(write(tmp_path, SMALL.replace("seed = 7", "seed = 8")), fmu_dir), fmu_dir)
     assert other[0]["values"]["steering.torque_cmd[1]"] != specs[0]["values"]["steering.torque_cmd[1]"]
     # each variable has its own stream: varying one more thing leaves the directions as they were
     more = SMALL + '"cmg.gimbal_angle0" = {distribution = "uniform", low = -0.1, high = 0.1}\n'
-    more_specs = run_specs(load_sweep(write(tmp_path, more, "more.toml"), fmu_dir), fmu_dir)
+    more_specs, _ = sweep_runs(load_sweep(write(tmp_path, more, "more.toml"), fmu_dir), fmu_dir)
     for s, t in zip(specs, more_specs):
         assert {k: v for k, v in t["values"].items() if not k.startswith("cmg.")} == s["values"]
         assert all(-0.1 <= t["values"][f"cmg.gimbal_angle0[{i}]"] < 0.1 for i in range(1, 5))
@@ -113,7 +113,7 @@ runs = 200
 [vary]
 "spacecraft.q_target" = {{distribution = "random_attitude"}}
 """
-    specs = run_specs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
+    specs, _ = sweep_runs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
     q = np.array([[s["values"][f"spacecraft.q_target[{i}]"] for i in range(1, 5)] for s in specs])
     assert np.allclose(np.linalg.norm(q, axis=1), 1.0)
     assert np.all(q[:, 0] >= 0)
@@ -167,7 +167,7 @@ def test_boolean_inputs_vary_by_grid_or_choice(fmu_dir, tmp_path):
 "cmg.failed[1]" = {{grid = [false, true]}}
 "steering.failed[1]" = {{grid = [false, true]}}
 """
-    specs = run_specs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
+    specs, _ = sweep_runs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
     assert [(s["inputs"]["cmg.failed[1]"], s["inputs"]["steering.failed[1]"]) for s in specs] == \
         [([False], [False]), ([False], [True]), ([True], [False]), ([True], [True])]
     bad = text.replace("{grid = [false, true]}", '{distribution = "uniform", low = 0, high = 1}', 1)
@@ -204,7 +204,8 @@ step = 0.01
 "steering.law" = {{grid = [0, 4]}}
 """
     sw = load_sweep(write(tmp_path, text), fmu_dir)
-    pinv, snm = (run_one(s) for s in run_specs(sw, fmu_dir))
+    specs, files = sweep_runs(sw, fmu_dir)
+    pinv, snm = (run_one(s, files) for s in specs)
     extent = envelope_extent(pyramid(1.0), [1.0, 0.0, 0.0])
     assert pinv["outcome"] == "internal_singularity"
     assert pinv["h_at_first_singular"] == pytest.approx(ELLIPTIC_H, abs=5e-3)
@@ -250,7 +251,8 @@ step = 0.01
 [vary]
 "steering.law" = {{grid = [3, 4]}}
 """
-    ej, snm = (run_one(s) for s in run_specs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir))
+    specs, files = sweep_runs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
+    ej, snm = (run_one(s, files) for s in specs)
     assert ej["outcome"] == "stalled" and ej["min_m"] > 1.0 and ej["t_first_singular"] is None
     assert 0.2 < ej["t_torque_lost"] < 0.6 and ej["max_h"] < 0.7
     assert ej["torque_lost_time"] == pytest.approx(1.0 - ej["t_torque_lost"], abs=0.02)
@@ -261,7 +263,8 @@ step = 0.01
 def test_a_failing_run_is_a_row(fmu_dir, tmp_path):
     text = f'scenario = "{SIM1}"\n[experiment]\nstop_time = 0.1\n[vary]\n"steering.rate_norm_max" = {{grid = [-1.0]}}\n'
     sw = load_sweep(write(tmp_path, text), fmu_dir)
-    row = run_one(run_specs(sw, fmu_dir)[0])
+    specs, files = sweep_runs(sw, fmu_dir)
+    row = run_one(specs[0], files)
     assert row["outcome"].startswith("failed: ") and "rate_norm_max" in row["outcome"]
     assert "\n" not in row["outcome"]
     assert row["run_id"] == 0 and row["min_m"] is None and row["wall_time_s"] >= 0
@@ -278,8 +281,9 @@ step = 0.05
 "spacecraft.q_target" = {{distribution = "random_attitude"}}
 """
     sw = load_sweep(write(tmp_path, text), fmu_dir)
-    for spec in run_specs(sw, fmu_dir):
-        row = run_one(spec)
+    specs, files = sweep_runs(sw, fmu_dir)
+    for spec in specs:
+        row = run_one(spec, files)
         assert row["outcome"] == "ok", row["outcome"]
         assert row["law"] == 4                                   # the scenario's law
         assert row["final_att_error"] > math.radians(1.0)      # 2 s is far from settled
@@ -592,8 +596,9 @@ def test_every_column_is_defined_once_with_its_thresholds(fmu_dir, tmp_path):
     assert "m_rel < 0.05" in text["n_encounters"] and "0.95" in text["t_reach_95"]
     assert definitions_markdown().count("\n") == len(COLUMNS) + 2
     # a row has exactly these outcome columns
-    row = run_one(run_specs(load_sweep(write(tmp_path, f'scenario = "{SIM1}"\n[experiment]\nstop_time = 0.2\n'),
-                                       fmu_dir), fmu_dir)[0])
+    specs, files = sweep_runs(load_sweep(write(tmp_path, f'scenario = "{SIM1}"\n[experiment]\nstop_time = 0.2\n'),
+                                         fmu_dir), fmu_dir)
+    row = run_one(specs[0], files)
     assert [k for k in row if k in OUTCOME_COLUMNS] == OUTCOME_COLUMNS
     assert row["outcome"] == "ok" and row["n_encounters"] == 0 and row["first_encounter_class"] is None
 
@@ -611,7 +616,7 @@ seed = 2
 [vary]
 "cmg.gimbal_angle0" = {{distribution = "zero_momentum"}}
 """
-    specs = run_specs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
+    specs, _ = sweep_runs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
     sigma = np.array([[s["values"][f"cmg.gimbal_angle0[{i}]"] for i in range(1, 5)] for s in specs])
     arr = pyramid(1.0, np.rad2deg(0.8))
     assert max(np.linalg.norm(arr.momentum(x)) for x in sigma) < 1e-9
@@ -619,8 +624,8 @@ seed = 2
     assert np.median([np.linalg.norm(pyramid(1.0).momentum(x)) for x in sigma]) > 1e-2
     assert np.all((-np.pi <= sigma) & (sigma < np.pi)) and np.all(sigma.std(axis=0) > 1.0)   # spread out
     assert specs[0]["overrides"][-1] == ("cmg.gimbal_angle0", list(sigma[0]))
-    fewer = run_specs(load_sweep(write(tmp_path, text.replace("runs = 40", "runs = 5"), "fewer.toml"), fmu_dir),
-                      fmu_dir)
+    fewer, _ = sweep_runs(load_sweep(write(tmp_path, text.replace("runs = 40", "runs = 5"), "fewer.toml"), fmu_dir),
+                          fmu_dir)
     assert [s["values"] for s in fewer] == [s["values"] for s in specs[:5]]
     with pytest.raises(SweepError, match="zero_momentum draws the initial gimbal angles of a CmgArray"):
         load_sweep(write(tmp_path, f'scenario = "{SIM1}"\nruns = 2\n[vary]\n"steering.C" = '

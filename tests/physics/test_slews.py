@@ -88,7 +88,7 @@ def test_an_array_far_from_its_limits_settles_like_the_ideal_actuator():
     assert np.max(np.abs(att - att_ideal[0])) < math.radians(1e-5)     # measured 1.8e-8 deg (0.9: 10 deg)
 
 
-from support import ROOT  # noqa: E402
+from support import ROOT, sweep_runs  # noqa: E402
 SLEW_SWEEP = f"""
 scenario = "{ROOT / 'scenarios' / 'random_slew.toml'}"
 runs = 2
@@ -146,19 +146,19 @@ def test_a_slew_sweep_run_asks_for_its_ratio_and_is_scored_against_the_ideal(fmu
     and settles within a few steps of the ideal actuator.  (At 0.54 the rate limit costs 0.77 s of
     more than 10 % torque error at the start, and the peak is 4 % lower.)"""
     from orchestrator.outcome import run_one
-    from orchestrator.run_list import load_sweep, run_specs
+    from orchestrator.run_list import load_sweep
     from orchestrator.sweep_file import SLEW_COLUMNS
     p = tmp_path / "s.toml"
     p.write_text(SLEW_SWEEP)
     sw = load_sweep(p, fmu_dir)
-    specs = run_specs(sw, fmu_dir)
+    specs, files = sweep_runs(sw, fmu_dir)
     assert [c for c in sw.columns if c.startswith("slew.")] == list(SLEW_COLUMNS)
     first = specs[0]["values"]
     assert 60 <= first["slew.angle_deg"] <= 120 and 0.25 <= first["slew.momentum_ratio"] <= 0.3
     # the first draws do not depend on runs
     p.write_text(SLEW_SWEEP.replace("runs = 2", "runs = 5"))
-    assert run_specs(load_sweep(p, fmu_dir), fmu_dir)[0]["values"] == first
-    row = run_one(specs[0])
+    assert sweep_runs(load_sweep(p, fmu_dir), fmu_dir)[0][0]["values"] == first
+    row = run_one(specs[0], files)
     assert row["outcome"] == "ok", row["outcome"]
     assert row["time_err_gt_10pct"] == 0.0
     assert row["max_h_frac"] == pytest.approx(first["slew.momentum_ratio"], rel=0.01)

@@ -1,0 +1,99 @@
+"""What a sweep's runs need, by content: the scenario's text and the FMUs' bytes, keyed by hash.
+
+A run spec (:mod:`orchestrator.run_list`) names its scenario and the FMU of each instance by
+:func:`digest` only, so that it means the same on any machine; where the files are is the business of
+whoever runs it, through a map {digest: path on this machine} (:func:`orchestrator.outcome.run_one`):
+
+* the local process pool's workers share the client's disk: the map points at the scenario file and
+  at the sweep's FMU snapshot where they are (:attr:`Content.paths`);
+* a worker of a Dask cluster may share no disk with the client: it is sent :meth:`Content.bundle`, the
+  files' names and bytes, once (the sweep scatters it to every worker), and :func:`materialize` writes
+  each file once per worker process into a temporary folder of its own, named by its digest.
+"""
+from __future__ import annotations
+
+import atexit
+import hashlib
+import shutil
+import tempfile
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+def digest(*parts: bytes) -> str:
+    """sha256 over the sha256 of each part (hex): the files' key, also in a sweep's sweep.json."""
+    h = hashlib.sha256()
+    for p in parts:
+        h.update(hashlib.sha256(p).digest())
+    return h.hexdigest()
+
+
+@dataclass
+class Content:
+    """The files of a sweep's runs: the scenario and the FMU of every instance, each by digest."""
+
+    scenario: str                                            #: digest of the scenario file
+    fmus: dict[str, str]                                     #: instance -> digest of its .fmu
+    paths: dict[str, Path] = field(default_factory=dict)     #: digest -> the file on this machine
+    data: dict[str, bytes] = field(default_factory=dict, repr=False)   #: digest -> its bytes, as hashed
+
+    def bundle(self) -> dict[str, tuple[str, bytes]]:
+        """{digest: (file name, bytes)}: what a worker that sees none of these files is sent."""
+        return {h: (self.paths[h].name, self.data[h]) for h in self.paths}
+
+
+def sweep_content(scenario, fmu_dir) -> Content:
+    """The Content of a scenario run with the FMUs of fmu_dir (a sweep's snapshot): its [fmus] entries
+    resolved as a run resolves them (a model of fmu_dir, or an .fmu path relative to the scenario),
+    each file read once and hashed."""
+    from .scenario import load_scenario
+    from .wiring import fmu_path
+
+    scen = load_scenario(scenario)
+    content = Content("", {})
+
+    def add(path: Path) -> str:
+        data = path.read_bytes()
+        h = digest(data)
+        content.paths.setdefault(h, path.resolve())
+        content.data.setdefault(h, data)
+        return h
+
+    content.scenario = add(Path(scenario))
+    content.fmus = {inst: add(fmu_path(scen, model, Path(fmu_dir))) for inst, model in scen.fmus.items()}
+    return content
+
+
+_lock = threading.Lock()
+_written: dict[str, Path] = {}        #: digest -> the file this process wrote (materialize)
+_folder: list[Path] = []              #: this process's cache folder, once made
+
+
+def materialize(bundle: dict[str, tuple[str, bytes]]) -> dict[str, Path]:
+    """{digest: path} of a bundle's files, each written at its first call in this process (into
+    <its temporary folder>/<digest>/<name>, removed when the process exits) and reused after.
+
+    A file whose bytes do not match its digest raises RuntimeError (the bundle was corrupted)."""
+    with _lock:
+        for h, (name, data) in bundle.items():
+            if h in _written and _written[h].is_file():      # (a temp cleaner may have removed it)
+                continue
+            if digest(data) != h:
+                raise RuntimeError(f"{name}: its bytes do not match the digest it was sent with ({h})")
+            if not _folder:
+                _folder.append(Path(tempfile.mkdtemp(prefix="cmgsim-content-")))
+                atexit.register(shutil.rmtree, _folder[0], True)
+            path = _folder[0] / h / Path(name).name
+            path.parent.mkdir(exist_ok=True)
+            tmp = path.with_name(path.name + ".part")
+            tmp.write_bytes(data)
+            tmp.replace(path)
+            _written[h] = path
+        return {h: _written[h] for h in bundle}
+
+
+def written() -> dict[str, str]:
+    """{digest: path} of the files this process has materialized (what a worker holds)."""
+    with _lock:
+        return {h: str(p) for h, p in _written.items()}
