@@ -356,6 +356,166 @@ def test_dask_cluster_gives_the_rows_of_the_process_pool(one_worker, small, fmu_
     assert res.ran == 8 and res.failed == 0 and res.complete
     same_rows(by_id(tmp_path), one_worker)
 
+# ------------------------------------------------------------------ workers that share no disk with the client
+
+def test_a_run_spec_names_its_files_by_content(small, fmu_dir, tmp_path):
+    """A spec carries the digests of the scenario and of each instance's FMU, no path and no bytes; the
+    bundle a worker is sent holds each file once, an .fmu path of the scenario's own included."""
+    import pickle
+    import shutil
+    from orchestrator.content import digest, sweep_content
+    specs, files = sweep_runs(load_sweep(small, fmu_dir), fmu_dir)
+    fmus = {"steering": digest((fmu_dir / "SteeringLaw.fmu").read_bytes()),
+            "cmg": digest((fmu_dir / "CmgArray.fmu").read_bytes())}
+    for s in specs:
+        assert (s["scenario"], s["fmus"]) == (digest(SIM1.read_bytes()), fmus)
+        assert str(SIM1) not in repr(s) and str(fmu_dir) not in repr(s)
+        assert len(pickle.dumps(s)) < 2000
+    assert files == {digest(SIM1.read_bytes()): SIM1, fmus["cmg"]: (fmu_dir / "CmgArray.fmu").resolve(),
+                     fmus["steering"]: (fmu_dir / "SteeringLaw.fmu").resolve()}
+    # a scenario naming an .fmu file (relative to itself) ships that file; the same bytes are sent once
+    shutil.copy(fmu_dir / "CmgArray.fmu", tmp_path / "my_array.fmu")
+    scen = write(tmp_path, SIM1.read_text().replace('cmg = "CmgArray"', 'cmg = "my_array.fmu"\nother = "CmgArray"'),
+                 "scen.toml")
+    content = sweep_content(scen, fmu_dir)
+    assert content.fmus == {"steering": fmus["steering"], "cmg": fmus["cmg"], "other": fmus["cmg"]}
+    bundle = content.bundle()
+    assert sorted(name for name, _ in bundle.values()) == ["SteeringLaw.fmu", "my_array.fmu", "scen.toml"]
+    assert all(digest(data) == h for h, (_, data) in bundle.items())
+    assert sum(len(data) for _, data in bundle.values()) > 500 * len(pickle.dumps(specs[0]))
+
+
+def test_a_worker_writes_each_file_once_and_refuses_bytes_that_do_not_match():
+    from orchestrator.content import digest, materialize, written
+    data = b"description = 'materialize test'\n" + str(id(object())).encode()
+    h = digest(data)
+    first = materialize({h: ("scen.toml", data)})
+    path = first[h]
+    assert path.name == "scen.toml" and path.parent.name == h and path.read_bytes() == data
+    before = path.stat()
+    assert materialize({h: ("scen.toml", data)}) == first
+    after = path.stat()
+    assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)      # not written again
+    assert written()[h] == str(path)
+    with pytest.raises(RuntimeError, match=r"other.toml: its bytes do not match the digest it was sent with"):
+        materialize({digest(data + b"x"): ("other.toml", data)})
+
+
+def _unshare_problem() -> str | None:
+    """Why a mount namespace cannot be made here (None: it can)."""
+    import shutil
+    import subprocess
+    if shutil.which("unshare") is None or shutil.which("mount") is None:
+        return "no unshare or mount command (util-linux)"
+    r = subprocess.run(["unshare", "--mount", "true"], capture_output=True, text=True)
+    return None if r.returncode == 0 else f"`unshare --mount` is not permitted here (it needs root): {r.stderr.strip()}"
+
+
+@pytest.fixture(scope="module")
+def isolated_workers(tmp_path_factory):
+    """(a Client, the workers' venv, their temporary folder): a `dask worker` with two worker processes in
+    a mount namespace of its own, where the client's folders (this repository, its venv, pytest's
+    temporary folders with the sweep file, the FMUs and OUT) are covered by empty tmpfs mounts.  Its
+    environment lies outside them: a venv with cmgsim installed from a wheel built from this repository,
+    the client venv's site-packages bound in read-only for the dependencies (numpy, fmpy, dask; a .pth
+    line puts them after the venv's own, and .pth files in them are not read, so no editable install of
+    cmgsim there is found)."""
+    problem = _unshare_problem()
+    if problem:
+        pytest.skip(problem)
+    distributed = pytest.importorskip("dask.distributed")
+    import os
+    import shutil
+    import signal
+    import subprocess
+    import sys
+    import sysconfig
+    import tempfile
+    env_dir = Path(tempfile.mkdtemp(prefix="cmgsim-worker-env-")).resolve()
+    hidden = [ROOT.resolve(), Path(sys.prefix).resolve(), tmp_path_factory.getbasetemp().resolve()]
+    assert not any(env_dir.is_relative_to(d) for d in hidden), env_dir
+    proc = cluster = client = None
+    try:
+        src = env_dir / "src"
+        shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", ".venv", "build", "out", "__pycache__",
+                                                                 "*.egg-info", ".pytest_cache", ".hypothesis"))
+        r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", env_dir / "dist", src],
+                           capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, f"pip wheel of cmgsim failed:\n{r.stdout}\n{r.stderr}"
+        wheel = next((env_dir / "dist").glob("cmgsim-*.whl"))
+        venv = env_dir / "venv"
+        subprocess.run([sys._base_executable, "-m", "venv", "--without-pip", venv], check=True)
+        python = venv / "bin" / "python"
+        purelib = Path(subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                                      capture_output=True, text=True, check=True).stdout.strip())
+        subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-index", "--target", purelib,
+                        wheel], check=True, capture_output=True)
+        deps = venv / "client-deps"
+        deps.mkdir()
+        (purelib / "client-deps.pth").write_text(f"{deps}\n")
+        work = env_dir / "tmp"
+        work.mkdir()
+        cluster = distributed.LocalCluster(n_workers=0, dashboard_address=None, silence_logs=40)
+        covers = "\n".join(f'if [ -d "{d}" ]; then mount -t tmpfs -o size=1m none "{d}"; fi' for d in hidden)
+        script = f"""set -e
+mount --bind "{sysconfig.get_paths()['purelib']}" "{deps}"
+mount -o remount,bind,ro "{deps}"
+{covers}
+cd "{work}"
+exec "{python}" -m distributed.cli.dask_worker {cluster.scheduler_address} --nworkers 2 --nthreads 1 \\
+    --no-dashboard --local-directory "{work}" --name isolated
+"""
+        env = {"PATH": "/usr/sbin:/usr/bin:/sbin:/bin", "HOME": str(work), "TMPDIR": str(work),
+               "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        proc = subprocess.Popen(["unshare", "--mount", "bash", "-c", script], env=env, start_new_session=True,
+                                stdout=subprocess.DEVNULL, stderr=open(env_dir / "worker.log", "w"))
+        client = distributed.Client(cluster)
+        try:
+            client.wait_for_workers(2, timeout=120)
+        except TimeoutError:
+            pytest.fail(f"the isolated workers did not start:\n{(env_dir / 'worker.log').read_text()[-3000:]}")
+        yield client, venv, work
+    finally:
+        if client is not None:
+            client.close()
+        if proc is not None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(10)
+        if cluster is not None:
+            cluster.close()
+        shutil.rmtree(env_dir, ignore_errors=True)
+
+
+def test_workers_that_cannot_see_the_clients_disk_give_the_rows_of_the_process_pool(
+        isolated_workers, one_worker, small, fmu_dir, tmp_path):
+    import os
+    from orchestrator.content import sweep_content
+    client, venv, work = isolated_workers
+    # the hiding works: no worker sees the scenario, the sweep file or an FMU of the client's
+    for path in (SIM1, small, fmu_dir / "CmgArray.fmu"):
+        assert path.is_file()
+        assert set(client.run(os.path.exists, str(path)).values()) == {False}, path
+        with pytest.raises(FileNotFoundError):
+            client.submit(open, str(path), "rb", pure=False).result()
+    origins = client.run(eval, "__import__('orchestrator').__file__")
+    assert len(origins) == 2 and all(Path(o).is_relative_to(venv) for o in origins.values()), origins
+    res = run_sweep(small, tmp_path, scheduler=client, fmu_dir=fmu_dir)
+    assert res.ran == 8 and res.failed == 0 and res.complete
+    same_rows(by_id(tmp_path), one_worker)
+    assert not any(p.name.startswith("cmgsim-run-") for p in tmp_path.rglob("*"))     # no scratch on the client
+    # a worker that ran runs wrote the scenario and the two FMUs once, by digest, into its own folder
+    content = sweep_content(SIM1, tmp_path / "fmus")
+    held = [files for files in client.run(eval, "__import__('orchestrator.content').content.written()").values()
+            if files]
+    assert held
+    for files in held:
+        assert set(files) == {content.scenario, *content.fmus.values()}
+        assert all(Path(p).is_relative_to(work) and Path(p).parent.name == h for h, p in files.items())
+
 
 @pytest.mark.parametrize("signame", ["SIGKILL", "SIGTERM"])
 def test_a_worker_killed_mid_sweep_loses_no_run(signame, one_worker, small, fmu_dir, tmp_path):
