@@ -436,7 +436,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", help="output folder (default out/<sweep name>)")
     sw.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     sw.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on an existing Dask distributed cluster instead, e.g. tcp://host:8786")
+                   help="run on an existing Dask distributed cluster instead, e.g. tcp://host:8786 (its "
+                        "workers need cmgsim installed, no disk shared with this machine)")
     sw.add_argument("--resume", action="store_true", help="continue OUT/runs.csv, skipping the run_ids in it")
     sw.add_argument("--retry-failed", action="store_true",
                    help="with --resume: run the runs whose row says failed again (their rows are replaced)")

@@ -39,8 +39,9 @@ class Content:
     data: dict[str, bytes] = field(default_factory=dict, repr=False)   #: digest -> its bytes, as hashed
 
     def bundle(self) -> dict[str, tuple[str, bytes]]:
-        """{digest: (file name, bytes)}: what a worker that sees none of these files is sent."""
-        return {h: (self.paths[h].name, self.data[h]) for h in self.paths}
+        """{digest: (the file's path here, bytes)}: what a worker that sees none of these files is sent
+        (the path only names the file, in a worker's copy and in messages: :func:`as_named_here`)."""
+        return {h: (str(self.paths[h]), self.data[h]) for h in self.paths}
 
 
 def sweep_content(scenario, fmu_dir) -> Content:
@@ -72,7 +73,7 @@ _folder: list[Path] = []              #: this process's cache folder, once made
 
 def materialize(bundle: dict[str, tuple[str, bytes]]) -> dict[str, Path]:
     """{digest: path} of a bundle's files, each written at its first call in this process (into
-    <its temporary folder>/<digest>/<name>, removed when the process exits) and reused after.
+    <its temporary folder>/<digest>/<the file's name>, removed when the process exits) and reused after.
 
     A file whose bytes do not match its digest raises RuntimeError (the bundle was corrupted)."""
     with _lock:
@@ -91,6 +92,14 @@ def materialize(bundle: dict[str, tuple[str, bytes]]) -> dict[str, Path]:
             tmp.replace(path)
             _written[h] = path
         return {h: _written[h] for h in bundle}
+
+
+def as_named_here(message: str, bundle: dict[str, tuple[str, bytes]], files: dict[str, Path]) -> str:
+    """A message of a run on a worker with the paths of its copies (files, from materialize) put back
+    as the paths the client knows the files by, so that a failed row reads the same wherever it ran."""
+    for h, path in files.items():
+        message = message.replace(str(path), bundle[h][0])
+    return message
 
 
 def written() -> dict[str, str]:

@@ -39,8 +39,8 @@ def _run_one(spec: dict, files: dict, stop, tmp_root) -> dict:
     from .run import Interrupted, run_scenario
     row = _blank_row(spec)
     t0 = time.perf_counter()
-    tmp = tempfile.mkdtemp(prefix="cmgsim-run-", dir=tmp_root if tmp_root and os.path.isdir(tmp_root) else None)
     fmus = {inst: str(files[h]) for inst, h in spec["fmus"].items()}
+    tmp = tempfile.mkdtemp(prefix="cmgsim-run-", dir=tmp_root if tmp_root and os.path.isdir(tmp_root) else None)
     try:
         # every instance is given its FMU file (the sweep's snapshot as it is: never rebuilt under the
         # runs), so no FMU is looked for in fmu_dir, the run's own empty folder

@@ -91,7 +91,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .content import digest, materialize, sweep_content
+from .content import as_named_here, digest, materialize, sweep_content
 from .outcome import failed_row, run_one
 from .run_list import load_sweep, run_specs
 from .runs_csv import RowWriter, read_rows, replace_rows
@@ -271,8 +271,11 @@ def _run_pool(specs: list[dict], workers: int, emit, files: dict, scratch: str):
 
 def _run_shipped(spec: dict, bundle: dict) -> dict:
     """A run on a Dask worker: the bundle's files written to this worker's disk (once; content.materialize),
-    then the run, whose row comes back as data."""
-    return run_one(spec, materialize(bundle))
+    then the run, whose row comes back as data (a failure's message naming the files as the client does)."""
+    files = materialize(bundle)
+    row = run_one(spec, files)
+    row["outcome"] = as_named_here(row["outcome"], bundle, files)
+    return row
 
 
 def _run_dask(specs: list[dict], scheduler, emit, content):

@@ -380,7 +380,8 @@ def test_a_run_spec_names_its_files_by_content(small, fmu_dir, tmp_path):
     content = sweep_content(scen, fmu_dir)
     assert content.fmus == {"steering": fmus["steering"], "cmg": fmus["cmg"], "other": fmus["cmg"]}
     bundle = content.bundle()
-    assert sorted(name for name, _ in bundle.values()) == ["SteeringLaw.fmu", "my_array.fmu", "scen.toml"]
+    assert sorted(name for name, _ in bundle.values()) == sorted(str(f.resolve()) for f in (
+        fmu_dir / "SteeringLaw.fmu", tmp_path / "my_array.fmu", scen))
     assert all(digest(data) == h for h, (_, data) in bundle.items())
     assert sum(len(data) for _, data in bundle.values()) > 500 * len(pickle.dumps(specs[0]))
 
@@ -515,6 +516,14 @@ def test_workers_that_cannot_see_the_clients_disk_give_the_rows_of_the_process_p
     for files in held:
         assert set(files) == {content.scenario, *content.fmus.values()}
         assert all(Path(p).is_relative_to(work) and Path(p).parent.name == h for h, p in files.items())
+    # a failed run's message names the scenario as the client knows it, not the worker's copy
+    bad = write(tmp_path, f'scenario = "{SIM1}"\n[experiment]\nstop_time = 0.1\n[vary]\n'
+                          f'"steering.rate_norm_max" = {{grid = [-1.0]}}\n', "bad.toml")
+    for out, kw in (("bad_dask", {"scheduler": client}), ("bad_pool", {"workers": 1})):
+        assert run_sweep(bad, tmp_path / out, fmu_dir=fmu_dir, **kw).failed == 1
+    failed = by_id(tmp_path / "bad_dask")[0]["outcome"]
+    assert failed == by_id(tmp_path / "bad_pool")[0]["outcome"]
+    assert failed.startswith(f"failed: {SIM1}") and "rate_norm_max" in failed
 
 
 @pytest.mark.parametrize("signame", ["SIGKILL", "SIGTERM"])
