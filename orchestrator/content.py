@@ -66,6 +66,35 @@ def sweep_content(scenario, fmu_dir) -> Content:
     return content
 
 
+class CodeMismatch(RuntimeError):
+    """A worker's cmgsim is not the client's (raised on the worker, turned into a SweepError by the sweep)."""
+
+
+_code: list[str] = []
+
+
+def code_digest() -> str:
+    """Digest of the sources of the packages that compute a run and its row (orchestrator, cmgphysics;
+    the FMUs are sent), by relative path and bytes: the same for a source tree and for a wheel built
+    from it, so that a worker whose cmgsim differs from the client's can be refused."""
+    if not _code:
+        import cmgphysics
+        parts = []
+        for pkg in (Path(__file__).parent, Path(cmgphysics.__file__).parent):
+            for f in sorted(pkg.rglob("*.py")):
+                parts += [f.relative_to(pkg.parent).as_posix().encode(), f.read_bytes()]
+        _code.append(digest(*parts))
+    return _code[0]
+
+
+def check_code(client_code: str):
+    """Raise CodeMismatch, naming this machine and where its cmgsim is, if its code is not the client's."""
+    if client_code != code_digest():
+        import socket
+        raise CodeMismatch(f"the cmgsim of the worker on {socket.gethostname()} ({Path(__file__).parent.parent}) "
+                           f"is not the one that started the sweep")
+
+
 _lock = threading.Lock()
 _written: dict[str, Path] = {}        #: digest -> the file this process wrote (materialize)
 _folder: list[Path] = []              #: this process's cache folder, once made

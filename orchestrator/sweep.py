@@ -91,7 +91,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .content import as_named_here, digest, materialize, sweep_content
+from .content import CodeMismatch, as_named_here, check_code, code_digest, digest, materialize, sweep_content
 from .outcome import failed_row, run_one
 from .run_list import load_sweep, run_specs
 from .runs_csv import RowWriter, read_rows, replace_rows
@@ -269,9 +269,11 @@ def _run_pool(specs: list[dict], workers: int, emit, files: dict, scratch: str):
             w.stop(wait=5.0 if w.proc.is_alive() else 0.1)
 
 
-def _run_shipped(spec: dict, bundle: dict) -> dict:
+def _run_shipped(spec: dict, bundle: dict, code: str) -> dict:
     """A run on a Dask worker: the bundle's files written to this worker's disk (once; content.materialize),
-    then the run, whose row comes back as data (a failure's message naming the files as the client does)."""
+    then the run, whose row comes back as data (a failure's message naming the files as the client does).
+    ``code``: the client's content.code_digest; a worker with another cmgsim raises CodeMismatch."""
+    check_code(code)
     files = materialize(bundle)
     row = run_one(spec, files)
     row["outcome"] = as_named_here(row["outcome"], bundle, files)
@@ -287,7 +289,8 @@ def _run_dask(specs: list[dict], scheduler, emit, content):
     time it is given a run) and writes them to its own disk once, by digest; every run's task carries
     only its spec, which names them by digest, and returns its row.  (A WorkerPlugin would also reach
     later workers, but stays registered on the scheduler, bytes and all, after the sweep;
-    Client.upload_file is for Python modules.)
+    Client.upload_file is for Python modules.)  A worker whose cmgsim is not this one (by the digest of
+    its sources) stops the sweep with SweepError, the rows so far kept.
     """
     try:
         from dask.distributed import Client, as_completed
@@ -306,7 +309,7 @@ def _run_dask(specs: list[dict], scheduler, emit, content):
     bundle = None
     try:
         [bundle] = client.scatter([content.bundle()], broadcast=True, hash=False)
-        futures = client.map(_run_shipped, specs, bundle=bundle, pure=False,
+        futures = client.map(_run_shipped, specs, bundle=bundle, code=code_digest(), pure=False,
                              key=[f"cmgsim-run-{s['run_id']}-{os.getpid()}-{id(specs)}" for s in specs])
         by_key = {f.key: s for f, s in zip(futures, specs)}
         for fut in as_completed(futures):
@@ -314,6 +317,10 @@ def _run_dask(specs: list[dict], scheduler, emit, content):
                 row = fut.result()
             except Interrupted as exc:
                 raise KeyboardInterrupt(str(exc)) from None
+            except CodeMismatch as exc:
+                client.cancel(futures)
+                raise SweepError(f"{exc}: install cmgsim on every worker from the same sources as here "
+                                 f"(README, sweeps on a Dask cluster)") from None
             except Exception as exc:       # e.g. KilledWorker: a run that kept killing its workers
                 row = failed_row(by_key[fut.key], f"{type(exc).__name__}: {exc}")
             emit(row)
@@ -363,7 +370,8 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
     rows in runs.csv (those of earlier sessions too), the sweep's runs and the failed rows of this call.
     A KeyboardInterrupt (Ctrl-C, or a signal handler of the caller's raising it) stops the sweep with
     every finished row in runs.csv; the sweep installs no signal handler.
-    Raises SweepError for a mistake in the sweep file or the request, before anything runs.
+    Raises SweepError for a mistake in the sweep file or the request, before anything runs, or when a
+    Dask worker's cmgsim is not this one (every finished row kept).
     """
     out = Path(out_dir) if out_dir is not None else Path("out") / Path(sweep_path).stem
     csv_path, meta_path = out / "runs.csv", out / "sweep.json"

@@ -402,6 +402,20 @@ def test_a_worker_writes_each_file_once_and_refuses_bytes_that_do_not_match():
         materialize({digest(data + b"x"): ("other.toml", data)})
 
 
+def test_a_worker_with_another_cmgsim_stops_the_sweep(small, fmu_dir, tmp_path, monkeypatch):
+    """The client's sources made to differ from the worker's (an in-process worker, which imports the
+    real ones): the run is refused on the worker and the sweep stops, naming the worker."""
+    distributed = pytest.importorskip("dask.distributed")
+    import orchestrator.sweep as sweep
+    monkeypatch.setattr(sweep, "code_digest", lambda: "0" * 64)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None,
+                                  silence_logs=40) as cluster, distributed.Client(cluster) as client:
+        with pytest.raises(SweepError, match=r"^the cmgsim of the worker on .+ is not the one that started the "
+                                             r"sweep: install cmgsim on every worker from the same sources"):
+            run_sweep(small, tmp_path, scheduler=client, fmu_dir=fmu_dir)
+    assert by_id(tmp_path) == {}
+
+
 def _unshare_problem() -> str | None:
     """Why a mount namespace cannot be made here (None: it can)."""
     import shutil
