@@ -6,7 +6,7 @@ The same short sweep (runs of the open-loop simulation I, scenarios/sim1_constan
 a sweep uses it).  On the Dask path the scenario and the FMUs go to the worker by content, once, and
 every run's row comes back as data (orchestrator/content.py): the same as on a cluster that shares no
 disk.  Reported: the time to the first row (for the pool that includes starting its worker process
-and the first run's imports in it; for Dask, scattering the files and the first run), then per run
+and the first run's imports in it; for Dask, sending the files and the first run), then per run
 in the steady state after it, the time between rows, the part of it inside the run (runs.csv's
 wall_time_s) and the rest, the cost of getting a run to a worker and its row back: the difference of
 that rest is the Dask path's overhead per run against the pool's.  The two are timed in turn, in

@@ -7,7 +7,7 @@ whoever runs it, through a map {digest: path on this machine} (:func:`orchestrat
 * the local process pool's workers share the client's disk: the map points at the scenario file and
   at the sweep's FMU snapshot where they are (:attr:`Content.paths`);
 * a worker of a Dask cluster may share no disk with the client: it is sent :meth:`Content.bundle`, the
-  files' names and bytes, once (the sweep scatters it to every worker), and :func:`materialize` writes
+  files' names and bytes, once (a task's result that every run depends on), and :func:`materialize` writes
   each file once per worker process into a temporary folder of its own, named by its digest.
 """
 from __future__ import annotations

@@ -269,6 +269,11 @@ def _run_pool(specs: list[dict], workers: int, emit, files: dict, scratch: str):
             w.stop(wait=5.0 if w.proc.is_alive() else 0.1)
 
 
+def _held(bundle: dict) -> dict:
+    """The bundle as a task's result, held by the worker that ran it, fetched from there by the others."""
+    return bundle
+
+
 def _run_shipped(spec: dict, bundle: dict, code: str) -> dict:
     """A run on a Dask worker: the bundle's files written to this worker's disk (once; content.materialize),
     then the run, whose row comes back as data (a failure's message naming the files as the client does).
@@ -284,13 +289,15 @@ def _run_dask(specs: list[dict], scheduler, emit, content):
     """Run specs on a Dask distributed cluster (an address or a Client); emit(row) as each finishes.
 
     The workers need to share no disk with this process: the scenario's text and the FMUs' bytes
-    (content.bundle()) go to every worker once, scattered with broadcast=True, so that each worker
-    holds them in memory for the sweep (a worker that joins later fetches them from a peer the first
-    time it is given a run) and writes them to its own disk once, by digest; every run's task carries
-    only its spec, which names them by digest, and returns its row.  (A WorkerPlugin would also reach
-    later workers, but stays registered on the scheduler, bytes and all, after the sweep;
-    Client.upload_file is for Python modules.)  A worker whose cmgsim is not this one (by the digest of
-    its sources) stops the sweep with SweepError, the rows so far kept.
+    (content.bundle()) are one task's result, which every run's task depends on, so that a worker
+    fetches them the first time it is given a run (from the worker that holds them, once: measured, 40
+    runs on two workers, one transfer) and holds them for the sweep, writing them to its own disk once,
+    by digest; every run's task carries only its spec, which names them by digest, and returns its row.
+    (client.scatter(broadcast=True) pushes them to the workers there at the start, but with none there,
+    as an adaptive cluster that grows from zero on demand starts, it fails after 30 s; a WorkerPlugin
+    stays registered on the scheduler, bytes and all, after the sweep; Client.upload_file is for Python
+    modules.)  A worker whose cmgsim is not this one (by the digest of its sources) stops the sweep with
+    SweepError, the rows so far kept.
     """
     try:
         from dask.distributed import Client, as_completed
@@ -308,7 +315,8 @@ def _run_dask(specs: list[dict], scheduler, emit, content):
         client = scheduler
     bundle = None
     try:
-        [bundle] = client.scatter([content.bundle()], broadcast=True, hash=False)
+        bundle = client.submit(_held, content.bundle(), pure=False,
+                               key=f"cmgsim-files-{content.scenario[:16]}-{os.getpid()}-{id(specs)}")
         futures = client.map(_run_shipped, specs, bundle=bundle, code=code_digest(), pure=False,
                              key=[f"cmgsim-run-{s['run_id']}-{os.getpid()}-{id(specs)}" for s in specs])
         by_key = {f.key: s for f, s in zip(futures, specs)}

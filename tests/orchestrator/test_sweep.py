@@ -358,6 +358,22 @@ def test_dask_cluster_gives_the_rows_of_the_process_pool(one_worker, small, fmu_
 
 # ------------------------------------------------------------------ workers that share no disk with the client
 
+def test_a_sweep_started_before_any_worker_joins_runs_when_one_does(one_worker, small, fmu_dir, tmp_path):
+    """As on a cluster that grows from zero workers on demand: the files go to the worker that joins."""
+    import threading
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=0, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=40) as cluster:
+        later = threading.Timer(3.0, cluster.scale, [1])
+        later.start()
+        try:
+            res = run_sweep(small, tmp_path, scheduler=cluster.scheduler_address, fmu_dir=fmu_dir)
+        finally:
+            later.cancel()
+    assert res.ran == 8 and res.failed == 0 and res.complete
+    same_rows(by_id(tmp_path), one_worker)
+
+
 def test_a_run_spec_names_its_files_by_content(small, fmu_dir, tmp_path):
     """A spec carries the digests of the scenario and of each instance's FMU, no path and no bytes; the
     bundle a worker is sent holds each file once, an .fmu path of the scenario's own included."""
@@ -522,6 +538,12 @@ def test_workers_that_cannot_see_the_clients_disk_give_the_rows_of_the_process_p
     assert res.ran == 8 and res.failed == 0 and res.complete
     same_rows(by_id(tmp_path), one_worker)
     assert not any(p.name.startswith("cmgsim-run-") for p in tmp_path.rglob("*"))     # no scratch on the client
+    # the files reached each worker once: one transfer at most (none for the worker that holds them)
+    transfers = client.run(eval, "[w.state.transfer_incoming_count_total for w in __import__('distributed').Worker."
+                                 "_instances]")      # (the one Worker of each worker process)
+    assert all(len(t) == 1 for t in transfers.values()), transfers
+    transfers = {w: t[0] for w, t in transfers.items()}
+    assert sorted(transfers.values()) in ([0, 0], [0, 1]), transfers
     # a worker that ran runs wrote the scenario and the two FMUs once, by digest, into its own folder
     content = sweep_content(SIM1, tmp_path / "fmus")
     held = [files for files in client.run(eval, "__import__('orchestrator.content').content.written()").values()
