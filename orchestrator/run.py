@@ -33,7 +33,7 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
                  progress=None, figures=True, compare_reference=True, stop_time=None,
                  inputs: dict | None = None, checkpoint_every: float | None = None,
                  rebuild: bool = True, stop=None, output_interval: float | None = None,
-                 variables: list[str] | None = None) -> RunResult:
+                 variables: list[str] | None = None, fmus: dict[str, str] | None = None) -> RunResult:
     """Co-simulate a scenario file; see `cmgsim run --help`.
 
     ``overrides``: (instance.variable, value) settings on top of the scenario's: a parameter's value,
@@ -44,7 +44,8 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     interval and variables (None keeps them); the summary and figures read every step of everything;
     ``checkpoint_every``: simulated seconds between checkpoints (out_dir/checkpoint.json);
     ``rebuild``: False uses the FMUs in fmu_dir as they are (no check against the sources, no build;
-    a missing one is a ScenarioError naming it).
+    a missing one is a ScenarioError naming it);
+    ``fmus``: {instance: absolute .fmu path} replacing the scenario's [fmus] entries.
 
     Reports and stops through callbacks (the caller presents and decides; the run installs no signal
     handler):
@@ -63,13 +64,13 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     """
     if checkpoint_every is not None and not checkpoint_every > 0:
         raise ScenarioError(f"--checkpoint-every {checkpoint_every!r} must be positive (simulated seconds)")
-    scen = prepare_scenario(path, step, master, stop_time, inputs, output_interval, variables)
+    scen = prepare_scenario(path, step, master, stop_time, inputs, output_interval, variables, fmus)
     out = Path(out_dir) if out_dir is not None else Path("out") / Path(path).stem
     fmu_dir = ensure_fmus(Path(fmu_dir)) if rebuild else Path(fmu_dir)
     sim = CoSimulation(scen, fmu_dir, list(overrides))
     plan = {"scenario": str(Path(path).resolve()), "overrides": list(overrides), "step": scen.step,
             "master": scen.master, "stop_time": scen.stop_time, "inputs": inputs or {},
-            "fmu_dir": str(Path(fmu_dir).resolve()), "checkpoint_every": checkpoint_every,
+            "fmu_dir": str(Path(fmu_dir).resolve()), "fmus": dict(fmus or {}), "checkpoint_every": checkpoint_every,
             "figures": figures, "compare_reference": compare_reference,
             "output_interval": output_interval, "variables": variables}
     return _execute(sim, out, plan, progress, stop, resume=None)
@@ -91,7 +92,7 @@ def resume_run(out_dir, progress=None, stop=None) -> RunResult:
     except (json.JSONDecodeError, KeyError) as exc:
         raise ScenarioError(f"{ck_path}: not a cmgsim checkpoint ({exc})") from None
     scen = prepare_scenario(plan["scenario"], plan["step"], plan["master"], plan["stop_time"], plan["inputs"],
-                            plan.get("output_interval"), plan.get("variables"))
+                            plan.get("output_interval"), plan.get("variables"), plan.get("fmus"))
     sim = CoSimulation(scen, Path(plan["fmu_dir"]), [tuple(o) for o in plan["overrides"]])
     if not (out / "result.csv").is_file():
         raise ScenarioError(f"{out}: result.csv is missing; the checkpoint cannot be resumed")

@@ -10,7 +10,7 @@ from cmgphysics.singularity import classify, envelope_extent
 from orchestrator.results import column
 from orchestrator.run import run_scenario
 
-from support import ROOT, SCEN, cmgsim
+from support import ROOT, SCEN, cmgsim, sweep_runs
 
 BETA = np.deg2rad(54.74)
 ELLIPTIC_H = 2 * np.cos(BETA)          # |h| of the elliptic singularity along x, h_w = 1
@@ -169,12 +169,11 @@ def test_a_sweep_file_takes_the_law_by_name_or_code_alike(tmp_path, fmu_dir):
     """[parameters] and [vary] (grid or choice) of a sweep file: a name is its code, in the runs and in
     their law column, through the same resolution as --set."""
     from cmgphysics.steering import LAW_NAMES
-    from orchestrator.run_list import run_specs
     from orchestrator.sweep_file import SweepError, read_sweep
 
     def specs(body):
         p = write(tmp_path, f'scenario = "{SCEN / "sim1_constant_torque.toml"}"\n' + body, "sweep.toml")
-        return run_specs(read_sweep(p, fmu_dir, rebuild=False), fmu_dir)
+        return sweep_runs(read_sweep(p, fmu_dir, rebuild=False), fmu_dir)[0]
     fixed = specs('[parameters]\n"steering.law" = "dsea"\n[vary]\n"steering.C" = {grid = [1.0, 2.0]}\n')
     assert [(s["law"], dict(s["overrides"])["steering.law"]) for s in fixed] == [(LAW_NAMES["dsea"],) * 2] * 2
     grid = specs('[vary]\n"steering.law" = {grid = ["sda", 0, "odsr"]}\n')
