@@ -407,9 +407,13 @@ def format_summary(s: dict, out_dir) -> str:
                      f"{num(s.get('envelope_reached'), '.3f')}")
     for f in s.get("failures", []):
         lines.append(f"  gimbal {f['gimbal']} failed at t = {f['time']:g} s")
+    if s.get("saturation_time") is not None:
+        lines.append(f"  the array saturated at t = {s['saturation_time']:.3f} s, |h| = {s['saturation_h']:.4f} N.m.s")
     if s.get("final_att_error") is not None:
-        lines.append(f"  final attitude error {s['final_att_error']:.3e} rad; momentum drift "
-                     f"{s['momentum_drift']:.2e} N.m.s; maneuver "
+        ext = s.get("external_impulse") or 0.0
+        lines.append(f"  final attitude error {s['final_att_error']:.3e} rad; momentum "
+                     + (f"balance residual {s['momentum_drift']:.2e} N.m.s against an external impulse of "
+                        f"{ext:.4g} N.m.s" if ext else f"drift {s['momentum_drift']:.2e} N.m.s") + "; maneuver "
                      + ("completed" if s["completed"] else f"NOT completed: {s['why_not_completed']}"))
     ref = s.get("reference")
     if ref:
@@ -510,7 +514,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", help="output folder (default out/<sweep name>)")
     sw.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     sw.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on an existing Dask distributed cluster instead, e.g. tcp://host:8786")
+                   help="run on an existing Dask distributed cluster instead, e.g. tcp://host:8786 (its "
+                        "workers need cmgsim installed, no disk shared with this machine)")
     sw.add_argument("--resume", action="store_true", help="continue OUT/runs.csv, skipping the run_ids in it")
     sw.add_argument("--retry-failed", action="store_true",
                    help="with --resume: run the runs whose row says failed again (their rows are replaced)")

@@ -13,7 +13,7 @@ import numpy as np
 from .build import ensure_fmus
 from .master import CoSimulation, SimulationError, communication_points
 from .recorder import Recorder
-from .results import column, score_run
+from .results import column, momentum_balance, saturation, score_run
 from .scenario import ScenarioError, prepare_scenario
 from .wiring import builtin_models
 
@@ -34,7 +34,7 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
                  progress=None, figures=True, compare_reference=True, stop_time=None,
                  inputs: dict | None = None, checkpoint_every: float | None = None,
                  rebuild: bool = True, stop=None, output_interval: float | None = None,
-                 variables: list[str] | None = None) -> RunResult:
+                 variables: list[str] | None = None, fmus: dict[str, str] | None = None) -> RunResult:
     """Co-simulate a scenario file; see `cmgsim run --help`.
 
     ``overrides``: (instance.variable, value) settings on top of the scenario's: a parameter's value,
@@ -45,7 +45,8 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     interval and variables (None keeps them); the summary and figures read every step of everything;
     ``checkpoint_every``: simulated seconds between checkpoints (out_dir/checkpoint.json);
     ``rebuild``: False uses the FMUs in fmu_dir as they are (no check against the sources, no build;
-    a missing one is a ScenarioError naming it).
+    a missing one is a ScenarioError naming it);
+    ``fmus``: {instance: absolute .fmu path} replacing the scenario's [fmus] entries.
 
     Reports and stops through callbacks (the caller presents and decides; the run installs no signal
     handler):
@@ -64,13 +65,13 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     """
     if checkpoint_every is not None and not checkpoint_every > 0:
         raise ScenarioError(f"--checkpoint-every {checkpoint_every!r} must be positive (simulated seconds)")
-    scen = prepare_scenario(path, step, master, stop_time, inputs, output_interval, variables)
+    scen = prepare_scenario(path, step, master, stop_time, inputs, output_interval, variables, fmus)
     out = Path(out_dir) if out_dir is not None else Path("out") / Path(path).stem
     fmu_dir = ensure_fmus(Path(fmu_dir), builtin_models(scen, overrides)) if rebuild else Path(fmu_dir)
     sim = CoSimulation(scen, fmu_dir, list(overrides))
     plan = {"scenario": str(Path(path).resolve()), "overrides": list(overrides), "step": scen.step,
             "master": scen.master, "stop_time": scen.stop_time, "inputs": inputs or {},
-            "fmu_dir": str(Path(fmu_dir).resolve()), "checkpoint_every": checkpoint_every,
+            "fmu_dir": str(Path(fmu_dir).resolve()), "fmus": dict(fmus or {}), "checkpoint_every": checkpoint_every,
             "figures": figures, "compare_reference": compare_reference,
             "output_interval": output_interval, "variables": variables}
     return _execute(sim, out, plan, progress, stop, resume=None)
@@ -92,7 +93,7 @@ def resume_run(out_dir, progress=None, stop=None) -> RunResult:
     except (json.JSONDecodeError, KeyError) as exc:
         raise ScenarioError(f"{ck_path}: not a cmgsim checkpoint ({exc})") from None
     scen = prepare_scenario(plan["scenario"], plan["step"], plan["master"], plan["stop_time"], plan["inputs"],
-                            plan.get("output_interval"), plan.get("variables"))
+                            plan.get("output_interval"), plan.get("variables"), plan.get("fmus"))
     sim = CoSimulation(scen, Path(plan["fmu_dir"]), [tuple(o) for o in plan["overrides"]])
     if not (out / "result.csv").is_file():
         raise ScenarioError(f"{out}: result.csv is missing; the checkpoint cannot be resumed")
@@ -345,6 +346,7 @@ def summarize(sim: CoSimulation, cols: list[str], data: np.ndarray, wall: float)
             s["first_singular_time"], s["first_singular_h"] = float(t[k]), float(np.linalg.norm(h[k]))
     if h is not None:
         s["max_h"] = float(np.max(np.linalg.norm(h, axis=1)))
+        s.update(saturation(scored, t, h))
     failed = column(cols, data, f"{r['cmg']}.failed") if "cmg" in r and len(t) else None
     s["failures"] = [] if failed is None else [
         {"gimbal": i + 1, "time": float(t[np.argmax(failed[:, i] > 0.5)])}
@@ -352,11 +354,7 @@ def summarize(sim: CoSimulation, cols: list[str], data: np.ndarray, wall: float)
     if "spacecraft" in r and len(t):
         sc = r["spacecraft"]
         s["final_att_error"] = float(column(cols, data, f"{sc}.att_error")[-1])
-        I = np.array([[sim.applied[f"{sc}.I[{i},{j}]"] for j in (1, 2, 3)] for i in (1, 2, 3)])
-        w = column(cols, data, f"{sc}.omega")
-        hc = column(cols, data, f"{sc}.h_cmg")
-        H = np.linalg.norm(w @ I.T + hc, axis=1)
-        s["momentum_drift"] = float(np.max(np.abs(H - H[0])))
+        s.update(momentum_balance(cols, data, sim.applied, sc))
         s["completed"] = bool(s["final_att_error"] < COMPLETED_ATT_ERROR)
         if not s["completed"]:
             why = f"attitude error {s['final_att_error']:.3g} rad at t = {t[-1]:g} s"

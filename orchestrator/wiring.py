@@ -61,7 +61,8 @@ class Instance:
         return [n for n in self.variables if n.split("[")[0] == base and "[" in n]
 
 
-def _fmu_path(scen: Scenario, model: str, fmu_dir: Path) -> Path:
+def fmu_path(scen: Scenario, model: str, fmu_dir: Path) -> Path:
+    """The .fmu file of an instance's [fmus] entry: a path (relative to the scenario) or a model of fmu_dir."""
     if model.endswith(".fmu"):
         p = Path(model)
         return p if p.is_absolute() else (scen.path.parent / p)
@@ -86,7 +87,7 @@ def scenario_models(scen: Scenario, overrides=()) -> dict[str, str]:
     its variant for the scenario's geometry (scenario_geometry: CmgArray_roof6); .fmu paths as given."""
     from .build import FMUS, spec_of
     key = scenario_geometry(scen, overrides)
-    out, found = {}, False
+    out = {}
     for inst, model in scen.fmus.items():
         spec = None if model.endswith(".fmu") else spec_of(model)
         if key is not None and spec is not None and spec.per_geometry:
@@ -95,11 +96,8 @@ def scenario_models(scen: Scenario, overrides=()) -> dict[str, str]:
                 raise scen.error(f"instance {inst}: {model} is built for the {spec.geometry} array, but [array] "
                                  f"geometry is {key!r}; name the model {base.model}, and [array] picks its "
                                  f"variant", inst)
-            model, found = base.for_geometry(key).model, True
+            model = base.for_geometry(key).model
         out[inst] = model
-    if key is not None and not found:
-        raise scen.error(f"[array] geometry = {key!r}: no instance in [fmus] is a built-in model of the array "
-                         f"({', '.join(s.model for s in FMUS if s.per_geometry)}) to build for it", GEOMETRY)
     return out
 
 
@@ -165,7 +163,7 @@ class Wiring:
         #: that model the CMG array
         self.geometries: dict[str, dict] = {}
         for inst, model in scenario_models(scen, overrides).items():
-            path = _fmu_path(scen, model, Path(fmu_dir))
+            path = fmu_path(scen, model, Path(fmu_dir))
             if not path.is_file():
                 raise scen.error(f"instance {inst}: no FMU at {path}", inst)
             try:
@@ -182,7 +180,7 @@ class Wiring:
             record = recorded_geometry(path)
             if record is not None:
                 self.geometries[inst] = record
-        self._check_same_array()
+        self._check_same_array(scenario_geometry(scen, overrides))
         self.links: dict[tuple[str, str], tuple[str, str]] = {}      # destination -> source
         self.link_text: dict[tuple[str, str], str] = {}    #: destination -> its connection as written
         self._resolve_connections()
@@ -279,11 +277,21 @@ class Wiring:
             self.origin[(inst.name, n)] = where
             self._shared.discard((inst.name, n))
 
-    def _check_same_array(self):
+    def _check_same_array(self, key: str | None):
         """Every FMU that models the CMG array must be built for the same array (the same geometry record:
         number of gimbals, unit table, skew angle a parameter or not); two that are not, e.g. a CmgArray
         and a SteeringLaw built separately for different geometries, are refused, naming both FMUs and
-        what differs.  (Values of the skew angle and the wheels: _check_array_agreement.)"""
+        what differs; with [array] geometry = ``key`` (or --set array.geometry), they must be built for that
+        one.  (Values of the skew angle and the wheels: _check_array_agreement.)"""
+        from cmgphysics.kinematics import GEOMETRIES
+        if key is not None and not self.geometries:
+            raise self.scen.error(f"[array] geometry = {key!r}: no instance models the CMG array (a built-in "
+                                  f"CmgArray or SteeringLaw, or an FMU cmgsim built for an array)", GEOMETRY)
+        for inst, record in self.geometries.items():
+            if key is not None and record["key"] != key:
+                raise self.scen.error(f"instance {inst}: {self.instances[inst].path} is built for the "
+                                      f"{record['name']} ({record['key']}), but [array] geometry is {key!r} "
+                                      f"(the {GEOMETRIES[key].name})", inst)
         items = list(self.geometries.items())
         for inst, record in items[1:]:
             first, ref = items[0]

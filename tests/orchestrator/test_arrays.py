@@ -150,11 +150,20 @@ def test_total_momentum_and_scalar_inputs_fit_one_scenario_to_every_array(fmu_di
 def test_a_sweep_varies_the_array_on_the_same_directions(fmu_dir):
     """sweeps/arrays_equal_momentum.toml: every grid point of a draw has the same torque direction, and
     its run picks its array through --set array.geometry."""
+    from orchestrator.content import sweep_content
     from orchestrator.run_list import load_sweep, run_specs
     sw = load_sweep(SCEN.parent / "sweeps" / "arrays_equal_momentum.toml", fmu_dir, rebuild=False)
-    specs = run_specs(sw, fmu_dir)[: len(sw.grid_points)]
+    keys = ["pyramid4", "pyramid6", "roof6"]
+    content = sweep_content(sw.scenario, fmu_dir, keys)
+    specs = run_specs(sw, content)[: len(sw.grid_points)]
     arrays = [dict(s["overrides"])["array.geometry"] for s in specs]
-    assert sorted(set(arrays)) == ["pyramid4", "pyramid6", "roof6"]
+    assert sorted(set(arrays)) == keys
+    # each run is sent its own array's FMUs (by digest: a worker may share no disk)
+    names = {h: p.name for h, p in content.paths.items()}
+    for spec, key in zip(specs, arrays):
+        suffix = "" if key == "pyramid4" else f"_{key}"
+        assert {i: names[h] for i, h in spec["fmus"].items()} == {"cmg": f"CmgArray{suffix}.fmu",
+                                                                 "steering": f"SteeringLaw{suffix}.fmu"}
     directions = {tuple(s["inputs"]["steering.torque_cmd"]) for s in specs}
     assert len(directions) == 1 and np.linalg.norm(next(iter(directions))) == pytest.approx(1.0)
     assert "array.geometry" in sw.columns

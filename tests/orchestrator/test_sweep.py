@@ -19,12 +19,12 @@ from orchestrator.report import law_stats, load_runs, markdown_table, write_repo
 from cmgphysics.scoring import settling_time
 from cmgphysics.thresholds import INTERNAL_FRACTION
 from orchestrator.outcome import run_one
-from orchestrator.run_list import load_sweep, run_specs
+from orchestrator.run_list import load_sweep
 from orchestrator.runs_csv import read_rows
 from orchestrator.sweep import run_sweep
 from orchestrator.sweep_file import SweepError
 
-from support import ROOT
+from support import ROOT, sweep_runs
 SIM1 = ROOT / "scenarios" / "sim1_constant_torque.toml"
 R2R = ROOT / "scenarios" / "rest_to_rest.toml"
 ELLIPTIC_H = 2 * np.cos(np.deg2rad(54.74))
@@ -83,7 +83,7 @@ def one_worker(small, fmu_dir, tmp_path_factory):
 
 def test_run_list_is_grid_times_draws_fixed_by_the_seed(small, fmu_dir, tmp_path):
     sw = load_sweep(small, fmu_dir)
-    specs = run_specs(sw, fmu_dir)
+    specs, _ = sweep_runs(sw, fmu_dir)
     assert [s["run_id"] for s in specs] == list(range(8))
     assert [s["law"] for s in specs] == [0, 4] * 4                 # draw by draw, every law per draw
     for s in specs:
@@ -96,13 +96,13 @@ def test_run_list_is_grid_times_draws_fixed_by_the_seed(small, fmu_dir, tmp_path
     assert specs[0]["values"]["steering.torque_cmd[1]"] == specs[1]["values"]["steering.torque_cmd[1]"]
     assert specs[0]["values"]["steering.torque_cmd[1]"] != specs[2]["values"]["steering.torque_cmd[1]"]
     # reloading gives the same draws; another seed other ones
-    again = run_specs(load_sweep(small, fmu_dir), fmu_dir)
+    again, _ = sweep_runs(load_sweep(small, fmu_dir), fmu_dir)
     assert [s["values"] for s in again] == [s["values"] for s in specs]
-    other = run_specs(load_sweep(write(tmp_path, SMALL.replace("seed = 7", "seed = 8")), fmu_dir), fmu_dir)
+    other, _ = sweep_runs(load_sweep(write(tmp_path, SMALL.replace("seed = 7", "seed = 8")), fmu_dir), fmu_dir)
     assert other[0]["values"]["steering.torque_cmd[1]"] != specs[0]["values"]["steering.torque_cmd[1]"]
     # each variable has its own stream: varying one more thing leaves the directions as they were
     more = SMALL + '"cmg.gimbal_angle0" = {distribution = "uniform", low = -0.1, high = 0.1}\n'
-    more_specs = run_specs(load_sweep(write(tmp_path, more, "more.toml"), fmu_dir), fmu_dir)
+    more_specs, _ = sweep_runs(load_sweep(write(tmp_path, more, "more.toml"), fmu_dir), fmu_dir)
     for s, t in zip(specs, more_specs):
         assert {k: v for k, v in t["values"].items() if not k.startswith("cmg.")} == s["values"]
         assert all(-0.1 <= t["values"][f"cmg.gimbal_angle0[{i}]"] < 0.1 for i in range(1, 5))
@@ -114,7 +114,7 @@ runs = 200
 [vary]
 "spacecraft.q_target" = {{distribution = "random_attitude"}}
 """
-    specs = run_specs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
+    specs, _ = sweep_runs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
     q = np.array([[s["values"][f"spacecraft.q_target[{i}]"] for i in range(1, 5)] for s in specs])
     assert np.allclose(np.linalg.norm(q, axis=1), 1.0)
     assert np.all(q[:, 0] >= 0)
@@ -168,7 +168,7 @@ def test_boolean_inputs_vary_by_grid_or_choice(fmu_dir, tmp_path):
 "cmg.failed[1]" = {{grid = [false, true]}}
 "steering.failed[1]" = {{grid = [false, true]}}
 """
-    specs = run_specs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
+    specs, _ = sweep_runs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
     assert [(s["inputs"]["cmg.failed[1]"], s["inputs"]["steering.failed[1]"]) for s in specs] == \
         [([False], [False]), ([False], [True]), ([True], [False]), ([True], [True])]
     bad = text.replace("{grid = [false, true]}", '{distribution = "uniform", low = 0, high = 1}', 1)
@@ -205,7 +205,8 @@ step = 0.01
 "steering.law" = {{grid = [0, 4]}}
 """
     sw = load_sweep(write(tmp_path, text), fmu_dir)
-    pinv, snm = (run_one(s) for s in run_specs(sw, fmu_dir))
+    specs, files = sweep_runs(sw, fmu_dir)
+    pinv, snm = (run_one(s, files) for s in specs)
     extent = envelope_extent(pyramid(1.0), [1.0, 0.0, 0.0])
     assert pinv["outcome"] == "internal_singularity"
     assert pinv["h_at_first_singular"] == pytest.approx(ELLIPTIC_H, abs=5e-3)
@@ -251,7 +252,8 @@ step = 0.01
 [vary]
 "steering.law" = {{grid = [3, 4]}}
 """
-    ej, snm = (run_one(s) for s in run_specs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir))
+    specs, files = sweep_runs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
+    ej, snm = (run_one(s, files) for s in specs)
     assert ej["outcome"] == "stalled" and ej["min_m"] > 1.0 and ej["t_first_singular"] is None
     assert 0.2 < ej["t_first_err_gt_10pct"] < 0.6 and ej["max_h"] < 0.7
     assert ej["time_err_gt_10pct_total"] == pytest.approx(1.0 - ej["t_first_err_gt_10pct"], abs=0.02)
@@ -262,7 +264,8 @@ step = 0.01
 def test_a_failing_run_is_a_row(fmu_dir, tmp_path):
     text = f'scenario = "{SIM1}"\n[experiment]\nstop_time = 0.1\n[vary]\n"steering.rate_norm_max" = {{grid = [-1.0]}}\n'
     sw = load_sweep(write(tmp_path, text), fmu_dir)
-    row = run_one(run_specs(sw, fmu_dir)[0])
+    specs, files = sweep_runs(sw, fmu_dir)
+    row = run_one(specs[0], files)
     assert row["outcome"].startswith("failed: ") and "rate_norm_max" in row["outcome"]
     assert "\n" not in row["outcome"]
     assert row["run_id"] == 0 and row["min_m"] is None and row["wall_time_s"] >= 0
@@ -279,8 +282,9 @@ step = 0.05
 "spacecraft.q_target" = {{distribution = "random_attitude"}}
 """
     sw = load_sweep(write(tmp_path, text), fmu_dir)
-    for spec in run_specs(sw, fmu_dir):
-        row = run_one(spec)
+    specs, files = sweep_runs(sw, fmu_dir)
+    for spec in specs:
+        row = run_one(spec, files)
         assert row["outcome"] == "ok", row["outcome"]
         assert row["law"] == 4                                   # the scenario's law
         assert row["final_att_error"] > math.radians(1.0)      # 2 s is far from settled
@@ -388,6 +392,211 @@ def test_dask_cluster_gives_the_rows_of_the_process_pool(one_worker, small, fmu_
         res = run_sweep(small, tmp_path, scheduler=cluster.scheduler_address, fmu_dir=fmu_dir)
     assert res.ran == 8 and res.failed == 0 and res.complete
     same_rows(by_id(tmp_path), one_worker)
+
+# ------------------------------------------------------------------ workers that share no disk with the client
+
+def test_a_sweep_started_before_any_worker_joins_runs_when_one_does(one_worker, small, fmu_dir, tmp_path):
+    """As on a cluster that grows from zero workers on demand: the files go to the worker that joins."""
+    import threading
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=0, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=40) as cluster:
+        later = threading.Timer(3.0, cluster.scale, [1])
+        later.start()
+        try:
+            res = run_sweep(small, tmp_path, scheduler=cluster.scheduler_address, fmu_dir=fmu_dir)
+        finally:
+            later.cancel()
+    assert res.ran == 8 and res.failed == 0 and res.complete
+    same_rows(by_id(tmp_path), one_worker)
+
+
+def test_a_run_spec_names_its_files_by_content(small, fmu_dir, tmp_path):
+    """A spec carries the digests of the scenario and of each instance's FMU, no path and no bytes; the
+    bundle a worker is sent holds each file once, an .fmu path of the scenario's own included."""
+    import pickle
+    import shutil
+    from orchestrator.content import digest, sweep_content
+    specs, files = sweep_runs(load_sweep(small, fmu_dir), fmu_dir)
+    fmus = {"steering": digest((fmu_dir / "SteeringLaw.fmu").read_bytes()),
+            "cmg": digest((fmu_dir / "CmgArray.fmu").read_bytes())}
+    for s in specs:
+        assert (s["scenario"], s["fmus"]) == (digest(SIM1.read_bytes()), fmus)
+        assert str(SIM1) not in repr(s) and str(fmu_dir) not in repr(s)
+        assert len(pickle.dumps(s)) < 2000
+    assert files == {digest(SIM1.read_bytes()): SIM1, fmus["cmg"]: (fmu_dir / "CmgArray.fmu").resolve(),
+                     fmus["steering"]: (fmu_dir / "SteeringLaw.fmu").resolve()}
+    # a scenario naming an .fmu file (relative to itself) ships that file; the same bytes are sent once
+    shutil.copy(fmu_dir / "CmgArray.fmu", tmp_path / "my_array.fmu")
+    scen = write(tmp_path, SIM1.read_text().replace('cmg = "CmgArray"', 'cmg = "my_array.fmu"\nother = "CmgArray"'),
+                 "scen.toml")
+    content = sweep_content(scen, fmu_dir)
+    assert content.fmus == {"steering": fmus["steering"], "cmg": fmus["cmg"], "other": fmus["cmg"]}
+    bundle = content.bundle()
+    assert sorted(name for name, _ in bundle.values()) == sorted(str(f.resolve()) for f in (
+        fmu_dir / "SteeringLaw.fmu", tmp_path / "my_array.fmu", scen))
+    assert all(digest(data) == h for h, (_, data) in bundle.items())
+    assert sum(len(data) for _, data in bundle.values()) > 500 * len(pickle.dumps(specs[0]))
+
+
+def test_a_worker_writes_each_file_once_and_refuses_bytes_that_do_not_match():
+    from orchestrator.content import digest, materialize, written
+    data = b"description = 'materialize test'\n" + str(id(object())).encode()
+    h = digest(data)
+    first = materialize({h: ("scen.toml", data)})
+    path = first[h]
+    assert path.name == "scen.toml" and path.parent.name == h and path.read_bytes() == data
+    before = path.stat()
+    assert materialize({h: ("scen.toml", data)}) == first
+    after = path.stat()
+    assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)      # not written again
+    assert written()[h] == str(path)
+    with pytest.raises(RuntimeError, match=r"other.toml: its bytes do not match the digest it was sent with"):
+        materialize({digest(data + b"x"): ("other.toml", data)})
+
+
+def test_a_worker_with_another_cmgsim_stops_the_sweep(small, fmu_dir, tmp_path, monkeypatch):
+    """The client's sources made to differ from the worker's (an in-process worker, which imports the
+    real ones): the run is refused on the worker and the sweep stops, naming the worker."""
+    distributed = pytest.importorskip("dask.distributed")
+    import orchestrator.sweep as sweep
+    monkeypatch.setattr(sweep, "code_digest", lambda: "0" * 64)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None,
+                                  silence_logs=40) as cluster, distributed.Client(cluster) as client:
+        with pytest.raises(SweepError, match=r"^the cmgsim of the worker on .+ is not the one that started the "
+                                             r"sweep: install cmgsim on every worker from the same sources"):
+            run_sweep(small, tmp_path, scheduler=client, fmu_dir=fmu_dir)
+    assert by_id(tmp_path) == {}
+
+
+def _unshare_problem() -> str | None:
+    """Why a mount namespace cannot be made here (None: it can)."""
+    import shutil
+    import subprocess
+    if shutil.which("unshare") is None or shutil.which("mount") is None:
+        return "no unshare or mount command (util-linux)"
+    r = subprocess.run(["unshare", "--mount", "true"], capture_output=True, text=True)
+    return None if r.returncode == 0 else f"`unshare --mount` is not permitted here (it needs root): {r.stderr.strip()}"
+
+
+@pytest.fixture(scope="module")
+def isolated_workers(tmp_path_factory):
+    """(a Client, the workers' venv, their temporary folder): a `dask worker` with two worker processes in
+    a mount namespace of its own, where the client's folders (this repository, its venv, pytest's
+    temporary folders with the sweep file, the FMUs and OUT) are covered by empty tmpfs mounts.  Its
+    environment lies outside them: a venv with cmgsim installed from a wheel built from this repository,
+    the client venv's site-packages bound in read-only for the dependencies (numpy, fmpy, dask; a .pth
+    line puts them after the venv's own, and .pth files in them are not read, so no editable install of
+    cmgsim there is found)."""
+    problem = _unshare_problem()
+    if problem:
+        pytest.skip(problem)
+    distributed = pytest.importorskip("dask.distributed")
+    import os
+    import shutil
+    import signal
+    import subprocess
+    import sys
+    import sysconfig
+    import tempfile
+    env_dir = Path(tempfile.mkdtemp(prefix="cmgsim-worker-env-")).resolve()
+    hidden = [ROOT.resolve(), Path(sys.prefix).resolve(), tmp_path_factory.getbasetemp().resolve()]
+    assert not any(env_dir.is_relative_to(d) for d in hidden), env_dir
+    proc = cluster = client = None
+    try:
+        src = env_dir / "src"
+        shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", ".venv", "build", "out", "__pycache__",
+                                                                 "*.egg-info", ".pytest_cache", ".hypothesis"))
+        r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", env_dir / "dist", src],
+                           capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, f"pip wheel of cmgsim failed:\n{r.stdout}\n{r.stderr}"
+        wheel = next((env_dir / "dist").glob("cmgsim-*.whl"))
+        venv = env_dir / "venv"
+        subprocess.run([sys._base_executable, "-m", "venv", "--without-pip", venv], check=True)
+        python = venv / "bin" / "python"
+        purelib = Path(subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                                      capture_output=True, text=True, check=True).stdout.strip())
+        subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-index", "--target", purelib,
+                        wheel], check=True, capture_output=True)
+        deps = venv / "client-deps"
+        deps.mkdir()
+        (purelib / "client-deps.pth").write_text(f"{deps}\n")
+        work = env_dir / "tmp"
+        work.mkdir()
+        cluster = distributed.LocalCluster(n_workers=0, dashboard_address=None, silence_logs=40)
+        covers = "\n".join(f'if [ -d "{d}" ]; then mount -t tmpfs -o size=1m none "{d}"; fi' for d in hidden)
+        script = f"""set -e
+mount --bind "{sysconfig.get_paths()['purelib']}" "{deps}"
+mount -o remount,bind,ro "{deps}"
+{covers}
+cd "{work}"
+exec "{python}" -m distributed.cli.dask_worker {cluster.scheduler_address} --nworkers 2 --nthreads 1 \\
+    --no-dashboard --local-directory "{work}" --name isolated
+"""
+        env = {"PATH": "/usr/sbin:/usr/bin:/sbin:/bin", "HOME": str(work), "TMPDIR": str(work),
+               "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        proc = subprocess.Popen(["unshare", "--mount", "bash", "-c", script], env=env, start_new_session=True,
+                                stdout=subprocess.DEVNULL, stderr=open(env_dir / "worker.log", "w"))
+        client = distributed.Client(cluster)
+        try:
+            client.wait_for_workers(2, timeout=120)
+        except TimeoutError:
+            pytest.fail(f"the isolated workers did not start:\n{(env_dir / 'worker.log').read_text()[-3000:]}")
+        yield client, venv, work
+    finally:
+        if client is not None:
+            client.close()
+        if proc is not None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(10)
+        if cluster is not None:
+            cluster.close()
+        shutil.rmtree(env_dir, ignore_errors=True)
+
+
+def test_workers_that_cannot_see_the_clients_disk_give_the_rows_of_the_process_pool(
+        isolated_workers, one_worker, small, fmu_dir, tmp_path):
+    import os
+    from orchestrator.content import sweep_content
+    client, venv, work = isolated_workers
+    # the hiding works: no worker sees the scenario, the sweep file or an FMU of the client's
+    for path in (SIM1, small, fmu_dir / "CmgArray.fmu"):
+        assert path.is_file()
+        assert set(client.run(os.path.exists, str(path)).values()) == {False}, path
+        with pytest.raises(FileNotFoundError):
+            client.submit(open, str(path), "rb", pure=False).result()
+    origins = client.run(eval, "__import__('orchestrator').__file__")
+    assert len(origins) == 2 and all(Path(o).is_relative_to(venv) for o in origins.values()), origins
+    res = run_sweep(small, tmp_path, scheduler=client, fmu_dir=fmu_dir)
+    assert res.ran == 8 and res.failed == 0 and res.complete
+    same_rows(by_id(tmp_path), one_worker)
+    assert not any(p.name.startswith("cmgsim-run-") for p in tmp_path.rglob("*"))     # no scratch on the client
+    # the files reached each worker once: one transfer at most (none for the worker that holds them)
+    transfers = client.run(eval, "[w.state.transfer_incoming_count_total for w in __import__('distributed').Worker."
+                                 "_instances]")      # (the one Worker of each worker process)
+    assert all(len(t) == 1 for t in transfers.values()), transfers
+    transfers = {w: t[0] for w, t in transfers.items()}
+    assert sorted(transfers.values()) in ([0, 0], [0, 1]), transfers
+    # a worker that ran runs wrote the scenario and the two FMUs once, by digest, into its own folder
+    content = sweep_content(SIM1, tmp_path / "fmus")
+    held = [files for files in client.run(eval, "__import__('orchestrator.content').content.written()").values()
+            if files]
+    assert held
+    for files in held:
+        assert set(files) == {content.scenario, *content.fmus.values()}
+        assert all(Path(p).is_relative_to(work) and Path(p).parent.name == h for h, p in files.items())
+    # a failed run's message names the scenario as the client knows it, not the worker's copy
+    bad = write(tmp_path, f'scenario = "{SIM1}"\n[experiment]\nstop_time = 0.1\n[vary]\n'
+                          f'"steering.rate_norm_max" = {{grid = [-1.0]}}\n', "bad.toml")
+    for out, kw in (("bad_dask", {"scheduler": client}), ("bad_pool", {"workers": 1})):
+        assert run_sweep(bad, tmp_path / out, fmu_dir=fmu_dir, **kw).failed == 1
+    failed = by_id(tmp_path / "bad_dask")[0]["outcome"]
+    assert failed == by_id(tmp_path / "bad_pool")[0]["outcome"]
+    assert failed.startswith(f"failed: {SIM1}") and "rate_norm_max" in failed
 
 
 @pytest.mark.parametrize("signame", ["SIGKILL", "SIGTERM"])
@@ -643,7 +852,8 @@ def test_every_column_is_defined_once_with_its_thresholds(fmu_dir, tmp_path):
     sw = load_sweep(sweep, fmu_dir)
     assert sw.columns == LEADING_COLUMNS + ["steering.C"] + OUTCOME_COLUMNS
     assert sw.count_text == "4 runs (runs = 1 draw x 4 grid points)"
-    row = run_one(run_specs(sw, fmu_dir)[0])
+    specs, files = sweep_runs(sw, fmu_dir)
+    row = run_one(specs[0], files)
     assert [k for k in row if k in OUTCOME_COLUMNS] == OUTCOME_COLUMNS
     assert row["outcome"] == "ok" and row["n_encounters"] == 0 and row["first_encounter_class"] is None
     assert VARIED.name.startswith("<instance>.")
@@ -718,7 +928,7 @@ seed = 2
 [vary]
 "cmg.gimbal_angle0" = {{distribution = "zero_momentum"}}
 """
-    specs = run_specs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
+    specs, _ = sweep_runs(load_sweep(write(tmp_path, text), fmu_dir), fmu_dir)
     sigma = np.array([[s["values"][f"cmg.gimbal_angle0[{i}]"] for i in range(1, 5)] for s in specs])
     arr = pyramid(1.0, np.rad2deg(0.8))
     assert max(np.linalg.norm(arr.momentum(x)) for x in sigma) < 1e-9
@@ -726,8 +936,8 @@ seed = 2
     assert np.median([np.linalg.norm(pyramid(1.0).momentum(x)) for x in sigma]) > 1e-2
     assert np.all((-np.pi <= sigma) & (sigma < np.pi)) and np.all(sigma.std(axis=0) > 1.0)   # spread out
     assert specs[0]["overrides"][-1] == ("cmg.gimbal_angle0", list(sigma[0]))
-    fewer = run_specs(load_sweep(write(tmp_path, text.replace("runs = 40", "runs = 5"), "fewer.toml"), fmu_dir),
-                      fmu_dir)
+    fewer, _ = sweep_runs(load_sweep(write(tmp_path, text.replace("runs = 40", "runs = 5"), "fewer.toml"), fmu_dir),
+                          fmu_dir)
     assert [s["values"] for s in fewer] == [s["values"] for s in specs[:5]]
     with pytest.raises(SweepError, match="zero_momentum draws the initial gimbal angles of a CmgArray"):
         load_sweep(write(tmp_path, f'scenario = "{SIM1}"\nruns = 2\n[vary]\n"steering.C" = '
