@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 from pathlib import Path
 
@@ -98,8 +99,10 @@ def reference_scenario(path, overrides=(), out_dir=None, fmu_dir="build/fmus", s
     try:
         wiring.applied = given_parameters(wiring)
         dt = reference_step(scen.step, dt, "spacecraft" in roles(wiring.models))
-    except ValueError as exc:
-        raise ScenarioError(f"{scen.path}: {exc}") from None
+    except ValueError as exc:       # naming the parameter at fault: blame its --set if it was one
+        at = next((f"--set {key}" for key, _ in overrides if re.match(rf"{re.escape(key)}(\[[0-9,]+\])? = ", str(exc))),
+                  scen.path)
+        raise ScenarioError(f"{at}: {exc}") from None
     t_wall = time.perf_counter()
     traj, why = reference_run(wiring, dt)
     if traj is None:

@@ -204,13 +204,17 @@ def test_plan_takes_the_law_by_name_or_code_alike(tmp_path):
 
 def test_reference_takes_the_law_by_name_or_code_alike(tmp_path, capsys):
     from orchestrator.cli import main
-    printed = []
+    written = []
     for text in ("0", "pseudoinverse"):
-        assert main(["reference", "sim1", "--law", text, "--dt", "0.01", "--out", str(tmp_path)]) == 0
-        printed.append(capsys.readouterr().out)
-    assert printed[0] == printed[1] and printed[0].startswith("sim1 with pseudoinverse: ")
-    assert main(["reference", "sim1", "--law", "9", "--out", str(tmp_path)]) == 2
-    assert "--law 9: unknown steering law 9; choose one of: 0 pseudoinverse" in capsys.readouterr().err
+        out = tmp_path / text
+        assert main(["reference", "sim1", "--set", f"steering.law={text}", "--stop", "0.2", "--out", str(out)]) == 0
+        capsys.readouterr()
+        written.append((out / "result.csv").read_bytes())
+        assert json.loads((out / "summary.json").read_text())["parameters"]["steering.law"] == 0
+    assert written[0] == written[1]
+    assert main(["reference", "sim1", "--set", "steering.law=9", "--out", str(tmp_path / "9")]) == 2
+    assert "error: --set steering.law: steering.law = 9: unknown steering law 9; choose one of: 0 pseudoinverse" \
+        in capsys.readouterr().err
 
 
 def test_an_unknown_law_name_is_refused_with_the_choices(tmp_path, fmu_dir):
