@@ -105,6 +105,9 @@ class Var:
     low, high : bounds of every element (None: unbounded), declared as min and max.
     strict : the bounds themselves are refused (> low, < high); FMI's min and max
         cannot say so, the description does (:attr:`full_description`).
+    optional : for inputs, its start value means "none" (no failure, no disturbance, no
+        command), so a host may leave it unconnected; the description says so and the model
+        description lists it (:func:`cmgsim_annotation`), which is how the orchestrator knows.
     """
 
     name: str
@@ -118,6 +121,7 @@ class Var:
     low: float | None = None
     high: float | None = None
     strict: bool = False
+    optional: bool = False
 
     def _comparisons(self) -> str:
         """The bounds as comparisons: ">= 0", "> 0 and < 1.5707963267948966"; "" if none."""
@@ -133,10 +137,13 @@ class Var:
     @property
     def full_description(self) -> str:
         """The description as the model description gives it: with a strict bound, what min and max cannot say."""
-        if not self.strict or (self.low is None and self.high is None):
-            return self.description
-        which = " and ".join(w for w, b in (("min", self.low), ("max", self.high)) if b is not None)
-        return f"{self.description}; must be {self._comparisons()}, {which} excluded"
+        text = self.description
+        if self.strict and (self.low is not None or self.high is not None):
+            which = " and ".join(w for w, b in (("min", self.low), ("max", self.high)) if b is not None)
+            text += f"; must be {self._comparisons()}, {which} excluded"
+        if self.optional:
+            text += "; optional: left unconnected, it keeps its start value"
+        return text
 
     @property
     def interval(self) -> str:
@@ -218,22 +225,34 @@ def split_model_name(name: str) -> tuple[str, object]:
     return name, None
 
 
-#: the tool name under which the model description's VendorAnnotations carry the array's geometry
+#: the tool name under which the model description's VendorAnnotations carry what FMI 2.0 has no
+#: attribute for: the array's geometry and the inputs that may be left unconnected
 ANNOTATION_TOOL = "cmgsim"
 
 
-def geometry_annotation(geometry) -> Element:
-    """<Tool name="cmgsim"><Geometry ...><Unit .../>...</Geometry></Tool>: the geometry an FMU was built
-    for, in its model description (VendorAnnotations), so that a host can compare two FMUs without
-    running them: its key, name, number of gimbals, whether the skew angle is a parameter, its default
-    (deg) and the unit table (gimbal axis, spin axis at sigma = 0, body frame) at that default."""
+def cmgsim_annotation(geometry, optional_inputs) -> Element | None:
+    """<Tool name="cmgsim"><Interface>...</Interface></Tool>, for the model description's
+    VendorAnnotations (the schema allows a Tool one element), so that a host can check an FMU without
+    running it (None if there is nothing to say).  Interface holds:
+
+    * <Geometry ...><Unit .../>...</Geometry>: the geometry an FMU was built for (None: not an array's
+      FMU), its key, name, number of gimbals, whether the skew angle is a parameter, its default (deg)
+      and the unit table (gimbal axis, spin axis at sigma = 0, body frame) at that default;
+    * <OptionalInput name="..."/>: each input (base name) whose start value means none (Var.optional).
+    """
+    if geometry is None and not optional_inputs:
+        return None
     tool = Element("Tool", name=ANNOTATION_TOOL)
-    g = SubElement(tool, "Geometry", key=geometry.key, name=geometry.name, n=str(geometry.n),
-                   parametric=str(geometry.parametric).lower(), skew_deg=_number(geometry.skew_deg),
-                   source=geometry.source)
-    for unit in geometry.units():
-        SubElement(g, "Unit", gimbal_axis=" ".join(repr(x) for x in unit.gimbal_axis),
-                   spin_axis=" ".join(repr(x) for x in unit.spin_axis))
+    interface = SubElement(tool, "Interface")
+    if geometry is not None:
+        g = SubElement(interface, "Geometry", key=geometry.key, name=geometry.name, n=str(geometry.n),
+                       parametric=str(geometry.parametric).lower(), skew_deg=_number(geometry.skew_deg),
+                       source=geometry.source)
+        for unit in geometry.units():
+            SubElement(g, "Unit", gimbal_axis=" ".join(repr(x) for x in unit.gimbal_axis),
+                       spin_axis=" ".join(repr(x) for x in unit.spin_axis))
+    for name in optional_inputs:
+        SubElement(interface, "OptionalInput", name=name)
     return tool
 
 
@@ -249,7 +268,7 @@ class CmgSlave(Fmi2Slave):
 
     INTERFACE: ClassVar[tuple[Var, ...]] = ()
     #: the cmgphysics.kinematics.Geometry of a slave of the CMG array (None: the slave has none); the
-    #: model description records it (geometry_annotation)
+    #: model description records it (cmgsim_annotation)
     GEOMETRY: ClassVar[Any] = None
     author = "cmgsim"
     license = "MIT"
@@ -538,9 +557,10 @@ class CmgSlave(Fmi2Slave):
             u = SubElement(units, "Unit", name=name)
             SubElement(u, "BaseUnit", {k: str(v) for k, v in exps.items()})
         root.insert(list(root).index(cosim) + 1, units)
-        if self.GEOMETRY is not None:       # VendorAnnotations: after DefaultExperiment, before ModelVariables
+        tool = cmgsim_annotation(self.GEOMETRY, [v.name for v in self.INTERFACE if v.optional])
+        if tool is not None:       # VendorAnnotations: after DefaultExperiment, before ModelVariables
             annotations = Element("VendorAnnotations")
-            annotations.append(geometry_annotation(self.GEOMETRY))
+            annotations.append(tool)
             root.insert(list(root).index(root.find("ModelVariables")), annotations)
 
         index_of, kind_of, base_of = {}, {}, {}

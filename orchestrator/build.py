@@ -230,7 +230,7 @@ def geometry_html(geometry) -> str:
                      for i, u in enumerate(geometry.units(), start=1))
     return f"""<h2>The array</h2><p>{html.escape(geometry_text(geometry))}.  {html.escape(skew)}  Vectors of
 {geometry.n} elements (one per gimbal) have this order.  The model description carries the same in
-VendorAnnotations (Tool "cmgsim", element Geometry).</p>
+VendorAnnotations (Tool "cmgsim", element Interface/Geometry).</p>
 <table><tr><th>unit</th><th>gimbal axis g (body frame)</th><th>spin axis a at sigma = 0</th></tr>
 {rows}</table>
 """

@@ -52,25 +52,39 @@ def recorded_guid(path: Path | str) -> str | None:
         return z.read(GUID_RECORD).decode().strip() if GUID_RECORD in z.namelist() else None
 
 
-def recorded_geometry(path: Path | str) -> dict | None:
-    """The array an FMU of cmgsim's was built for, from its model description's VendorAnnotations (Tool
-    "cmgsim", fmus.base.geometry_annotation): {key, name, n, parametric, skew_deg, source, units}, units a
-    tuple of (gimbal axis, spin axis) at the default skew angle; None for an FMU without one."""
+def _cmgsim_interface(path: Path | str):
+    """The <Tool name="cmgsim"><Interface> element of an FMU's model description's VendorAnnotations
+    (fmus.base.cmgsim_annotation), or None (an FMU of another tool, or without one)."""
     import zipfile
     from xml.etree import ElementTree
 
     from fmus.base import ANNOTATION_TOOL
     with zipfile.ZipFile(path) as z:
         root = ElementTree.fromstring(z.read("modelDescription.xml"))
-    for tool in root.iterfind("VendorAnnotations/Tool"):
-        g = tool.find("Geometry")
-        if tool.get("name") == ANNOTATION_TOOL and g is not None:
-            units = tuple((tuple(float(x) for x in u.get("gimbal_axis").split()),
-                           tuple(float(x) for x in u.get("spin_axis").split())) for u in g.iterfind("Unit"))
-            return {"key": g.get("key"), "name": g.get("name"), "n": int(g.get("n")),
-                    "parametric": g.get("parametric") == "true", "skew_deg": float(g.get("skew_deg")),
-                    "source": g.get("source"), "units": units}
-    return None
+    tool = next((t for t in root.iterfind("VendorAnnotations/Tool") if t.get("name") == ANNOTATION_TOOL), None)
+    return None if tool is None else tool.find("Interface")
+
+
+def recorded_geometry(path: Path | str) -> dict | None:
+    """The array an FMU of cmgsim's was built for, from its model description's VendorAnnotations:
+    {key, name, n, parametric, skew_deg, source, units}, units a tuple of (gimbal axis, spin axis) at
+    the default skew angle; None for an FMU without one."""
+    interface = _cmgsim_interface(path)
+    g = None if interface is None else interface.find("Geometry")
+    if g is None:
+        return None
+    units = tuple((tuple(float(x) for x in u.get("gimbal_axis").split()),
+                   tuple(float(x) for x in u.get("spin_axis").split())) for u in g.iterfind("Unit"))
+    return {"key": g.get("key"), "name": g.get("name"), "n": int(g.get("n")),
+            "parametric": g.get("parametric") == "true", "skew_deg": float(g.get("skew_deg")),
+            "source": g.get("source"), "units": units}
+
+
+def recorded_optional_inputs(path: Path | str) -> set[str]:
+    """The inputs (base names) an FMU of cmgsim's may leave unconnected at their start values, from its
+    model description's VendorAnnotations; none for an FMU of another tool."""
+    interface = _cmgsim_interface(path)
+    return set() if interface is None else {e.get("name") for e in interface.iterfind("OptionalInput")}
 
 
 def unzipped(path: Path | str) -> str:

@@ -24,7 +24,8 @@ A scenario looks like this (see scenarios/*.toml)::
     [parameters]
     "cmg.h_wheel" = [1.15, 1.15, 1.15, 1.15]   # vector form, or "cmg.h_wheel[1]" = 1.15
 
-    [inputs]                          # values for inputs left unconnected
+    [inputs]                          # values for inputs left unconnected (all but the optional ones,
+                                      # which keep their start values: orchestrator.fmi.recorded_optional_inputs)
     "steering.torque_cmd" = [1.0, 0.0, 0.0]    # constant
     "cmg.failed" = false                       # a scalar constant: every element
     [inputs."steering.torque_cmd"]             # or tabulated: piecewise constant ("previous", default) or linear

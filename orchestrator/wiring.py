@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .scenario import (ARRAY, ARRAY_PARAMETERS, ELEMENT, GEOMETRY, TOTAL_MOMENTUM, Scenario, ScenarioError,
-                       check_experiment, input_signal)
+from .scenario import (ARRAY, ARRAY_PARAMETERS, ELEMENT, GEOMETRY, TOTAL_MOMENTUM, InputSignal, Scenario,
+                       ScenarioError, check_experiment, input_signal)
 
 @dataclass
 class Instance:
@@ -155,13 +155,15 @@ class Wiring:
         from fmpy import read_model_description
 
         from .fmi import recorded_guid
-        from .fmi import recorded_geometry
+        from .fmi import recorded_geometry, recorded_optional_inputs
         self.scen = scen
         check_experiment(scen)
         self.instances: dict[str, Instance] = {}
         #: {instance: the array its FMU was built for (orchestrator.fmi.recorded_geometry)}, for the FMUs
         #: that model the CMG array
         self.geometries: dict[str, dict] = {}
+        #: {instance: the inputs (base names) its FMU may leave unconnected (orchestrator.fmi.recorded_optional_inputs)}
+        self.optional: dict[str, set[str]] = {}
         for inst, model in scenario_models(scen, overrides).items():
             path = fmu_path(scen, model, Path(fmu_dir))
             if not path.is_file():
@@ -177,6 +179,7 @@ class Wiring:
                 raise scen.error(f"instance {inst}: the GUID of {path.name}'s modelDescription.xml ({md.guid}) does "
                                  f"not match the GUID its binary and resources were built with ({built_for})", inst)
             self.instances[inst] = Instance(inst, path, md, {v.name: v for v in md.modelVariables})
+            self.optional[inst] = recorded_optional_inputs(path)
             record = recorded_geometry(path)
             if record is not None:
                 self.geometries[inst] = record
@@ -389,9 +392,15 @@ class Wiring:
                 self.signals[(inst.name, n)] = sig
         for inst in self.instances.values():
             for n in inst.names("input"):
-                if (inst.name, n) not in self.links and (inst.name, n) not in self.signals:
+                if (inst.name, n) in self.links or (inst.name, n) in self.signals:
+                    continue
+                if n.split("[")[0] not in self.optional[inst.name]:
                     raise self.scen.error(f"input {inst.name}.{n} is neither connected nor given a value in "
                                           f"[inputs]", f"{inst.name} =")
+                start = inst.variables[n].start      # an optional input: its start value means none
+                value = {"true": 1.0, "false": 0.0}.get(str(start).lower()) if inst.variables[n].type == "Boolean" \
+                    else float(start)
+                self.signals[(inst.name, n)] = InputSignal(np.array([self.scen.start_time]), np.array([value]))
 
     def _plan(self):
         """Evaluation order of outputs (variable level) and the Gauss-Seidel stepping order."""

@@ -36,7 +36,8 @@ def interface(geometry) -> tuple[Var, ...]:
     n = geometry.n
     return (
         Var("gimbal_rate_cmd", "input", [0.0] * n, "rad/s", "commanded gimbal rates", (n,)),
-        Var("failed", "input", [False] * n, "1", "gimbal i has failed: it holds its angle", (n,), kind="Boolean"),
+        Var("failed", "input", [False] * n, "1", "gimbal i has failed: it holds its angle", (n,), kind="Boolean",
+            optional=True),
         Var("gimbal_angle", "output", [0.0] * n, "rad", "gimbal angles sigma_i", (n,)),
         Var("gimbal_rate", "output", [0.0] * n, "rad/s", "actual gimbal rates (after limit and rate loop)", (n,),
             depends=("gimbal_rate_cmd", "failed")),

@@ -51,12 +51,13 @@ class Spacecraft(CmgSlave):
             "only shapes h_cmg's ramp within a step: connected without h_cmg it turns the body by nothing but a "
             "step-size artefact", (3,)),
         Var("torque_ext", "input", [0.0] * 3, "N.m", "external (disturbance) torque on the body, body frame, held "
-            "over each step; the total momentum in inertial axes then changes by impulse_ext", (3,)),
+            "over each step; the total momentum in inertial axes then changes by impulse_ext", (3,), optional=True),
         Var("q_target_cmd", "input", [0.0] * 4, "1", "commanded target attitude, Euler parameters (normalized on "
             "use), for a host driving a tracking profile; all zero (the start value): no command, the target is the "
-            "parameter q_target, which must otherwise stay at its start value 1, 0, 0, 0", (4,)),
+            "parameter q_target, which must otherwise stay at its start value 1, 0, 0, 0", (4,), optional=True),
         Var("omega_target", "input", [0.0] * 3, "rad/s", "rate of the commanded target, in target axes: the law "
-            "damps omega - R(q_e)^T omega_target; only with q_target_cmd (the parameter q_target is fixed)", (3,)),
+            "damps omega - R(q_e)^T omega_target; only with q_target_cmd (the parameter q_target is fixed)", (3,),
+            optional=True),
         Var("q", "output", [1.0, 0.0, 0.0, 0.0], "1", "Euler parameters body -> inertial, q[1] scalar", (4,)),
         Var("omega", "output", [0.0] * 3, "rad/s", "body angular velocity I^-1 (H - h_cmg)", (3,),
             depends=("h_cmg",)),

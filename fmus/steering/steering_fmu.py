@@ -63,7 +63,7 @@ def interface(geometry) -> tuple[Var, ...]:
         Var("torque_cmd", "input", [0.0] * 3, "N.m", "requested CMG output torque dh/dt, body frame", (3,)),
         Var("gimbal_angle", "input", [0.0] * n, "rad", "measured gimbal angles", (n,)),
         Var("failed", "input", [False] * n, "1", "gimbal i has failed: steer with the others", (n,),
-            kind="Boolean"),
+            kind="Boolean", optional=True),
         Var("gimbal_rate_cmd", "output", [0.0] * n, "rad/s", "commanded gimbal rates", (n,), depends=IN),
         Var("m", "output", 0.0, "(N.m.s)3", "manipulability sqrt(det(J J^T)) (eq. 4.3) of the working gimbals, "
             "in (N.m.s)^3; m / h_wheel^3 is the scale-free m_rel", depends=("gimbal_angle", "failed")),

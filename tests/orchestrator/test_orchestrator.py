@@ -543,3 +543,40 @@ def test_a_commanded_moving_target_is_tracked(runs):
     np.testing.assert_allclose(h[-1], [0.0, 0.0, -10.0 * 0.05], rtol=0, atol=1e-3)
     assert s["momentum_drift"] < 1e-12 and s["external_impulse"] == 0.0
     assert s["reference"]["available"] and s["reference"]["final_attitude_rad"] < 1e-3   # measured 3.7e-4
+
+
+def test_optional_inputs_may_be_left_out_and_keep_their_start_values(tmp_path, fmu_dir):
+    """The model descriptions list the inputs whose start value means none (no failure, no disturbance, no
+    commanded target); the wiring holds one left out at that value, as if given, and still refuses any
+    other input left unconnected, also the optional ones of an FMU that does not list them."""
+    import re
+    import zipfile
+    from orchestrator.fmi import recorded_optional_inputs
+    from orchestrator.scenario import ScenarioError, load_scenario
+    from orchestrator.wiring import Wiring
+    fmus = Path(fmu_dir)
+    assert recorded_optional_inputs(fmus / "Spacecraft.fmu") == {"torque_ext", "q_target_cmd", "omega_target"}
+    assert recorded_optional_inputs(fmus / "CmgArray.fmu") == recorded_optional_inputs(fmus / "SteeringLaw.fmu") \
+        == {"failed"}
+    text = (SCEN / "rest_to_rest.toml").read_text()
+    assert "spacecraft.torque_ext" not in text and "failed" not in text.split("[parameters]")[1]
+    explicit = write(tmp_path, text + '\n[inputs]\n"cmg.failed" = false\n"steering.failed" = false\n'
+                     '"spacecraft.torque_ext" = 0.0\n"spacecraft.q_target_cmd" = 0.0\n"spacecraft.omega_target" = 0.0\n',
+                     "explicit.toml")
+    runs = [run_scenario(p, out_dir=tmp_path / p.stem, fmu_dir=fmus, stop_time=0.3, figures=False,
+                         compare_reference=False) for p in (SCEN / "rest_to_rest.toml", explicit)]
+    assert (runs[0].out_dir / "result.csv").read_bytes() == (runs[1].out_dir / "result.csv").read_bytes()
+    # an FMU whose model description lists none: every input must be given
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    with zipfile.ZipFile(fmus / "Spacecraft.fmu") as src, zipfile.ZipFile(foreign / "Spacecraft.fmu", "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "modelDescription.xml":
+                data = re.sub(rb"\s*<VendorAnnotations>.*?</VendorAnnotations>", b"", data, flags=re.S)
+            dst.writestr(item, data)
+    assert recorded_optional_inputs(foreign / "Spacecraft.fmu") == set()
+    scen = load_scenario(SCEN / "rest_to_rest.toml")
+    scen.fmus["spacecraft"] = str(foreign / "Spacecraft.fmu")
+    with pytest.raises(ScenarioError, match=r"input spacecraft.torque_ext\[1\] is neither connected nor given"):
+        Wiring(scen, fmus)
