@@ -225,6 +225,33 @@ def split_model_name(name: str) -> tuple[str, object]:
     return name, None
 
 
+def geometry_variants(base: type, interface, description):
+    """(slave_for, module __getattr__) for the module of a slave class ``base`` that models the array:
+    ``slave_for(key)`` is the slave of geometry ``key`` (cmgphysics.kinematics.GEOMETRIES), named by
+    :func:`model_name`: ``base`` itself for the default geometry, else a subclass with that geometry's
+    ``interface(geometry)`` and ``description(geometry)``, made once per key; the module's
+    ``__getattr__`` gives ``<base>_<key>`` by that name, as the build's shim imports it."""
+    import functools
+
+    from cmgphysics.kinematics import GEOMETRIES
+
+    @functools.cache
+    def slave_for(key: str) -> type:
+        geometry = GEOMETRIES[key]
+        name = model_name(base.__name__, geometry)
+        if name == base.__name__:
+            return base
+        return type(name, (base,), {"__module__": base.__module__, "__qualname__": name, "GEOMETRY": geometry,
+                                    "description": description(geometry), "INTERFACE": interface(geometry)})
+
+    def module_getattr(name: str):
+        of, geometry = split_model_name(name)
+        if of == base.__name__ and geometry is not None:
+            return slave_for(geometry.key)
+        raise AttributeError(f"module {base.__module__!r} has no attribute {name!r}")
+    return slave_for, module_getattr
+
+
 #: the tool name under which the model description's VendorAnnotations carry what FMI 2.0 has no
 #: attribute for: the array's geometry and the inputs that may be left unconnected
 ANNOTATION_TOOL = "cmgsim"

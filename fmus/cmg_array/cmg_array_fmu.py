@@ -21,14 +21,13 @@ communication step with the command held.
 Sign convention: `torque` is the torque the array produces (dh/dt, the thesis's
 CMG output torque); the torque it exerts on the spacecraft is -torque.
 """
-import functools
 
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
 from cmgphysics import linalg
-from cmgphysics.kinematics import DEFAULT_GEOMETRY, GEOMETRIES
-from fmus.base import CmgSlave, Var, geometry_parameters, geometry_text, model_name, split_model_name
+from cmgphysics.kinematics import DEFAULT_GEOMETRY
+from fmus.base import CmgSlave, Var, geometry_parameters, geometry_text, geometry_variants
 
 
 def interface(geometry) -> tuple[Var, ...]:
@@ -105,22 +104,5 @@ class CmgArray(CmgSlave):
             self.v["gimbal_rate"][:] = c + (r0 - c) * decay
 
 
-@functools.cache
-def slave_for(key: str) -> type:
-    """The slave class of the array of geometry ``key`` (GEOMETRIES), named by fmus.base.model_name:
-    CmgArray itself for the default geometry, else a subclass with that geometry's interface (one class
-    per key, made once)."""
-    geometry = GEOMETRIES[key]
-    name = model_name("CmgArray", geometry)
-    if name == "CmgArray":
-        return CmgArray
-    return type(name, (CmgArray,), {"__module__": __name__, "__qualname__": name, "GEOMETRY": geometry,
-                                    "description": _description(geometry), "INTERFACE": interface(geometry)})
-
-
-def __getattr__(name: str):
-    """CmgArray_<key>: the slave of another geometry (slave_for), as the build's shim imports it."""
-    base, geometry = split_model_name(name)
-    if base == "CmgArray" and geometry is not None:
-        return slave_for(geometry.key)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+#: the slave of each geometry (CmgArray_roof6 ...), by key and by name (fmus.base.geometry_variants)
+slave_for, __getattr__ = geometry_variants(CmgArray, interface, _description)

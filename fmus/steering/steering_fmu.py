@@ -30,15 +30,14 @@ number of gimbals (cmgphysics.steering.Law.max_redundancy) is refused when the p
 Sign convention: torque_cmd and torque_out are CMG output torques (dh/dt); the
 torque on the spacecraft is their negative.
 """
-import functools
 
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
 from cmgphysics import linalg
-from cmgphysics.kinematics import DEFAULT_GEOMETRY, GEOMETRIES
+from cmgphysics.kinematics import DEFAULT_GEOMETRY
 from cmgphysics.steering import LAWS, PARAMETERS, SteeringParams, law_refusal, resolve_law, steer
-from fmus.base import CmgSlave, ModelError, Var, geometry_parameters, geometry_text, model_name, split_model_name
+from fmus.base import CmgSlave, ModelError, Var, geometry_parameters, geometry_text, geometry_variants
 
 IN = ("torque_cmd", "gimbal_angle", "failed")
 DEFAULTS = SteeringParams()
@@ -141,21 +140,5 @@ class SteeringLaw(CmgSlave):
         self._memory, self._pending = state["memory"], state["pending"]
 
 
-@functools.cache
-def slave_for(key: str) -> type:
-    """The steering law of the array of geometry ``key`` (GEOMETRIES), named by fmus.base.model_name:
-    SteeringLaw itself for the default geometry, else a subclass with that geometry's interface."""
-    geometry = GEOMETRIES[key]
-    name = model_name("SteeringLaw", geometry)
-    if name == "SteeringLaw":
-        return SteeringLaw
-    return type(name, (SteeringLaw,), {"__module__": __name__, "__qualname__": name, "GEOMETRY": geometry,
-                                       "description": _description(geometry), "INTERFACE": interface(geometry)})
-
-
-def __getattr__(name: str):
-    """SteeringLaw_<key>: the steering law of another geometry (slave_for), as the build's shim imports it."""
-    base, geometry = split_model_name(name)
-    if base == "SteeringLaw" and geometry is not None:
-        return slave_for(geometry.key)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+#: the slave of each geometry (CmgArray_roof6 ...), by key and by name (fmus.base.geometry_variants)
+slave_for, __getattr__ = geometry_variants(SteeringLaw, interface, _description)
