@@ -9,7 +9,6 @@ reference can be compared file against file (`cmgsim compare`).
 """
 from __future__ import annotations
 
-import json
 import os
 import re
 import time
@@ -21,7 +20,7 @@ from .build import ensure_fmus
 from .master import communication_points
 from .plots import FigureFormat, scenario_figures
 from .reference import given_parameters, reference_run, reference_step, roles
-from .run import RunResult, summarize
+from .run import RunResult, clear_run_files, summarize, write_summary
 from .scenario import ScenarioError, prepare_scenario
 from .wiring import Wiring, builtin_models
 
@@ -115,28 +114,17 @@ def reference_scenario(path, overrides=(), out_dir=None, fmu_dir="build/fmus", s
     cols, data = reference_rows(wiring, traj)
     summary, score = summarize(wiring, cols, data, time.perf_counter() - t_wall)
     summary.update(master="monolithic", reference_dt=dt, failed=None)
-    _replace_folder(out)
+    clear_run_files(out)
     _write(out / "result.csv", ",".join(cols) + "\n" + "".join(",".join(map(repr, row)) + "\n"
                                                                 for row in data.tolist()))
-    _write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    write_summary(out, summary)
     result = RunResult(summary, cols, data, out, score)
     if figures:
         summary["figures"] = [str(p) for p in scenario_figures(
             result, Path(path).stem, list(overrides), FigureFormat.of(figures),
             how=f"monolithic reference, RK4 at {dt:g} s, recorded every {scen.step:g} s")]
-        _write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+        write_summary(out, summary)
     return result
-
-
-def _replace_folder(out: Path):
-    """What the last run (or reference) wrote in out goes, its summary.json first (orchestrator.run's rule)."""
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        figures = json.loads((out / "summary.json").read_text()).get("figures", [])
-    except (OSError, ValueError, AttributeError):
-        figures = []
-    for name in ["summary.json", *(Path(f).name for f in figures), "checkpoint.json"]:
-        (out / name).unlink(missing_ok=True)
 
 
 def _write(path: Path, text: str):

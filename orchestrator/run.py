@@ -119,12 +119,18 @@ def _line(values) -> bytes:
 
 
 def _start_folder(out: Path, columns: list[str]):
-    """A new run's result.csv (its header) in out, once its set-up has succeeded.
+    """A new run's result.csv (its header) in out, once its set-up has succeeded, after
+    clear_run_files."""
+    clear_run_files(out)
+    tmp = out / "result.csv.tmp"
+    tmp.write_bytes(_line(columns))
+    os.replace(tmp, out / "result.csv")
 
-    What an earlier run left there goes first, its summary.json (the mark of a finished run) before
-    the rest, so the folder never holds one run's result beside another's summary or figure; files
-    that are not a run's stay.
-    """
+
+def clear_run_files(out: Path):
+    """What an earlier run (or reference) wrote in out goes, its summary.json (the mark of a finished
+    run) before the rest, so the folder never holds one run's result beside another's summary or
+    figure; files that are not a run's stay."""
     out.mkdir(parents=True, exist_ok=True)
     try:
         figures = json.loads((out / "summary.json").read_text()).get("figures", [])
@@ -133,9 +139,6 @@ def _start_folder(out: Path, columns: list[str]):
     for name in ["summary.json", *(Path(f).name for f in figures), CHECKPOINT, CHECKPOINT + ".tmp",
                  CHECKPOINT_ROWS]:
         (out / name).unlink(missing_ok=True)
-    tmp = out / "result.csv.tmp"
-    tmp.write_bytes(_line(columns))
-    os.replace(tmp, out / "result.csv")
 
 
 class _Rows:
@@ -264,15 +267,15 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: d
             summary["reference"] = {"available": False, "why": "interrupted before it was computed"}
             summary["reference"] = _reference_summary(sim, rec.columns, data)
         missing = "the figure"
-        _write_summary(out, summary)
+        write_summary(out, summary)
         if plan.get("figures", True) and len(data) > 1:
             from .plots import FigureFormat, scenario_figures
             summary["figures"] = [str(p) for p in scenario_figures(result, Path(plan["scenario"]).stem, plan["overrides"],
                                                                    FigureFormat.of(plan["figures"]))]
-            _write_summary(out, summary)
+            write_summary(out, summary)
     except KeyboardInterrupt:
         summary.pop("figures", None)
-        _write_summary(out, summary)
+        write_summary(out, summary)
         raise Interrupted(f"interrupted after the run: {out}/result.csv and summary.json hold all of it, "
                           f"without {missing}") from None
     if failure is not None:
@@ -301,7 +304,7 @@ def _binary_rows(out: Path, every, resume: dict | None, n_columns: int):
         yield fh, before
 
 
-def _write_summary(out: Path, summary: dict):
+def write_summary(out: Path, summary: dict):
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2) + "\n")
     os.replace(tmp, out / "summary.json")

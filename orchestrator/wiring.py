@@ -433,7 +433,6 @@ class Wiring:
             if key not in keys:
                 continue
             inst_name, out = key
-            inst = self.instances[inst_name]
             feeds, outs = groups.setdefault((self.level[key], inst_name), ([], []))
             outs.append(out)
             feeds.extend(i for i in self.input_deps[key] if i not in feeds)
