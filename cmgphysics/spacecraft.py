@@ -50,7 +50,8 @@ def quat_rate(beta, omega) -> np.ndarray:
 
 
 def rotation_matrix(beta) -> np.ndarray:
-    """Direction cosine matrix body -> inertial of the unit quaternion beta."""
+    """Direction cosine matrix body -> inertial of the unit quaternion beta; of K quaternions given as
+    the columns of a (4, K) array, the (3, 3, K) stack."""
     b0, b1, b2, b3 = beta
     return np.array([
         [b0*b0 + b1*b1 - b2*b2 - b3*b3, 2*(b1*b2 - b0*b3), 2*(b1*b3 + b0*b2)],
@@ -197,10 +198,7 @@ def momentum_balance(beta, H_body, impulse) -> np.ndarray:
     """
     beta = np.atleast_2d(np.asarray(beta, dtype=float))
     H_body = np.atleast_2d(np.asarray(H_body, dtype=float))
-    b0, b1, b2, b3 = beta.T
-    R = np.stack([np.stack([b0*b0 + b1*b1 - b2*b2 - b3*b3, 2*(b1*b2 - b0*b3), 2*(b1*b3 + b0*b2)], -1),
-                  np.stack([2*(b1*b2 + b0*b3), b0*b0 - b1*b1 + b2*b2 - b3*b3, 2*(b2*b3 - b0*b1)], -1),
-                  np.stack([2*(b1*b3 - b0*b2), 2*(b2*b3 + b0*b1), b0*b0 - b1*b1 - b2*b2 + b3*b3], -1)], -2)
+    R = np.ascontiguousarray(np.moveaxis(rotation_matrix(beta.T), -1, 0))     # (K, 3, 3)
     H_I = np.einsum("kij,kj->ki", R, H_body)
     return H_I - H_I[0] - np.atleast_2d(np.asarray(impulse, dtype=float))
 
@@ -250,14 +248,12 @@ def propagate_momentum(I_inv, beta, H_body, h_cmg0, h_dot_cmg, dt: float, subste
         H0 += g * (p[4] + 2.0 * q[4] + 2.0 * r[4] + u[4])
         H1 += g * (p[5] + 2.0 * q[5] + 2.0 * r[5] + u[5])
         H2 += g * (p[6] + 2.0 * q[6] + 2.0 * r[6] + u[6])
-    n = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2 + b3 * b3)
-    if not 0.0 < n < math.inf:      # overflowed (|omega| dt far too large): not a quaternion any more
-        raise FloatingPointError(f"the attitude quaternion overflowed over the step (|q| = {n!r}); the body "
-                                 f"rate is too large for a step of {dt!r} s")
-    return np.array([b0 / n, b1 / n, b2 / n, b3 / n]), np.array([H0, H1, H2])
+    return _renormalized((b0, b1, b2, b3), dt), np.array([H0, H1, H2])
 
 
 def _renormalized(b, dt):
+    """The quaternion b / |b| at the end of a step of dt; FloatingPointError if it overflowed (|omega| dt
+    far too large: not a quaternion any more)."""
     n = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2] + b[3] * b[3])
     if not 0.0 < n < math.inf:
         raise FloatingPointError(f"the attitude quaternion overflowed over the step (|q| = {n!r}); the body "
