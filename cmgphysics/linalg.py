@@ -54,8 +54,27 @@ def tmatvec(A: Matrix, y: Vector) -> Vector:
 
 
 def norm(x: Vector) -> float:
-    """Euclidean norm (math.hypot: no overflow or underflow in the squares)."""
-    return math.hypot(*x)
+    """Euclidean norm: the squares of x / max|x_i| summed in order, so that none overflows or underflows;
+    inf if an element is infinite, else NaN if one is NaN.  (Not math.hypot, whose algorithm differs
+    between CPython versions: the FMUs' compiled kernels, fmus/native/kernels.c, repeat these operations.)"""
+    big, nan = 0.0, False
+    for v in x:
+        a = abs(v)
+        if a > big:
+            big = a
+        elif a != a:
+            nan = True
+    if big == math.inf:
+        return math.inf
+    if nan:
+        return math.nan
+    if big == 0.0:
+        return 0.0
+    s = 0.0
+    for v in x:
+        r = v / big
+        s += r * r
+    return big * math.sqrt(s)
 
 
 def det(M: Matrix) -> float:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import linalg
 
 # --------------------------------------------------------------------------- quaternions
 
@@ -89,7 +90,7 @@ def principal_angle(beta_err) -> float:
     acos of the scalar part rounds every angle below about 2e-8 rad to 0.  Any norm.
     """
     b = _floats(beta_err)
-    return 2.0 * math.atan2(math.hypot(b[1], b[2], b[3]), abs(b[0]))
+    return 2.0 * math.atan2(linalg.norm(b[1:]), abs(b[0]))
 
 
 # --------------------------------------------------------------------------- dynamics
