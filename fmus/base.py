@@ -34,9 +34,16 @@ What this base adds to pythonfmu, once for every slave:
   was set (what a Gauss-Seidel master needs);
 * full state save and restore, internal integrator state included, and its
   JSON serialization (floats round-trip exactly);
-* fast ``get_*``/``set_*`` that read and write the arrays through tables made
-  at registration (pythonfmu's own call one getter per scalar), and log a value
-  reference of the wrong type or of no variable instead of raising;
+* fast ``get_*``/``set_*``: every variable's values live in one flat buffer per
+  type, the arrays of ``self.v`` being views of it, and a get or set indexes the
+  buffer at positions worked out once per list of references (pythonfmu's own
+  call one getter per scalar); a value reference of the wrong type or of no
+  variable is logged instead of raised;
+* the compiled kernels (fmus/kernels.py, fmus/native/kernels.c), where a slave
+  binds them (:meth:`CmgSlave.bind_kernels`): then do_step and the evaluation of
+  the outputs are one C call each, which repeats the hooks' Python operation for
+  operation and declines, leaving the hooks to run, wherever they would do
+  anything else (refuse a value, take a path not compiled);
 * input checks: a NaN or infinite input, or a parameter ``configure`` rejects,
   is logged through the FMI logger (category logStatusError) naming the
   variable and the value; the outputs become NaN and every later do_step
@@ -62,6 +69,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 from dataclasses import dataclass
 from typing import Any, ClassVar
 from xml.etree.ElementTree import Element, SubElement
@@ -69,6 +77,8 @@ from xml.etree.ElementTree import Element, SubElement
 import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, Boolean
 from pythonfmu.enums import Fmi2Status
+
+from fmus import kernels
 
 #: Units used by the slaves, as exponents of the SI base units (FMI 2.0 BaseUnit).
 UNITS: dict[str, dict[str, int]] = {
@@ -309,36 +319,47 @@ class CmgSlave(Fmi2Slave):
         self._stale_params = True
         self._stale_outputs = True
         self._failure: str | None = None
-        self._suspect_inputs = False       # a non-finite value was set into a Real input: check_inputs looks
-        self._get_table = {"Real": {}, "Integer": {}, "Boolean": {}}     # vr -> (flat.item, index)
-        self._set_table = {"Real": {}, "Integer": {}, "Boolean": {}}     # vr -> (flat.__setitem__, index)
+        # the compiled kernels bound to this instance (bind_kernels): step() and outputs(), or None, and
+        # the memoryview through which they are given the time and the step
+        self._kernel_step = self._kernel_outputs = self._kernel_io = None
+        # every variable's values in one flat buffer per type, the arrays of self.v views of it: get/set
+        # index the buffer (:meth:`_get`, :meth:`_set`) and the compiled kernels point into it (fmus.kernels)
+        dtypes = {"Real": float, "Integer": np.int64, "Boolean": bool}
+        sizes = dict.fromkeys(dtypes, 0)
+        for var in self.INTERFACE:
+            sizes[var.kind] += int(np.prod(var.shape, dtype=int))
+        self._buffer = {kind: np.zeros(size, dtype=dtypes[kind]) for kind, size in sizes.items()}
+        self._index: dict[str, dict[int, int]] = {kind: {} for kind in dtypes}   # vr -> position in the buffer
+        # the memoryviews get/set index, and what they made of each list of references they were given:
+        # {"get"/"set": {kind: {vrs: (positions, reads an output, sets a parameter, reader)}}} (_call)
+        self._views = {kind: memoryview(buffer) for kind, buffer in self._buffer.items()}
+        self._calls = {what: {kind: {} for kind in dtypes} for what in ("get", "set")}
         self._output_vrs: set[int] = set()
         self._parameter_vrs: set[int] = set()
+        used = dict.fromkeys(dtypes, 0)
         for var in self.INTERFACE:
-            dtype = {"Real": float, "Integer": np.int64, "Boolean": bool}[var.kind]
-            self.v[var.name] = np.array(var.start, dtype=dtype).reshape(var.shape)
+            size = int(np.prod(var.shape, dtype=int))
+            view = self._buffer[var.kind][used[var.kind]:used[var.kind] + size].reshape(var.shape)
+            view[...] = np.array(var.start, dtype=dtypes[var.kind]).reshape(var.shape)
+            self.v[var.name] = view
             self._vars_by_name[var.name] = var
             for name, idx in var.elements():
-                self._register(var, name, idx)
+                self._register(var, name, used[var.kind] + (int(np.ravel_multi_index(idx, var.shape)) if var.shape else 0))
+            used[var.kind] += size
 
     # ------------------------------------------------------------------ registration
-    def _register(self, var: Var, name: str, idx: tuple):
-        arr = self.v[var.name]
+    def _register(self, var: Var, name: str, position: int):
         cls = {"Real": Real, "Integer": Integer, "Boolean": Boolean}[var.kind]
         variability = (Fmi2Variability.fixed if var.causality == "parameter" else
                        Fmi2Variability.continuous if var.kind == "Real" else Fmi2Variability.discrete)
         sv = cls(name, causality=CAUSALITY[var.causality], variability=variability, description=var.full_description)
         self.register_variable(sv)
         # no getter or setter of pythonfmu's kind: get_*/set_* below (which to_xml uses for the start
-        # values too) read and write through one flat view of the array and the element's index in it
-        flat = arr.reshape(-1)
-        pos = int(np.ravel_multi_index(idx, var.shape)) if var.shape else 0
+        # values too) read and write the element's position in the buffer of its type
         vr = sv.value_reference
-        self._get_table[var.kind][vr] = (flat.item, pos)
+        self._index[var.kind][vr] = position
         if var.causality == "output":
             self._output_vrs.add(vr)
-        else:
-            self._set_table[var.kind][vr] = (flat.__setitem__, pos)
         if var.causality == "parameter":
             self._parameter_vrs.add(vr)
 
@@ -368,6 +389,18 @@ class CmgSlave(Fmi2Slave):
         """Inverse of :meth:`internal_state` (subclass hook)."""
 
     # ------------------------------------------------------------------ helpers for subclasses
+    def bind_kernels(self, context):
+        """Use the compiled kernels (fmus.kernels) where they load: ``context()`` gives the kernels' context
+        on this instance's arrays and the arrays made for it, or None (nothing compiled for this
+        configuration).  Called by ``configure``.  Then do_step and a read of the outputs, in the plain case
+        (parameters applied, no failure), are one compiled call each; where a kernel declines (kernels.c:
+        a non-finite input, a path not compiled) the hooks run, which the kernels repeat operation for
+        operation.  (The memoryview of the time and step keeps the context alive.)"""
+        lib = kernels.library()
+        found = context() if lib is not None else None
+        self._kernel_step, self._kernel_outputs, self._kernel_io = \
+            (None, None, None) if found is None else kernels.bind(lib, *found)
+
     def finite(self, name: str) -> np.ndarray:
         """The value of variable ``name``; ModelError naming the first non-finite element."""
         arr = self.v[name]
@@ -397,12 +430,10 @@ class CmgSlave(Fmi2Slave):
         return self.GEOMETRY.array(hw.copy(), skew)
 
     def check_inputs(self):
-        """ModelError naming the first non-finite Real input (set_real flags when one may be)."""
-        if self._suspect_inputs:
-            for var in self.INTERFACE:
-                if var.causality == "input" and var.kind == "Real":
-                    self.finite(var.name)
-            self._suspect_inputs = False
+        """ModelError naming the first non-finite Real input (the compiled kernels check theirs, and decline)."""
+        for var in self.INTERFACE:
+            if var.causality == "input" and var.kind == "Real":
+                self.finite(var.name)
 
     # ------------------------------------------------------------------ FMI entry points
     def _guarded(self, what: str, fn, *args) -> bool:
@@ -465,6 +496,14 @@ class CmgSlave(Fmi2Slave):
     def do_step(self, current_time: float, step_size: float) -> bool:
         """Step, then evaluate the outputs at the end of the step, so that a failure in either is
         reported by this call.  False (fmi2Discard) once the instance has failed; the log says why."""
+        step = self._kernel_step
+        if step is not None and not self._stale_params and self._failure is None and 0.0 < step_size < math.inf:
+            io = self._kernel_io
+            io[0], io[1] = current_time, step_size
+            if step() == kernels.OK:
+                self._time = current_time + step_size
+                self._stale_outputs = False
+                return True
         if self._stale_params or self._stale_outputs:
             self._guarded("do_step", self._prepare_step)
         if self._failure is not None:
@@ -493,28 +532,60 @@ class CmgSlave(Fmi2Slave):
     # scalar (tens of us per call for a dozen outputs), and raise TypeError on a reference of another
     # type -- which corrupts the instance (module docstring).  These read and write the arrays directly
     # and turn a bad reference into a logged failure.
+    def _call(self, vrs, kind: str, what: str):
+        """(positions in the buffer, reads an output, sets a parameter, how to read them) of a get or set of these references,
+        made once per list (a master passes the same lists at every step); None, the first bad reference
+        logged, if one is of no variable of this type or is an output to be set."""
+        key = tuple(vrs)
+        calls = self._calls[what][kind]
+        call = calls.get(key)
+        if call is None:
+            index = self._index[kind]
+            for vr in key:
+                if vr not in index or (what == "set" and vr in self._output_vrs):
+                    self._bad_reference(what, kind, vr)
+                    return None
+            if len(calls) > 1000:      # a host that never passes the same list twice
+                calls.clear()
+            positions = tuple(index[vr] for vr in key)
+            # a get reads a run of positions as one slice, others through an itemgetter (a tuple of them)
+            start = positions[0] if positions else 0
+            read = (slice(start, start + len(positions)) if positions == tuple(range(start, start + len(positions)))
+                    else operator.itemgetter(*positions) if len(positions) > 1 else slice(start, start + 1))
+            call = calls[key] = (positions, not self._output_vrs.isdisjoint(key),
+                                 not self._parameter_vrs.isdisjoint(key), read)
+        return call
+
     def _get(self, vrs, kind: str, bad):
-        if (self._stale_outputs or self._stale_params) and not self._output_vrs.isdisjoint(vrs):
-            self._sync()
-        try:
-            return [item(i) for item, i in map(self._get_table[kind].__getitem__, vrs)]
-        except KeyError as exc:
-            self._bad_reference("get", kind, exc.args[0])
+        call = self._call(vrs, kind, "get")
+        if call is None:
             return [bad] * len(vrs)
+        _, outputs, _, read = call
+        if outputs and (self._stale_outputs or self._stale_params):
+            evaluate = self._kernel_outputs
+            if evaluate is not None and not self._stale_params and self._failure is None:
+                self._kernel_io[0] = self._time
+                if evaluate() == kernels.OK:
+                    self._stale_outputs = False
+            if self._stale_outputs or self._stale_params:
+                self._sync()
+        view = self._views[kind]
+        return view[read].tolist() if type(read) is slice else list(read(view))
 
     def _set(self, vrs, values, kind: str):
-        try:
-            for vr, value in zip(vrs, values):
-                setitem, i = self._set_table[kind][vr]
-                setitem(i, value)
-        except KeyError as exc:
-            self._bad_reference("set", kind, exc.args[0])
+        call = self._call(vrs, kind, "set")
+        if call is None:
             return
+        positions, _, parameters, _ = call
+        view = self._views[kind]
+        try:
+            for i, x in zip(positions, values):
+                view[i] = x
+        except TypeError:      # not a float (an int from a Python caller): numpy converts
+            self._buffer[kind][list(positions)] = values
         self._stale_outputs = True
-        if not self._parameter_vrs.isdisjoint(vrs):
+        if parameters:
             self._stale_params = True
-        if kind == "Real" and not all(map(math.isfinite, values)):
-            self._suspect_inputs = True
 
     def _bad_reference(self, what: str, kind: str, vr):
         var = self.vars.get(vr)
@@ -561,7 +632,6 @@ class CmgSlave(Fmi2Slave):
             self.configure()
         self.restore_internal_state(state["internal"])
         self._stale_outputs = True
-        self._suspect_inputs = True
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict) -> bytes:

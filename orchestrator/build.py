@@ -41,6 +41,12 @@ beside it unchanged as ``libpythonfmu-export.so``, forwards every call, and make
 to a host that pythonfmu 0.7 hides: a call during which the slave logged an error returns
 fmi2Error, and messages at error level reach the host's logger without loggingOn (README, pythonfmu
 section).  The win64 binary stays pythonfmu's.
+
+The kernels.  ``fmus/native/kernels.c``, the compiled forms of the slaves' per-step kernels, is
+compiled at build time too (``-ffp-contract=off``) and shipped as ``cmgsim_kernels_linux64.so`` beside
+the bundled ``fmus/kernels.py``, which loads it when an instance's parameters are applied; loading an
+FMU compiles nothing.  Where it cannot load (another platform, a build without a C compiler, which
+warns and still succeeds) the slaves run their Python kernels, with the same results.
 """
 from __future__ import annotations
 
@@ -161,7 +167,7 @@ FRONT_SOURCE = ROOT / "fmus" / "native" / "fmi2_front.c"
 PYTHONFMU_BINARY = "libpythonfmu-export.so"
 
 #: the packages every FMU carries (None: every module), under private names (module docstring)
-BUNDLED = {"cmgphysics": None, "fmus": ("__init__.py", "base.py")}
+BUNDLED = {"cmgphysics": None, "fmus": ("__init__.py", "base.py", "kernels.py")}
 _IMPORT = re.compile(r"^(\s*(?:from|import)\s+)(" + "|".join(BUNDLED) + r")\b", re.M)
 
 
@@ -265,6 +271,8 @@ def build_fmus(out_dir: Path | str = "build/fmus", models=None) -> dict[str, Pat
     as CmgArray_roof6, spec_of) into out_dir; returns {model name: path}.  Each is built aside and moved
     into place whole."""
     from pythonfmu.builder import FmuBuilder
+
+    from fmus.kernels import LIBRARY_NAME
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise UserError(f"{out_dir} is a file, not a folder for the FMUs")
@@ -273,6 +281,7 @@ def build_fmus(out_dir: Path | str = "build/fmus", models=None) -> dict[str, Pat
     files = bundle_sources()
     with tempfile.TemporaryDirectory(prefix="cmgsim_build_") as tmp, _build_imports() as created:
         front = compile_front(Path(tmp) / "fmi2_front.so")
+        compiled = compile_kernels(Path(tmp) / "kernels.so")
         for spec in _specs(models):
             # names of this FMU's own: each imports everything from its own resources folder, which
             # a host may remove (fmpy.simulate_fmu does) while another FMU of the build still runs
@@ -284,6 +293,8 @@ def build_fmus(out_dir: Path | str = "build/fmus", models=None) -> dict[str, Pat
                     (folder / f"{package}_{tag}").mkdir(parents=True, exist_ok=True)
                     (folder / f"{package}_{tag}" / module).write_text(privatized(text, tag), encoding="utf-8")
             project = [folder / f"{package}_{tag}" for package in BUNDLED]
+            if compiled is not None:           # beside fmus/kernels.py, which loads it
+                (folder / f"fmus_{tag}" / LIBRARY_NAME).write_bytes(compiled.read_bytes())
             model = folder / f"{spec.module}_{tag}.py"
             model.write_text(privatized(files[spec.source], tag), encoding="utf-8")
             created.update([model.stem, spec.shim, *(p.name for p in project)])
@@ -320,29 +331,52 @@ def _specs(models) -> list[FmuSpec]:
     return specs
 
 
-#: what the FMUs lose without the front
+#: what the FMUs lose without the front, and without the compiled kernels
 KEPT = ("these FMUs keep pythonfmu's binary, which reports no refusal before fmi2DoStep and logs nothing "
         "without loggingOn")
+KERNELS_KEPT = "these FMUs run the Python kernels only (the same results, several times slower per step)"
+#: the compiled kernels' source (fmus/kernels.py loads them); FMUs of a build without them still work
+KERNELS_SOURCE = ROOT / "fmus" / "native" / "kernels.c"
 
 
 def compile_front(out: Path) -> Path | None:
     """fmus/native/fmi2_front.c compiled into out (module docstring); None, with a warning, when not
     building on Linux or when no C compiler is found: the FMUs then keep pythonfmu's binary."""
-    if not sys.platform.startswith("linux"):
-        warnings.warn(f"the FMUs' status front ({FRONT_SOURCE.name}) is built on Linux only: {KEPT}", stacklevel=2)
-        return None
     import fmpy
-    cc = shlex.split(os.environ.get("CC") or "cc")
     headers = Path(fmpy.__file__).parent / "c-code"          # fmi2Functions.h and the types it includes
-    cmd = [*cc, "-std=c99", "-O2", "-shared", "-fPIC", f"-I{headers}", FRONT_SOURCE.name, "-o", str(out), "-ldl"]
+    return _compile(FRONT_SOURCE, out, [f"-I{headers}"], ["-ldl"], "status front", KEPT)
+
+
+def compile_kernels(out: Path) -> Path | None:
+    """fmus/native/kernels.c compiled into out, for fmus/kernels.py to load; None, with a warning, when
+    not building on linux64 or when no C compiler is found.  -ffp-contract=off: no fused multiply-add,
+    so that the compiled kernels repeat the Python kernels' roundings (kernels.c's header)."""
+    from fmus.kernels import compiled_platform
+    if not compiled_platform():
+        warnings.warn(f"the FMUs' compiled kernels ({KERNELS_SOURCE.name}) are built on linux64 only: "
+                      f"{KERNELS_KEPT}", stacklevel=2)
+        return None
+    return _compile(KERNELS_SOURCE, out, ["-ffp-contract=off", "-fno-fast-math"], ["-lm"], "compiled kernels",
+                    KERNELS_KEPT)
+
+
+def _compile(source: Path, out: Path, flags: list, libraries: list, what: str, kept: str) -> Path | None:
+    """A C source of fmus/native compiled into the shared library out with $CC (else cc); None, with a
+    warning saying what the FMUs lose (kept), when not on Linux or when there is no C compiler; UserError
+    when the compiler fails."""
+    if not sys.platform.startswith("linux"):
+        warnings.warn(f"the FMUs' {what} ({source.name}) is built on Linux only: {kept}", stacklevel=3)
+        return None
+    cc = shlex.split(os.environ.get("CC") or "cc")
+    cmd = [*cc, "-std=c99", "-O2", "-shared", "-fPIC", *flags, source.name, "-o", str(out), *libraries]
     try:     # from the source's own folder: no path of the checkout in the binary (module docstring)
-        r = subprocess.run(cmd, capture_output=True, text=True, cwd=FRONT_SOURCE.parent)
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd=source.parent)
     except FileNotFoundError:
         warnings.warn(f"no C compiler ({cc[0]} was not found; install gcc, or name one in CC) for the FMUs' "
-                      f"status front ({FRONT_SOURCE.name}): {KEPT}", stacklevel=2)
+                      f"{what} ({source.name}): {kept}", stacklevel=3)
         return None
     if r.returncode != 0:
-        raise UserError(f"compiling {FRONT_SOURCE.name} failed ({' '.join(cmd)}): {r.stderr.strip()}")
+        raise UserError(f"compiling {source.name} failed ({' '.join(cmd)}): {r.stderr.strip()}")
     return out
 
 
@@ -407,7 +441,7 @@ def missing_and_stale(fmu_dir: Path, models=None) -> tuple[list[str], list[str]]
     is older than the sources."""
     fmu_dir = Path(fmu_dir)
     sources = list((ROOT / "cmgphysics").glob("*.py")) + list((ROOT / "fmus").rglob("*.py")) + \
-        [FRONT_SOURCE, ROOT / "orchestrator" / "build.py"] + \
+        [FRONT_SOURCE, KERNELS_SOURCE, ROOT / "orchestrator" / "build.py"] + \
         [f for s in FMUS for f in reference_files(s)]          # the recipe: what goes into the FMUs
     newest = max(p.stat().st_mtime for p in sources)
     paths = {s.model: fmu_dir / f"{s.model}.fmu" for s in _specs(models)}

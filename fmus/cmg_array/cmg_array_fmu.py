@@ -22,11 +22,13 @@ Sign convention: `torque` is the torque the array produces (dh/dt, the thesis's
 CMG output torque); the torque it exerts on the spacecraft is -torque.
 """
 
-import numpy as np
+import math
+
 from pythonfmu.default_experiment import DefaultExperiment
 
 from cmgphysics import linalg
 from cmgphysics.kinematics import DEFAULT_GEOMETRY
+from fmus import kernels
 from fmus.base import CmgSlave, Var, geometry_parameters, geometry_text, geometry_variants
 
 
@@ -69,6 +71,15 @@ class CmgArray(CmgSlave):
         if not self._initialized:
             self.v["gimbal_angle"][:] = self.finite("gimbal_angle0")
             self.v["gimbal_rate"][:] = 0.0
+        self.bind_kernels(self._kernel_context)
+
+    def _kernel_context(self):
+        """The compiled kernels' context on this instance's arrays (fmus.kernels.ArrayCtx), and the arrays made for it."""
+        fields, keep = kernels.array_fields(self.array)
+        v, p = self.v, kernels.pointer
+        return kernels.ArrayCtx(rate_max=self._rate_max, bandwidth=self._bandwidth, rate_cmd=p(v["gimbal_rate_cmd"]),
+                                failed=p(v["failed"]), angle=p(v["gimbal_angle"]), rate=p(v["gimbal_rate"]),
+                                h=p(v["h"]), torque=p(v["torque"]), **fields), keep
 
     def _commanded(self) -> list[float]:
         lim = self._rate_max
@@ -92,16 +103,15 @@ class CmgArray(CmgSlave):
     def advance(self, t, dt):
         c = self._commanded()
         b = self._bandwidth
+        angle = self.v["gimbal_angle"]
         if b == 0:
-            angle = self.v["gimbal_angle"]
             angle[:] = [a + r * dt for a, r in zip(angle.tolist(), c)]
             self.v["gimbal_rate"][:] = c
         else:
-            c = np.array(c)
-            r0 = np.where(self.v["failed"], 0.0, self.v["gimbal_rate"])
-            decay = np.exp(-b * dt)
-            self.v["gimbal_angle"] += c * dt + (r0 - c) * (1.0 - decay) / b
-            self.v["gimbal_rate"][:] = c + (r0 - c) * decay
+            r0 = [0.0 if f else r for r, f in zip(self.v["gimbal_rate"].tolist(), self.v["failed"].tolist())]
+            decay = math.exp(-b * dt)
+            angle[:] = [a + (ci * dt + (r - ci) * (1.0 - decay) / b) for a, ci, r in zip(angle.tolist(), c, r0)]
+            self.v["gimbal_rate"][:] = [ci + (r - ci) * decay for ci, r in zip(c, r0)]
 
 
 #: the slave of each geometry (CmgArray_roof6 ...), by key and by name (fmus.base.geometry_variants)

@@ -35,6 +35,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 
 from cmgphysics import linalg, spacecraft as sc
 from cmgphysics.spacecraft import SpacecraftModel
+from fmus import kernels
 from fmus.base import CmgSlave, ModelError, Var
 
 #: largest internal RK4 step, s
@@ -78,6 +79,11 @@ class Spacecraft(CmgSlave):
         Var("K", "parameter", [8.0, 7.0, 6.0], "N.m.s", "rate gain, diagonal of K (eq. 6.5)", (3,), low=0.0, strict=True),
     )
 
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._H = np.zeros(3)      # where H lives once initialization has ended (the compiled kernels point here)
+        self.H = None
+
     def configure(self):
         self.checked("k")
         self.checked("K", why=" (K positive definite)")
@@ -98,9 +104,36 @@ class Spacecraft(CmgSlave):
         if not self._initialized:
             self.v["q"][:] = self.q0
             self.H = None     # total momentum, body axes: set when initialization ends
+        self._kernel_ctx = None
+        self.bind_kernels(self._kernel_context)
+
+    def _kernel_context(self):
+        """The compiled kernels' context on this instance's arrays (fmus.kernels.SpacecraftCtx), and the arrays
+        made for it."""
+        body, v, p = self.body, self.v, kernels.pointer
+        made = dict(inertia=body.inertia, inertia_inv=self.inertia_inv, K=body.K, q_target=body.q_target,
+                    omega0=self.omega0)
+        keep = {name: kernels.floats(x) for name, x in made.items()}
+        self._kernel_ctx = kernels.SpacecraftCtx(
+            k=float(body.k), max_substep=MAX_SUBSTEP, H=p(self._H), started=int(self.H is not None),
+            **{name: p(x) for name, x in keep.items()},
+            **{name: p(v[name]) for name in ("h_cmg", "torque_cmg", "torque_ext", "q_target_cmd", "omega_target",
+                                             "q", "omega", "torque_cmd", "V", "att_error")},
+            impulse=p(v["impulse_ext"]))
+        return self._kernel_ctx, keep.values()
+
+    def _set_H(self, H):
+        """H becomes the given momentum (None: not yet initialized), in the array the kernels point to."""
+        if H is None:
+            self.H = None
+        else:
+            self._H[:] = H
+            self.H = self._H
+        if self._kernel_ctx is not None:
+            self._kernel_ctx.started = int(H is not None)
 
     def start(self):
-        self.H = self.body.inertia @ self.omega0 + self.v["h_cmg"]
+        self._set_H(self.body.inertia @ self.omega0 + self.v["h_cmg"])
         self.v["impulse_ext"][:] = 0.0
 
     def state(self):
@@ -110,7 +143,7 @@ class Spacecraft(CmgSlave):
         return {"H": None if self.H is None else self.H.tolist()}
 
     def restore_internal_state(self, state):
-        self.H = None if state["H"] is None else np.array(state["H"])
+        self._set_H(state["H"])
 
     def target(self):
         """The target attitude and rate now: (q_target_cmd normalized, omega_target) when q_target_cmd is
@@ -142,7 +175,8 @@ class Spacecraft(CmgSlave):
 
     def advance(self, t, dt):
         substeps = max(1, math.ceil(dt / MAX_SUBSTEP - 1e-9))
-        q, self.H, impulse = sc.propagate_disturbed(self.inertia_inv, self.v["q"], self.H, self.v["h_cmg"],
-                                                    self.v["torque_cmg"], self.v["torque_ext"], dt, substeps)
+        q, H, impulse = sc.propagate_disturbed(self.inertia_inv, self.v["q"], self.H, self.v["h_cmg"],
+                                               self.v["torque_cmg"], self.v["torque_ext"], dt, substeps)
         self.v["q"][:] = q
+        self.H[:] = H
         self.v["impulse_ext"] += impulse

@@ -37,6 +37,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from cmgphysics import linalg
 from cmgphysics.kinematics import DEFAULT_GEOMETRY
 from cmgphysics.steering import LAWS, PARAMETERS, SteeringParams, law_refusal, resolve_law, steer
+from fmus import kernels
 from fmus.base import CmgSlave, ModelError, Var, geometry_parameters, geometry_text, geometry_variants
 
 IN = ("torque_cmd", "gimbal_angle", "failed")
@@ -110,6 +111,20 @@ class SteeringLaw(CmgSlave):
         self.params = SteeringParams(**values)
         if not self._initialized:
             self._memory = self._pending = None
+        self.bind_kernels(self._kernel_context)
+
+    def _kernel_context(self):
+        """The compiled kernels' context on this instance's arrays (fmus.kernels.SteerCtx) and the arrays made
+        for it; None for a law kernels.c does not compile."""
+        code = self.law.code
+        if code not in kernels.COMPILED_LAWS:
+            return None
+        fields, keep = kernels.array_fields(self.array)
+        law, made = kernels.law_struct(code, self.params)
+        v, p = self.v, kernels.pointer
+        return kernels.SteerCtx(law=law, torque_cmd=p(v["torque_cmd"]), angle=p(v["gimbal_angle"]),
+                                failed=p(v["failed"]), rate_cmd=p(v["gimbal_rate_cmd"]), m=p(v["m"]),
+                                det_je=p(v["det_Je"]), torque_out=p(v["torque_out"]), **fields), keep + made
 
     def compute_outputs(self):
         failed = self.v["failed"]

@@ -1,0 +1,211 @@
+"""The slaves' compiled kernels: fmus/native/kernels.c, loaded with ctypes where the build put it.
+
+The build compiles kernels.c with the machine's C compiler and ships it in each FMU beside this module
+(orchestrator/build.py), so that loading an FMU compiles nothing.  A slave binds the kernels to its
+own arrays when its parameters are applied (:func:`bind`): each context below holds pointers to the
+slave's numpy arrays, which keep their memory for the slave's life (every write into them is in
+place).  A kernel returns :data:`OK` when it wrote its results; otherwise the slave runs its Python
+kernel, the readable source of the physics, which the compiled one follows operation for operation
+(kernels.c's header): so a compiled and a Python step give the same numbers and the same errors.
+
+The Python kernels run instead where no compiled form loads: on another platform than linux64, when
+the build found no C compiler, or with ``CMGSIM_KERNELS=python`` in the environment (read when an
+instance's parameters are applied), which is how tests/fmus/test_kernels.py compares the two forms.
+``CMGSIM_KERNELS=/path/to/library.so`` loads that library instead (the source tree has none).
+"""
+from __future__ import annotations
+
+import ctypes
+import functools
+import os
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+#: the compiled kernels' file, beside this module in an FMU's resources
+LIBRARY_NAME = "cmgsim_kernels_linux64.so"
+#: the environment variable that chooses the Python kernels ("python") although compiled ones load
+SWITCH = "CMGSIM_KERNELS"
+#: what a kernel returns once it has written its results (kernels.c; anything else: run the Python one)
+OK = 0
+
+_D = ctypes.POINTER(ctypes.c_double)
+_B = ctypes.POINTER(ctypes.c_ubyte)
+
+
+#: every context begins with the call's time and step (kernels.c)
+_TIME = [("t", ctypes.c_double), ("dt", ctypes.c_double)]
+
+
+class ArrayCtx(ctypes.Structure):
+    _fields_ = [*_TIME, ("n", ctypes.c_long), ("rate_max", ctypes.c_double), ("bandwidth", ctypes.c_double),
+                ("w", _D), ("a", _D), ("b", _D), ("rate_cmd", _D), ("failed", _B),
+                ("angle", _D), ("rate", _D), ("h", _D), ("torque", _D)]
+
+
+class SpacecraftCtx(ctypes.Structure):
+    _fields_ = [*_TIME, ("inertia", _D), ("inertia_inv", _D), ("K", _D), ("k", ctypes.c_double),
+                ("q_target", _D), ("omega0", _D),
+                ("h_cmg", _D), ("torque_cmg", _D), ("torque_ext", _D), ("q_target_cmd", _D), ("omega_target", _D),
+                ("max_substep", ctypes.c_double), ("H", _D), ("started", ctypes.c_long),
+                ("q", _D), ("omega", _D), ("torque_cmd", _D), ("V", _D), ("att_error", _D), ("impulse", _D)]
+
+
+#: the steering parameters the compiled laws read (cmgphysics.steering.SteeringParams)
+LAW_PARAMETERS = ("rate_norm_max", "C", "p", "alpha0", "mu", "gsr_eps0", "gsr_omega")
+
+
+class Law(ctypes.Structure):
+    _fields_ = [("law", ctypes.c_long), *((name, ctypes.c_double) for name in LAW_PARAMETERS), ("gsr_phase", _D)]
+
+
+class SteerCtx(ctypes.Structure):
+    _fields_ = [*_TIME, ("n", ctypes.c_long), ("w", _D), ("a", _D), ("b", _D), ("law", Law),
+                ("torque_cmd", _D), ("angle", _D), ("failed", _B),
+                ("rate_cmd", _D), ("m", _D), ("det_je", _D), ("torque_out", _D)]
+
+
+class RefCtx(ctypes.Structure):
+    _fields_ = [("n", ctypes.c_long), ("nsteps", ctypes.c_long), ("every", ctypes.c_long), ("dt", ctypes.c_double),
+                ("w", _D), ("a", _D), ("b", _D), ("law", Law), ("torque", _D),
+                ("inertia", _D), ("inertia_inv", _D), ("K", _D), ("k", ctypes.c_double), ("q_target", _D),
+                ("y", _D), ("rows", ctypes.c_long),
+                *((name, _D) for name in ("t", "sigma", "rate", "tau", "hdot", "h", "m", "det_je",
+                                          "q", "omega", "V", "att_error"))]
+
+
+#: the laws kernels.c compiles (cmgphysics.steering.LAWS codes); the others run in Python
+COMPILED_LAWS = frozenset({0, 1, 2, 4})
+
+#: the kernels of each context: <slave>_outputs(ctx) and <slave>_step(ctx) (kernels.c)
+_CONTEXTS = {"cmg_array": ArrayCtx, "spacecraft": SpacecraftCtx, "steer": SteerCtx}
+#: the structures whose sizes the library reports (kernels.c's cmgsim_kernels_layout), in its order
+_LAYOUT = (ArrayCtx, SpacecraftCtx, Law, SteerCtx, RefCtx)
+
+
+def compiled_platform() -> bool:
+    """The kernels are built for linux64 (x86_64 Linux), the FMUs' platform with a compiled front."""
+    return sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")
+
+
+@functools.cache
+def load(path: str):
+    """The library at path with its kernels' signatures set, or None if it does not load or is laid out
+    otherwise than this module declares."""
+    try:
+        lib = ctypes.CDLL(path)
+    except OSError:
+        return None
+    # a library built from another kernels.c (an older FMU's, CMGSIM_KERNELS naming another) may lay its
+    # contexts out otherwise: it is not used
+    sizes = (ctypes.c_long * len(_LAYOUT))()
+    try:
+        lib.cmgsim_kernels_layout(sizes, ctypes.c_long(len(_LAYOUT)))
+    except AttributeError:
+        return None
+    if list(sizes) != [ctypes.sizeof(c) for c in _LAYOUT]:
+        return None
+    # sum() of floats compensates its rounding from CPython 3.12 on (Neumaier), as py_sum then does
+    lib.cmgsim_kernels_set_summation(ctypes.c_int(sys.version_info >= (3, 12)))
+    for name in ("reference_open_loop", "reference_closed_loop"):
+        getattr(lib, name).restype = ctypes.c_int
+    for prefix in _CONTEXTS:
+        for name in ("outputs", "step"):
+            # no argtypes: the one argument is a ready c_void_p, which ctypes passes without converting
+            getattr(lib, f"{prefix}_{name}").restype = ctypes.c_int
+    return lib
+
+
+def library():
+    """The compiled kernels, or None where the Python kernels run (module docstring).  ``CMGSIM_KERNELS``
+    = ``python`` chooses the Python kernels, a path to a library that one, and without it the kernels
+    beside this module load."""
+    choice = os.environ.get(SWITCH, "").strip()
+    if python_chosen() or not compiled_platform():
+        return None
+    path = Path(choice) if choice else Path(__file__).resolve().parent / LIBRARY_NAME
+    return load(str(path)) if path.is_file() else None
+
+
+def python_chosen() -> bool:
+    """``CMGSIM_KERNELS=python``: the Python kernels run, wherever compiled ones would load."""
+    return os.environ.get(SWITCH, "").strip().lower() == "python"
+
+
+def pointer(arr: np.ndarray):
+    """A C pointer to a slave's array (float64 or bool, contiguous: the slaves' own arrays are)."""
+    if not arr.flags.c_contiguous:
+        raise ValueError("the compiled kernels need contiguous arrays")
+    return arr.ctypes.data_as(_B if arr.dtype == np.bool_ else _D)
+
+
+def floats(x) -> np.ndarray:
+    """x as a contiguous float64 array that a context may point to (the caller keeps it)."""
+    return np.ascontiguousarray(np.asarray(x, dtype=float))
+
+
+def bind(lib, ctx: ctypes.Structure, keep=()):
+    """(step, outputs, io): the kernels of ctx's slave bound to it, ``step()`` and ``outputs()`` (each
+    returns :data:`OK` when it wrote its results), and the context's time and step as a memoryview of two
+    doubles, which the caller sets first (kernels.c; fmus.base.CmgSlave.bind_kernels).  ``keep``: the
+    arrays made for the context, kept with it."""
+    prefix = next(p for p, c in _CONTEXTS.items() if isinstance(ctx, c))
+    ctx.keep = tuple(keep)
+    address = ctypes.c_void_p(ctypes.addressof(ctx))
+    io = memoryview(ctx).cast("B")[:2 * ctypes.sizeof(ctypes.c_double)].cast("d")
+    return (functools.partial(getattr(lib, f"{prefix}_step"), address),
+            functools.partial(getattr(lib, f"{prefix}_outputs"), address), io)
+
+
+def array_fields(array) -> tuple[dict, list]:
+    """The context fields of a cmgphysics.kinematics.RotorArray (n, w, a, b unit by unit) and the
+    arrays made for them."""
+    w, a, b = floats(array.w), floats(array.a.T), floats(array.b.T)
+    return dict(n=array.n, w=pointer(w), a=pointer(a), b=pointer(b)), [w, a, b]
+
+
+def law_struct(code: int, params) -> tuple[Law, list]:
+    """The Law of a compiled law's code and its cmgphysics.steering.SteeringParams, and the arrays made
+    for it."""
+    phase = floats(params.gsr_phase)
+    return Law(law=code, gsr_phase=pointer(phase), **{n: float(getattr(params, n)) for n in LAW_PARAMETERS}), [phase]
+
+
+class ReferenceKernels:
+    """The compiled loops of the monolithic reference (kernels.c's reference_open_loop and
+    reference_closed_loop), for cmgphysics.simulate's ``compiled`` argument: each returns the records
+    ({name: array}, cmgphysics.simulate.OPEN_LOOP_RECORDS or CLOSED_LOOP_RECORDS) or None where the
+    kernels declined (the Python loop then runs)."""
+
+    laws = COMPILED_LAWS
+
+    def __init__(self, lib):
+        self.lib = lib
+
+    def _run(self, kernel, array, code, params, y, dt, nsteps, every, closed, k=0.0, **arrays):
+        n, rows = array.n, nsteps // every + 2
+        sizes = {"t": 1, "sigma": n, "sigma_dot": n, "torque_cmd": 3, "torque_out": 3, "h": 3, "m": 1, "det_je": 1,
+                 **({"q": 4, "omega": 3, "V": 1, "att_error": 1} if closed else {})}
+        out = {name: np.zeros((rows, size)) for name, size in sizes.items()}
+        state = floats(y).copy()
+        fields, keep = array_fields(array)
+        law, keep_law = law_struct(code, params)
+        given = {name: floats(v) for name, v in arrays.items()}
+        field_of = {"sigma_dot": "rate", "torque_cmd": "tau", "torque_out": "hdot"}     # kernels.c's names
+        ctx = RefCtx(nsteps=nsteps, every=every, dt=dt, law=law, k=float(k), y=pointer(state), **fields,
+                     **{name: pointer(v) for name, v in given.items()},
+                     **{field_of.get(name, name): pointer(v) for name, v in out.items()})
+        status = getattr(self.lib, kernel)(ctypes.byref(ctx))
+        del keep, keep_law        # what ctx pointed to lives until the kernel has returned
+        if status != OK:
+            return None
+        return {name: v[:ctx.rows, 0] if v.shape[1] == 1 else v[:ctx.rows] for name, v in out.items()}
+
+    def open_loop(self, array, code, params, sigma, dt, nsteps, every, taus):
+        return self._run("reference_open_loop", array, code, params, sigma, dt, nsteps, every, False, torque=taus)
+
+    def closed_loop(self, array, code, params, body, inertia_inv, y, dt, nsteps, every):
+        return self._run("reference_closed_loop", array, code, params, y, dt, nsteps, every, True,
+                         inertia=body.inertia, inertia_inv=inertia_inv, K=body.K, k=body.k, q_target=body.q_target)

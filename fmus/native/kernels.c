@@ -1,0 +1,895 @@
+/* The compiled forms of the cmgsim slaves' per-step kernels (linux64), loaded by fmus/kernels.py.
+ *
+ * Each function below performs the operations of the Python kernel it names, in the same order and
+ * with the same libm functions (cos, sin, exp, pow, atan2, sqrt), so that compiled with
+ * -ffp-contract=off (no fused multiply-add, orchestrator/build.py) it gives the same doubles, bit for
+ * bit, as the Python form (tests/fmus/test_kernels.py runs both on the shipped scenarios).  Where the
+ * Python sums with sum(), py_sum adds as the loading CPython's sum() does.  The Python kernels stay the one readable source of the physics;
+ * the comments name them, and their docstrings the equations.
+ *
+ * Each slave has two entry points, given its context alone (one pointer: ctypes converts nothing
+ * else), which begins with the call's time t and step dt: <slave>_outputs, its compute_outputs at t,
+ * and <slave>_step, the whole of its do_step from t (advance, the check that the state stayed finite,
+ * then the outputs at t + dt).  Each returns OK once it has written its results, or DECLINED having
+ * written nothing (except t): the slave's base (fmus/base.py) then runs the Python hooks, which raise
+ * the error with its message (a non-finite input or state, a singular matrix, an overflow) or take a
+ * path not compiled here (failed gimbals, a commanded target, DSEA and the laws that use numpy's
+ * LAPACK).  So a compiled step never differs from a Python one in what it reports.
+ */
+#include <math.h>
+#include <stddef.h>
+
+#define OK 0
+#define DECLINED 1
+#define MAX_GIMBALS 16
+
+/* ------------------------------------------------------------------ cmgphysics.linalg */
+
+/* sum() of floats as the CPython that loads the kernels adds them (fmus/kernels.py sets it): in order
+ * before 3.12, with Neumaier's compensation from 3.12 on */
+static int compensated_sum = 0;
+
+void cmgsim_kernels_set_summation(int compensated)
+{
+    compensated_sum = compensated;
+}
+
+/* sum(x[0], ..., x[n-1]) as CPython's sum() gives it: the int 0 plus x[0], then each x[i] */
+static double py_sum(const double *x, long n)
+{
+    double s = 0.0, c = 0.0;
+    if (n == 0)
+        return 0.0;
+    s = 0.0 + x[0];
+    for (long i = 1; i < n; i++) {
+        if (compensated_sum) {
+            double t = s + x[i];
+            if (fabs(s) >= fabs(x[i]))
+                c += (s - t) + x[i];
+            else
+                c += (x[i] - t) + s;
+            s = t;
+        } else {
+            s += x[i];
+        }
+    }
+    if (c != 0.0 && isfinite(c))
+        s += c;
+    return s;
+}
+
+/* sum(map(mul, x, y)) over n elements, x and y with strides */
+static double py_dot(const double *x, long sx, const double *y, long sy, long n)
+{
+    double p[3 * MAX_GIMBALS];
+    for (long i = 0; i < n; i++)
+        p[i] = x[i * sx] * y[i * sy];
+    return py_sum(p, n);
+}
+
+/* every element is finite */
+static int finite(const double *x, long n)
+{
+    for (long i = 0; i < n; i++)
+        if (!isfinite(x[i]))
+            return 0;
+    return 1;
+}
+
+/* linalg.norm: sqrt of the sum of squares scaled by the largest |x_i|, so that no square overflows
+ * or underflows; inf if an element is infinite, else NaN if one is NaN */
+static double norm(const double *x, long n)
+{
+    double big = 0.0, s = 0.0;
+    int nan = 0;
+    for (long i = 0; i < n; i++) {
+        double a = fabs(x[i]);
+        if (a > big)
+            big = a;
+        else if (a != a)
+            nan = 1;
+    }
+    if (big == INFINITY)
+        return INFINITY;
+    if (nan)
+        return NAN;
+    if (big == 0.0)
+        return 0.0;
+    for (long i = 0; i < n; i++) {
+        double r = x[i] / big;
+        s += r * r;
+    }
+    return big * sqrt(s);
+}
+
+/* linalg.det of a 3 x 3 matrix, row-major */
+static double det3(const double *M)
+{
+    double a = M[0], b = M[1], c = M[2], d = M[3], e = M[4], f = M[5], g = M[6], h = M[7], i = M[8];
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g);
+}
+
+/* linalg.solve of a 3 x 3 system by the adjugate; DECLINED where the Python raises LinAlgError */
+static int solve3(const double *M, const double *b, double *x)
+{
+    double a = M[0], bb = M[1], c = M[2], d = M[3], e = M[4], f = M[5], g = M[6], h = M[7], i = M[8];
+    double D = det3(M);
+    if (D == 0.0 || !isfinite(D))
+        return DECLINED;
+    double adj[9] = {e * i - f * h, c * h - bb * i, bb * f - c * e,
+                     f * g - d * i, a * i - c * g, c * d - a * f,
+                     d * h - e * g, bb * g - a * h, a * e - bb * d};
+    for (int r = 0; r < 3; r++)
+        x[r] = py_dot(adj + 3 * r, 1, b, 1, 3) / D;
+    return OK;
+}
+
+/* linalg.matvec, J 3 x n row-major */
+static void matvec(const double *J, long n, const double *x, double *out)
+{
+    for (int r = 0; r < 3; r++)
+        out[r] = py_dot(J + r * n, 1, x, 1, n);
+}
+
+/* linalg.tmatvec: J^T y */
+static void tmatvec(const double *J, long n, const double *y, double *out)
+{
+    for (long k = 0; k < n; k++)
+        out[k] = 0.0;
+    for (int r = 0; r < 3; r++)
+        for (long k = 0; k < n; k++)
+            out[k] += J[r * n + k] * y[r];
+}
+
+/* linalg.gram of 3 rows: J J^T, row-major */
+static void gram(const double *J, long n, double *M)
+{
+    const double *r0 = J, *r1 = J + n, *r2 = J + 2 * n;
+    M[0] = py_dot(r0, 1, r0, 1, n);
+    M[1] = M[3] = py_dot(r0, 1, r1, 1, n);
+    M[2] = M[6] = py_dot(r0, 1, r2, 1, n);
+    M[4] = py_dot(r1, 1, r1, 1, n);
+    M[5] = M[7] = py_dot(r1, 1, r2, 1, n);
+    M[8] = py_dot(r2, 1, r2, 1, n);
+}
+
+/* linalg.null_vector of a 3 x 4 matrix: the generalized cross product */
+static void null_vector4(const double *J, double *N)
+{
+    double a0 = J[0], a1 = J[1], a2 = J[2], a3 = J[3];
+    double b0 = J[4], b1 = J[5], b2 = J[6], b3 = J[7];
+    double c0 = J[8], c1 = J[9], c2 = J[10], c3 = J[11];
+    double m01 = b0 * c1 - b1 * c0, m02 = b0 * c2 - b2 * c0, m03 = b0 * c3 - b3 * c0;
+    double m12 = b1 * c2 - b2 * c1, m13 = b1 * c3 - b3 * c1, m23 = b2 * c3 - b3 * c2;
+    N[0] = a1 * m23 - a2 * m13 + a3 * m12;
+    N[1] = -(a0 * m23 - a2 * m03 + a3 * m02);
+    N[2] = a0 * m13 - a1 * m03 + a3 * m01;
+    N[3] = -(a0 * m12 - a1 * m02 + a2 * m01);
+}
+
+/* ------------------------------------------------------------------ cmgphysics.kinematics */
+
+/* RotorArray.momentum_jacobian of a three-dimensional array: h (3) and J (3 x n, row-major); unit i
+ * has wheel momentum w[i], spin axis a[3 i ..] and transverse axis b[3 i ..] at sigma = 0 */
+static void momentum_jacobian(long n, const double *w, const double *a, const double *b,
+                              const double *sigma, double *h, double *J)
+{
+    double h0 = 0.0, h1 = 0.0, h2 = 0.0;
+    for (long i = 0; i < n; i++) {
+        const double *ai = a + 3 * i, *bi = b + 3 * i;
+        double c = w[i] * cos(sigma[i]), sn = w[i] * sin(sigma[i]);
+        h0 += ai[0] * c + bi[0] * sn;
+        h1 += ai[1] * c + bi[1] * sn;
+        h2 += ai[2] * c + bi[2] * sn;
+        J[i] = bi[0] * c - ai[0] * sn;
+        J[n + i] = bi[1] * c - ai[1] * sn;
+        J[2 * n + i] = bi[2] * c - ai[2] * sn;
+    }
+    h[0] = h0; h[1] = h1; h[2] = h2;
+}
+
+/* ------------------------------------------------------------------ CmgArray (fmus/cmg_array) */
+
+typedef struct {
+    double t, dt;                       /* the call's time and step (every context begins with them) */
+    long n;
+    double rate_max, bandwidth;
+    const double *w, *a, *b;            /* the array: w (n), a and b (3 n, unit by unit) */
+    const double *rate_cmd;             /* inputs */
+    const unsigned char *failed;
+    double *angle, *rate, *h, *torque;  /* outputs; angle and rate are the state */
+} ArrayCtx;
+
+/* CmgArray._commanded: each command clipped to +-rate_max, 0 for a failed gimbal */
+static void commanded(const ArrayCtx *c, double *out)
+{
+    double lim = c->rate_max;
+    for (long i = 0; i < c->n; i++) {
+        double x = c->rate_cmd[i];
+        if (-lim > x)
+            x = -lim;               /* max(x, -lim) */
+        if (lim < x)
+            x = lim;                /* min(x, lim) */
+        out[i] = c->failed[i] ? 0.0 : x;
+    }
+}
+
+/* CmgArray.compute_outputs */
+int cmg_array_outputs(ArrayCtx *c)
+{
+    long n = c->n;
+    double rate[MAX_GIMBALS], h[3], J[3 * MAX_GIMBALS], torque[3];
+    if (n > MAX_GIMBALS || !finite(c->rate_cmd, n))
+        return DECLINED;
+    if (c->bandwidth == 0.0)
+        commanded(c, rate);
+    else
+        for (long i = 0; i < n; i++)
+            rate[i] = c->failed[i] ? 0.0 : c->rate[i];
+    momentum_jacobian(n, c->w, c->a, c->b, c->angle, h, J);
+    matvec(J, n, rate, torque);
+    for (long i = 0; i < n; i++)
+        c->rate[i] = rate[i];
+    for (int r = 0; r < 3; r++) {
+        c->h[r] = h[r];
+        c->torque[r] = torque[r];
+    }
+    return OK;
+}
+
+/* CmgArray.advance, then CmgSlave._step's check that the state stayed finite */
+static int cmg_array_advance(ArrayCtx *c, double dt)
+{
+    long n = c->n;
+    double cmd[MAX_GIMBALS], angle[MAX_GIMBALS], rate[MAX_GIMBALS];
+    if (n > MAX_GIMBALS)
+        return DECLINED;
+    commanded(c, cmd);
+    if (c->bandwidth == 0.0) {
+        for (long i = 0; i < n; i++) {
+            angle[i] = c->angle[i] + cmd[i] * dt;
+            rate[i] = cmd[i];
+        }
+    } else {
+        double b = c->bandwidth, decay = exp(-b * dt);
+        for (long i = 0; i < n; i++) {
+            double r0 = c->failed[i] ? 0.0 : c->rate[i];
+            angle[i] = c->angle[i] + (cmd[i] * dt + (r0 - cmd[i]) * (1.0 - decay) / b);
+            rate[i] = cmd[i] + (r0 - cmd[i]) * decay;
+        }
+    }
+    for (long i = 0; i < n; i++)
+        if (!isfinite(angle[i]) || !isfinite(rate[i]))
+            return DECLINED;
+    for (long i = 0; i < n; i++) {
+        c->angle[i] = angle[i];
+        c->rate[i] = rate[i];
+    }
+    return OK;
+}
+
+/* CmgSlave.do_step of the CmgArray from t to t + dt: advance, then the outputs at t + dt */
+int cmg_array_step(ArrayCtx *c)
+{
+    if (c->n > MAX_GIMBALS || !finite(c->rate_cmd, c->n) || cmg_array_advance(c, c->dt) != OK)
+        return DECLINED;
+    c->t = c->t + c->dt;
+    return cmg_array_outputs(c);
+}
+
+/* ------------------------------------------------------------------ Spacecraft (fmus/spacecraft) */
+
+typedef struct {
+    double t, dt;
+    const double *inertia, *inertia_inv;    /* 3 x 3, row-major */
+    const double *K;                        /* rate gains (3) */
+    double k;                               /* attitude gain */
+    const double *q_target, *omega0;        /* normalized target (4), initial rate (3) */
+    const double *h_cmg, *torque_cmg, *torque_ext, *q_target_cmd, *omega_target;    /* inputs */
+    double max_substep;                     /* largest internal RK4 step, s */
+    double *H;                              /* total momentum, body axes (3): the state with q */
+    long started;                           /* H holds the momentum (initialization has ended) */
+    double *q, *omega, *torque_cmd, *V, *att_error, *impulse;   /* outputs */
+} SpacecraftCtx;
+
+/* spacecraft.beta_dot, eq. 6.1 */
+static void beta_dot(double b0, double b1, double b2, double b3, double w0, double w1, double w2,
+                     double *out)
+{
+    out[0] = 0.5 * (-b1 * w0 - b2 * w1 - b3 * w2);
+    out[1] = 0.5 * (b0 * w0 - b3 * w1 + b2 * w2);
+    out[2] = 0.5 * (b3 * w0 + b0 * w1 - b1 * w2);
+    out[3] = 0.5 * (-b2 * w0 + b1 * w1 + b0 * w2);
+}
+
+/* Spacecraft.compute_outputs for a fixed target (the parameter q_target): spacecraft.tracking_error,
+ * control_torque, lyapunov and principal_angle */
+/* the inputs are finite (CmgSlave.check_inputs) */
+static int spacecraft_inputs_finite(const SpacecraftCtx *c)
+{
+    return finite(c->h_cmg, 3) && finite(c->torque_cmg, 3) && finite(c->torque_ext, 3) &&
+           finite(c->q_target_cmd, 4) && finite(c->omega_target, 3);
+}
+
+static int commanded_target(const SpacecraftCtx *c)
+{
+    for (int i = 0; i < 4; i++)
+        if (c->q_target_cmd[i] != 0.0)
+            return 1;
+    for (int i = 0; i < 3; i++)
+        if (c->omega_target[i] != 0.0)
+            return 1;
+    return 0;
+}
+
+int spacecraft_outputs(SpacecraftCtx *c)
+{
+    double w[3], qe[4], tq[3], Iw[3], V, angle;
+    if (!spacecraft_inputs_finite(c) || commanded_target(c))
+        return DECLINED;        /* Spacecraft.target: the tracking law, or its refusals */
+    if (!c->started) {
+        for (int i = 0; i < 3; i++)
+            w[i] = c->omega0[i];
+    } else {
+        double u[3];
+        for (int i = 0; i < 3; i++)
+            u[i] = c->H[i] - c->h_cmg[i];
+        for (int r = 0; r < 3; r++)
+            w[r] = py_dot(c->inertia_inv + 3 * r, 1, u, 1, 3);
+    }
+    /* error_quaternion: quat_multiply((t0, -t1, -t2, -t3), q) */
+    double p0 = c->q_target[0], p1 = -c->q_target[1], p2 = -c->q_target[2], p3 = -c->q_target[3];
+    double q0 = c->q[0], q1 = c->q[1], q2 = c->q[2], q3 = c->q[3];
+    qe[0] = p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3;
+    qe[1] = p0 * q1 + q0 * p1 + p2 * q3 - p3 * q2;
+    qe[2] = p0 * q2 + q0 * p2 + p3 * q1 - p1 * q3;
+    qe[3] = p0 * q3 + q0 * p3 + p1 * q2 - p2 * q1;
+    for (int i = 0; i < 3; i++)
+        tq[i] = c->k * qe[i + 1] + c->K[i] * w[i];
+    for (int r = 0; r < 3; r++)
+        Iw[r] = py_dot(c->inertia + 3 * r, 1, w, 1, 3);
+    V = c->k * (pow(qe[0] - 1.0, 2.0) + qe[1] * qe[1] + qe[2] * qe[2] + qe[3] * qe[3]) +
+        0.5 * py_dot(w, 1, Iw, 1, 3);
+    angle = 2.0 * atan2(norm(qe + 1, 3), fabs(qe[0]));
+    for (int i = 0; i < 3; i++) {
+        c->omega[i] = w[i];
+        c->torque_cmd[i] = tq[i];
+    }
+    *c->V = V;
+    *c->att_error = angle;
+    return OK;
+}
+
+/* spacecraft._renormalized; DECLINED where it raises */
+static int renormalized(double *b)
+{
+    double n = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2] + b[3] * b[3]);
+    if (!(0.0 < n && n < INFINITY))
+        return DECLINED;
+    for (int i = 0; i < 4; i++)
+        b[i] = b[i] / n;
+    return OK;
+}
+
+/* the right-hand side of spacecraft.propagate_momentum */
+static void momentum_rhs(const double *A, const double *g, const double *d, double t, const double *y,
+                         double *out)
+{
+    double u0 = y[4] - g[0] - d[0] * t, u1 = y[5] - g[1] - d[1] * t, u2 = y[6] - g[2] - d[2] * t;
+    double w0 = A[0] * u0 + A[1] * u1 + A[2] * u2;
+    double w1 = A[3] * u0 + A[4] * u1 + A[5] * u2;
+    double w2 = A[6] * u0 + A[7] * u1 + A[8] * u2;
+    beta_dot(y[0], y[1], y[2], y[3], w0, w1, w2, out);
+    out[4] = -(w1 * y[6] - w2 * y[5]);
+    out[5] = -(w2 * y[4] - w0 * y[6]);
+    out[6] = -(w0 * y[5] - w1 * y[4]);
+}
+
+/* spacecraft.propagate_momentum: y = (beta, H) */
+static void propagate_momentum(const double *A, const double *g, const double *d, double dt,
+                               long substeps, double *y)
+{
+    double h = dt / substeps, p[7], q[7], r[7], u[7], s[7];
+    for (long k = 0; k < substeps; k++) {
+        double t = k * h, c = 0.5 * h, gk;
+        momentum_rhs(A, g, d, t, y, p);
+        for (int i = 0; i < 7; i++)
+            s[i] = y[i] + c * p[i];
+        momentum_rhs(A, g, d, t + c, s, q);
+        for (int i = 0; i < 7; i++)
+            s[i] = y[i] + c * q[i];
+        momentum_rhs(A, g, d, t + c, s, r);
+        for (int i = 0; i < 7; i++)
+            s[i] = y[i] + h * r[i];
+        momentum_rhs(A, g, d, t + h, s, u);
+        gk = h / 6.0;
+        for (int i = 0; i < 7; i++)
+            y[i] += gk * (p[i] + 2.0 * q[i] + 2.0 * r[i] + u[i]);
+    }
+}
+
+/* the right-hand side of spacecraft.propagate_disturbed: y = (beta, H, impulse) */
+static void disturbed_rhs(const double *A, const double *g, const double *d, const double *e, double t,
+                          const double *y, double *out)
+{
+    double b0 = y[0], b1 = y[1], b2 = y[2], b3 = y[3], H0 = y[4], H1 = y[5], H2 = y[6];
+    double u0 = H0 - g[0] - d[0] * t, u1 = H1 - g[1] - d[1] * t, u2 = H2 - g[2] - d[2] * t;
+    double w0 = A[0] * u0 + A[1] * u1 + A[2] * u2;
+    double w1 = A[3] * u0 + A[4] * u1 + A[5] * u2;
+    double w2 = A[6] * u0 + A[7] * u1 + A[8] * u2;
+    double c0 = b2 * e[2] - b3 * e[1], c1 = b3 * e[0] - b1 * e[2], c2 = b1 * e[1] - b2 * e[0];
+    beta_dot(b0, b1, b2, b3, w0, w1, w2, out);
+    out[4] = e[0] - (w1 * H2 - w2 * H1);
+    out[5] = e[1] - (w2 * H0 - w0 * H2);
+    out[6] = e[2] - (w0 * H1 - w1 * H0);
+    out[7] = e[0] + 2.0 * (b0 * c0 + b2 * c2 - b3 * c1);
+    out[8] = e[1] + 2.0 * (b0 * c1 + b3 * c0 - b1 * c2);
+    out[9] = e[2] + 2.0 * (b0 * c2 + b1 * c1 - b2 * c0);
+}
+
+/* spacecraft.propagate_disturbed's own path (a non-zero external torque) */
+static void propagate_disturbed(const double *A, const double *g, const double *d, const double *e,
+                                double dt, long substeps, double *y)
+{
+    double h = dt / substeps, p[10], q[10], r[10], u[10], s[10];
+    for (long k = 0; k < substeps; k++) {
+        double t = k * h;
+        disturbed_rhs(A, g, d, e, t, y, p);
+        for (int i = 0; i < 10; i++)
+            s[i] = y[i] + 0.5 * h * p[i];
+        disturbed_rhs(A, g, d, e, t + 0.5 * h, s, q);
+        for (int i = 0; i < 10; i++)
+            s[i] = y[i] + 0.5 * h * q[i];
+        disturbed_rhs(A, g, d, e, t + 0.5 * h, s, r);
+        for (int i = 0; i < 10; i++)
+            s[i] = y[i] + h * r[i];
+        disturbed_rhs(A, g, d, e, t + h, s, u);
+        for (int i = 0; i < 10; i++)
+            y[i] = y[i] + h / 6.0 * (p[i] + 2.0 * q[i] + 2.0 * r[i] + u[i]);
+    }
+}
+
+/* Spacecraft.advance (spacecraft.propagate_disturbed, which takes propagate_momentum's path without an
+ * external torque), then CmgSlave._step's check that the state stayed finite */
+static int spacecraft_advance(SpacecraftCtx *c, double dt)
+{
+    double y[10], steps = ceil(dt / c->max_substep - 1e-9);
+    long substeps = steps < 1.0 ? 1 : (long)steps;     /* max(1, math.ceil(...)) */
+    int disturbed = 0;
+    if (!c->started || !(steps < 1e9))
+        return DECLINED;
+    for (int i = 0; i < 3; i++)
+        disturbed |= c->torque_ext[i] != 0.0;
+    for (int i = 0; i < 4; i++)
+        y[i] = c->q[i];
+    for (int i = 0; i < 3; i++) {
+        y[4 + i] = c->H[i];
+        y[7 + i] = 0.0;
+    }
+    if (disturbed)
+        propagate_disturbed(c->inertia_inv, c->h_cmg, c->torque_cmg, c->torque_ext, dt, substeps, y);
+    else
+        propagate_momentum(c->inertia_inv, c->h_cmg, c->torque_cmg, dt, substeps, y);
+    if (renormalized(y) != OK)
+        return DECLINED;
+    for (int i = 0; i < 3; i++)
+        y[7 + i] = c->impulse[i] + y[7 + i];
+    for (int i = 0; i < 10; i++)
+        if (!isfinite(y[i]))
+            return DECLINED;
+    for (int i = 0; i < 4; i++)
+        c->q[i] = y[i];
+    for (int i = 0; i < 3; i++) {
+        c->H[i] = y[4 + i];
+        c->impulse[i] = y[7 + i];
+    }
+    return OK;
+}
+
+/* CmgSlave.do_step of the Spacecraft from t to t + dt; all or nothing: a commanded target, whose outputs
+ * are not compiled, declines before the state moves */
+int spacecraft_step(SpacecraftCtx *c)
+{
+    if (!spacecraft_inputs_finite(c) || commanded_target(c) || spacecraft_advance(c, c->dt) != OK)
+        return DECLINED;
+    c->t = c->t + c->dt;
+    return spacecraft_outputs(c);
+}
+
+/* ------------------------------------------------------------------ SteeringLaw (fmus/steering) */
+
+/* the laws compiled here, by their codes in cmgphysics.steering.LAWS */
+#define LAW_PSEUDOINVERSE 0
+#define LAW_SR 1
+#define LAW_GSR 2
+#define LAW_SCALED_NULL_MOTION 4
+
+/* a law and its parameters (cmgphysics.steering.SteeringParams, those the compiled laws read) */
+typedef struct {
+    long law;
+    double rate_norm_max, C, p, alpha0, mu, gsr_eps0, gsr_omega;
+    const double *gsr_phase;            /* 3 */
+} Law;
+
+typedef struct {
+    double t, dt;
+    long n;
+    const double *w, *a, *b;            /* the flight software's model of the array, as ArrayCtx */
+    Law law;
+    const double *torque_cmd, *angle;   /* inputs */
+    const unsigned char *failed;
+    double *rate_cmd, *m, *det_je, *torque_out;     /* outputs */
+} SteerCtx;
+
+/* steering.pseudoinverse_solution given J J^T; DECLINED where it falls back to numpy's lstsq */
+static int pseudoinverse(const double *J, long n, const double *M, const double *tau, double *out)
+{
+    double y[3];
+    if (solve3(M, tau, y) != OK)
+        return DECLINED;
+    tmatvec(J, n, y, out);
+    return OK;
+}
+
+/* steering.sr_inverse (E NULL) and gsr_inverse: J^T (J J^T + lam E)^-1 tau, lam = sr_weight */
+static int sr_inverse(const Law *c, const double *J, long n, const double *M, const double *tau,
+                      const double *E, double *out)
+{
+    double lam = c->alpha0 * exp(-c->mu * det3(M)), S[9], y[3];
+    if (!isfinite(lam))
+        return DECLINED;            /* math.exp overflowed: OverflowError */
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            S[3 * i + j] = M[3 * i + j] + lam * (E != NULL ? E[3 * i + j] : (double)(i == j));
+    if (solve3(S, tau, y) != OK)
+        return DECLINED;
+    tmatvec(J, n, y, out);
+    return OK;
+}
+
+/* steering.gsr_dither (m = 3) */
+static int gsr_dither(const Law *c, double t, double *E)
+{
+    double e[3];
+    for (int i = 0; i < 3; i++) {
+        double x = c->gsr_omega * t + c->gsr_phase[i];
+        if (!isfinite(x))
+            return DECLINED;        /* math.sin raises ValueError */
+        e[i] = c->gsr_eps0 * sin(x);
+    }
+    double rows[9] = {1.0, e[2], e[1], e[2], 1.0, e[0], e[1], e[0], 1.0};
+    for (int i = 0; i < 9; i++)
+        E[i] = rows[i];
+    return OK;
+}
+
+/* steering.scaled_null_motion, eqs. 5.3-5.5 */
+static int scaled_null_motion(const Law *c, const double *J, long n, const double *M, const double *tau,
+                              double *out, double *det_je)
+{
+    double N[4], nn, dj, pw, k;
+    if (pseudoinverse(J, n, M, tau, out) != OK)
+        return DECLINED;
+    if (n <= 3) {
+        *det_je = n == 3 ? det3(J) : 0.0;
+        return OK;
+    }
+    if (n != 4)
+        return DECLINED;            /* refused when the parameters are applied */
+    null_vector4(J, N);
+    nn = norm(N, 4);
+    if (nn == 0.0) {
+        *det_je = 0.0;
+        return OK;
+    }
+    dj = pow(-1.0, (double)(n + 1)) * nn;
+    *det_je = dj;
+    double base = norm(out, n);
+    if (base == 0.0 && c->p < 0.0)
+        return DECLINED;            /* 0.0 ** p < 0: ZeroDivisionError */
+    pw = pow(base, c->p);
+    if (!isfinite(pw) && isfinite(base))
+        return DECLINED;            /* OverflowError */
+    k = c->C * dj * pw / nn;
+    for (long i = 0; i < n; i++)
+        out[i] = out[i] + k * N[i];
+    return OK;
+}
+
+/* SteeringLaw.compute_outputs with no failed gimbal and a compiled law: steering.steer (the law, its
+ * limit_rate, det_je and m), then the command's torque J rate */
+/* steering.steer with J = J(sigma) given (and h, J from momentum_jacobian): the law at time t, its
+ * limit_rate, det_je and m; rate (n) is the limited rate */
+static int steer(const Law *c, long n, const double *J, const double *tau, double t, double *rate,
+                 double *m, double *det_je)
+{
+    double M[9], E[9], rn, d = NAN;
+    int status;
+    gram(J, n, M);
+    switch (c->law) {
+    case LAW_PSEUDOINVERSE:
+        status = pseudoinverse(J, n, M, tau, rate);
+        break;
+    case LAW_SR:
+        status = sr_inverse(c, J, n, M, tau, NULL, rate);
+        break;
+    case LAW_GSR:
+        status = gsr_dither(c, t, E);
+        if (status == OK)
+            status = sr_inverse(c, J, n, M, tau, E, rate);
+        break;
+    case LAW_SCALED_NULL_MOTION:
+        status = scaled_null_motion(c, J, n, M, tau, rate, &d);
+        break;
+    default:
+        return DECLINED;
+    }
+    if (status != OK)
+        return DECLINED;
+    /* steering.limit_rate */
+    rn = norm(rate, n);
+    if (!isfinite(rn))
+        return DECLINED;            /* FloatingPointError */
+    if (rn > c->rate_norm_max) {
+        double s = c->rate_norm_max / rn;
+        for (long i = 0; i < n; i++)
+            rate[i] = rate[i] * s;
+    }
+    if (isnan(d)) {                 /* the det_je of a law that sets none */
+        if (n == 4) {
+            double N[4];
+            null_vector4(J, N);
+            d = pow(-1.0, (double)(n + 1)) * norm(N, 4);
+        } else if (n == 3) {
+            d = det3(J);
+        }
+    }
+    *det_je = d;
+    *m = det3(M);
+    if (0.0 > *m)
+        *m = 0.0;                   /* max(det, 0.0) */
+    *m = sqrt(*m);
+    return OK;
+}
+
+/* SteeringLaw.compute_outputs with no failed gimbal and a compiled law */
+int steer_outputs(SteerCtx *c)
+{
+    long n = c->n;
+    double h[3], J[3 * MAX_GIMBALS], rate[MAX_GIMBALS], torque[3], m, det_je;
+    if (n > MAX_GIMBALS || n < 3 || !finite(c->torque_cmd, 3) || !finite(c->angle, n))
+        return DECLINED;
+    for (long i = 0; i < n; i++)
+        if (c->failed[i])
+            return DECLINED;
+    momentum_jacobian(n, c->w, c->a, c->b, c->angle, h, J);
+    if (steer(&c->law, n, J, c->torque_cmd, c->t, rate, &m, &det_je) != OK)
+        return DECLINED;
+    matvec(J, n, rate, torque);
+    for (long i = 0; i < n; i++)
+        c->rate_cmd[i] = rate[i];
+    for (int r = 0; r < 3; r++)
+        c->torque_out[r] = torque[r];
+    *c->m = m;
+    *c->det_je = det_je;
+    return OK;
+}
+
+/* CmgSlave.do_step of the SteeringLaw from t to t + dt: a compiled law is stateless, so the step is the
+ * outputs at t + dt */
+int steer_step(SteerCtx *c)
+{
+    c->t = c->t + c->dt;
+    return steer_outputs(c);
+}
+
+/* ------------------------------------------------------------------ the monolithic reference (cmgphysics.simulate) */
+
+typedef struct {
+    long n, nsteps, every;
+    double dt;
+    const double *w, *a, *b;            /* the array, as ArrayCtx */
+    Law law;
+    /* open loop: the request at t_k, t_k + dt/2 and t_k + dt of each step k (9 nsteps), then at nsteps dt */
+    const double *torque;
+    /* closed loop (inertia NULL: open loop); the target is fixed and there is no external torque */
+    const double *inertia, *inertia_inv, *K;
+    double k;
+    const double *q_target;
+    double *y;          /* the state: sigma (n), then in closed loop q (4) and omega (3); initial, then final */
+    long rows;          /* rows recorded (nsteps / every + 2 at most) */
+    double *t, *sigma, *rate, *tau, *hdot, *h, *m, *det_je;      /* the records: rows of n, 3 or 1 */
+    double *q, *omega, *V, *att_error;                           /* closed loop */
+} RefCtx;
+
+/* the steered rate of gimbal angles s for the request tau at t, with h, J and their delivered hdot */
+static int reference_rate(const RefCtx *c, const double *s, const double *tau, double t, double *rate,
+                          double *m, double *det_je, double *h, double *J, double *hdot)
+{
+    momentum_jacobian(c->n, c->w, c->a, c->b, s, h, J);
+    if (steer(&c->law, c->n, J, tau, t, rate, m, det_je) != OK)
+        return DECLINED;
+    matvec(J, c->n, rate, hdot);
+    return OK;
+}
+
+/* one row of the records; the part both loops share */
+static int reference_record(RefCtx *c, double t, const double *s, const double *tau)
+{
+    long n = c->n, r = c->rows;
+    double rate[MAX_GIMBALS], h[3], J[3 * MAX_GIMBALS], hdot[3], m, det_je;
+    if (reference_rate(c, s, tau, t, rate, &m, &det_je, h, J, hdot) != OK)
+        return DECLINED;
+    c->t[r] = t;
+    for (long i = 0; i < n; i++) {
+        c->sigma[r * n + i] = s[i];
+        c->rate[r * n + i] = rate[i];
+    }
+    for (int i = 0; i < 3; i++) {
+        c->tau[r * 3 + i] = tau[i];
+        c->hdot[r * 3 + i] = hdot[i];
+        c->h[r * 3 + i] = h[i];
+    }
+    c->m[r] = m;
+    c->det_je[r] = det_je;
+    c->rows = r + 1;
+    return OK;
+}
+
+/* cmgphysics.spacecraft.rk4_step's combination y + (h / 6) (k1 + 2 k2 + 2 k3 + k4), elementwise */
+static void rk4_combine(double *y, long size, double h, const double *k1, const double *k2, const double *k3,
+                        const double *k4)
+{
+    for (long i = 0; i < size; i++)
+        y[i] = y[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+}
+
+/* simulate.simulate_open_loop of a stateless compiled law */
+int reference_open_loop(RefCtx *c)
+{
+    long n = c->n;
+    double s[MAX_GIMBALS], u[MAX_GIMBALS], k1[MAX_GIMBALS], k2[MAX_GIMBALS], k3[MAX_GIMBALS], k4[MAX_GIMBALS];
+    double m, d, h[3], J[3 * MAX_GIMBALS], hdot[3], dt = c->dt;
+    if (n > MAX_GIMBALS || n < 3)
+        return DECLINED;
+    c->rows = 0;
+    for (long i = 0; i < n; i++)
+        s[i] = c->y[i];
+    for (long k = 0; k < c->nsteps; k++) {
+        double t = k * dt;
+        const double *tau = c->torque + 9 * k;
+        if (k % c->every == 0 && reference_record(c, t, s, tau) != OK)
+            return DECLINED;
+        if (reference_rate(c, s, tau, t, k1, &m, &d, h, J, hdot) != OK)
+            return DECLINED;
+        for (long i = 0; i < n; i++)
+            u[i] = s[i] + 0.5 * dt * k1[i];
+        if (reference_rate(c, u, tau + 3, t + 0.5 * dt, k2, &m, &d, h, J, hdot) != OK)
+            return DECLINED;
+        for (long i = 0; i < n; i++)
+            u[i] = s[i] + 0.5 * dt * k2[i];
+        if (reference_rate(c, u, tau + 3, t + 0.5 * dt, k3, &m, &d, h, J, hdot) != OK)
+            return DECLINED;
+        for (long i = 0; i < n; i++)
+            u[i] = s[i] + dt * k3[i];
+        if (reference_rate(c, u, tau + 6, t + dt, k4, &m, &d, h, J, hdot) != OK)
+            return DECLINED;
+        rk4_combine(s, n, dt, k1, k2, k3, k4);
+    }
+    if (reference_record(c, c->nsteps * dt, s, c->torque + 9 * c->nsteps) != OK)
+        return DECLINED;
+    for (long i = 0; i < n; i++)
+        c->y[i] = s[i];
+    return OK;
+}
+
+/* the request of the Lyapunov law at state y, with the error quaternion: simulate_closed_loop's parts */
+static void closed_loop_request(const RefCtx *c, const double *y, double *qe, double *tau)
+{
+    const double *beta = y + c->n, *w = y + c->n + 4;
+    double p0 = c->q_target[0], p1 = -c->q_target[1], p2 = -c->q_target[2], p3 = -c->q_target[3];
+    double q0 = beta[0], q1 = beta[1], q2 = beta[2], q3 = beta[3];
+    qe[0] = p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3;
+    qe[1] = p0 * q1 + q0 * p1 + p2 * q3 - p3 * q2;
+    qe[2] = p0 * q2 + q0 * p2 + p3 * q1 - p1 * q3;
+    qe[3] = p0 * q3 + q0 * p3 + p1 * q2 - p2 * q1;
+    for (int i = 0; i < 3; i++)
+        tau[i] = c->k * qe[i + 1] + c->K[i] * w[i];
+}
+
+/* simulate_closed_loop's f: (sigma_dot, beta_dot, omega_dot), spacecraft.rigid_body_rhs without an
+ * external torque */
+static int closed_loop_rhs(const RefCtx *c, double t, const double *y, double *out)
+{
+    long n = c->n;
+    const double *beta = y + n, *w = y + n + 4;
+    double qe[4], tau[3], m, d, h[3], J[3 * MAX_GIMBALS], hdot[3], Hb[3], cross[3], rhs[3];
+    closed_loop_request(c, y, qe, tau);
+    if (reference_rate(c, y, tau, t, out, &m, &d, h, J, hdot) != OK)
+        return DECLINED;
+    beta_dot(beta[0], beta[1], beta[2], beta[3], w[0], w[1], w[2], out + n);
+    for (int r = 0; r < 3; r++)         /* spacecraft.omega_dot */
+        Hb[r] = py_dot(c->inertia + 3 * r, 1, w, 1, 3) + h[r];
+    cross[0] = w[1] * Hb[2] - w[2] * Hb[1];
+    cross[1] = w[2] * Hb[0] - w[0] * Hb[2];
+    cross[2] = w[0] * Hb[1] - w[1] * Hb[0];
+    for (int i = 0; i < 3; i++)
+        rhs[i] = -cross[i] - hdot[i];
+    for (int r = 0; r < 3; r++)
+        out[n + 4 + r] = py_dot(c->inertia_inv + 3 * r, 1, rhs, 1, 3);
+    return OK;
+}
+
+/* simulate_closed_loop's record: the row of reference_record, and q, omega, V, att_error */
+static int closed_loop_record(RefCtx *c, double t, const double *y)
+{
+    long n = c->n, r = c->rows;
+    const double *beta = y + n, *w = y + n + 4;
+    double qe[4], tau[3], Iw[3];
+    closed_loop_request(c, y, qe, tau);
+    if (reference_record(c, t, y, tau) != OK)
+        return DECLINED;
+    for (int i = 0; i < 4; i++)
+        c->q[r * 4 + i] = beta[i];
+    for (int i = 0; i < 3; i++) {
+        c->omega[r * 3 + i] = w[i];
+        Iw[i] = py_dot(c->inertia + 3 * i, 1, w, 1, 3);
+    }
+    c->V[r] = c->k * (pow(qe[0] - 1.0, 2.0) + qe[1] * qe[1] + qe[2] * qe[2] + qe[3] * qe[3]) +
+              0.5 * py_dot(w, 1, Iw, 1, 3);
+    c->att_error[r] = 2.0 * atan2(norm(qe + 1, 3), fabs(qe[0]));
+    return OK;
+}
+
+/* simulate.simulate_closed_loop of a stateless compiled law, a fixed target and no external torque */
+int reference_closed_loop(RefCtx *c)
+{
+    long n = c->n, size = c->n + 7;
+    double y[MAX_GIMBALS + 7], u[MAX_GIMBALS + 7], k1[MAX_GIMBALS + 7], k2[MAX_GIMBALS + 7];
+    double k3[MAX_GIMBALS + 7], k4[MAX_GIMBALS + 7], dt = c->dt;
+    if (n > MAX_GIMBALS || n < 3 || c->inertia == NULL)
+        return DECLINED;
+    c->rows = 0;
+    for (long i = 0; i < size; i++)
+        y[i] = c->y[i];
+    for (long k = 0; k < c->nsteps; k++) {
+        double t = k * dt, *b = y + n, norm4;
+        if (k % c->every == 0 && closed_loop_record(c, t, y) != OK)
+            return DECLINED;
+        if (closed_loop_rhs(c, t, y, k1) != OK)
+            return DECLINED;
+        for (long i = 0; i < size; i++)
+            u[i] = y[i] + 0.5 * dt * k1[i];
+        if (closed_loop_rhs(c, t + 0.5 * dt, u, k2) != OK)
+            return DECLINED;
+        for (long i = 0; i < size; i++)
+            u[i] = y[i] + 0.5 * dt * k2[i];
+        if (closed_loop_rhs(c, t + 0.5 * dt, u, k3) != OK)
+            return DECLINED;
+        for (long i = 0; i < size; i++)
+            u[i] = y[i] + dt * k3[i];
+        if (closed_loop_rhs(c, t + dt, u, k4) != OK)
+            return DECLINED;
+        rk4_combine(y, size, dt, k1, k2, k3, k4);
+        norm4 = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2] + b[3] * b[3]);
+        for (int i = 0; i < 4; i++)
+            b[i] = b[i] / norm4;
+    }
+    if (closed_loop_record(c, c->nsteps * dt, y) != OK)
+        return DECLINED;
+    for (long i = 0; i < size; i++)
+        c->y[i] = y[i];
+    return OK;
+}
+
+/* ------------------------------------------------------------------ the library's layout */
+
+/* the sizes of the structures fmus/kernels.py declares, in its order (_LAYOUT): a library whose sizes
+ * differ from the declarations is not used */
+void cmgsim_kernels_layout(long *sizes, long count)
+{
+    const long mine[] = {(long)sizeof(ArrayCtx), (long)sizeof(SpacecraftCtx), (long)sizeof(Law),
+                         (long)sizeof(SteerCtx), (long)sizeof(RefCtx)};
+    for (long i = 0; i < count; i++)
+        sizes[i] = i < (long)(sizeof(mine) / sizeof(mine[0])) ? mine[i] : -1;
+}

@@ -1,0 +1,123 @@
+"""The compiled kernels (fmus/native/kernels.c) against the Python kernels they repeat (fmus/kernels.py).
+
+(Checked here on CPython 3.11, 3.12 and 3.13, whose sum() of floats differ: kernels.c's py_sum follows
+the one that loads it.)
+
+Every shipped scenario is run twice through the built FMUs, once with the compiled kernels and once with
+``CMGSIM_KERNELS=python``; result.csv must come out byte for byte the same (the kernels perform the
+Python kernels' operations in the same order, kernels.c's header), or the run fail with the same message.
+The instances are checked to have bound the compiled kernels, so that the comparison is not between two
+Python runs.
+"""
+import gc
+import warnings
+import zipfile
+
+import pytest
+
+from fmus.kernels import COMPILED_LAWS, LIBRARY_NAME, SWITCH
+from support import MODELS, SCEN, Slave
+
+#: simulated seconds of each scenario compared (the whole run where it is shorter)
+STOP = 3.0
+
+def _choose(monkeypatch, kernels: str):
+    """The compiled kernels ("compiled") or the Python ones ("python") from now on."""
+    if kernels == "python":
+        monkeypatch.setenv(SWITCH, "python")
+    else:
+        monkeypatch.delenv(SWITCH, raising=False)
+
+
+def _run(scenario, out, fmu_dir, monkeypatch, kernels: str):
+    """(result.csv's bytes, or the error's message) of the first STOP seconds of a scenario."""
+    from orchestrator.run import run_scenario
+    _choose(monkeypatch, kernels)
+    try:
+        run_scenario(scenario, out_dir=out, fmu_dir=fmu_dir, rebuild=False, figures=False, compare_reference=False,
+                     stop_time=STOP)
+    except Exception as exc:          # noqa: BLE001 -- a failing run must fail the same way in both
+        return f"{type(exc).__name__}: {exc}".replace(str(out), "OUT")
+    return (out / "result.csv").read_bytes()
+
+
+@pytest.mark.parametrize("scenario", sorted(SCEN.glob("*.toml")), ids=lambda p: p.stem)
+def test_compiled_and_python_kernels_give_the_same_run(scenario, tmp_path, fmu_dir, monkeypatch):
+    compiled = _run(scenario, tmp_path / "compiled", fmu_dir, monkeypatch, "compiled")
+    python = _run(scenario, tmp_path / "python", fmu_dir, monkeypatch, "python")
+    assert isinstance(compiled, bytes) == isinstance(python, bytes), (compiled, python)
+    assert compiled == python
+
+
+def _reference(scenario, out, fmu_dir, monkeypatch, kernels: str):
+    """(the monolithic reference's result.csv, or why the scenario has none) of the first STOP seconds."""
+    from orchestrator.monolithic import reference_scenario
+    from orchestrator.scenario import ScenarioError
+    _choose(monkeypatch, kernels)
+    try:
+        reference_scenario(scenario, out_dir=out, fmu_dir=fmu_dir, stop_time=STOP, figures=False, rebuild=False)
+    except ScenarioError as exc:
+        return str(exc)
+    return (out / "result.csv").read_bytes()
+
+
+@pytest.mark.parametrize("scenario", sorted(SCEN.glob("*.toml")), ids=lambda p: p.stem)
+def test_compiled_and_python_loops_give_the_same_reference(scenario, tmp_path, fmu_dir, monkeypatch):
+    """The monolithic reference (cmgphysics.simulate) in the loops compiled in the FMUs' kernels (laws 0,
+    1, 2, 4 without disturbance or commanded target) and in Python: the same bytes."""
+    compiled = _reference(scenario, tmp_path / "compiled", fmu_dir, monkeypatch, "compiled")
+    python = _reference(scenario, tmp_path / "python", fmu_dir, monkeypatch, "python")
+    assert compiled == python
+
+
+def _slaves(model: str, instance: str) -> list:
+    """The slave objects of a model's instance that this process holds (pythonfmu keeps them behind its
+    C++ wrapper)."""
+    return [o for o in gc.get_objects()
+            if type(o).__name__ == model and hasattr(o, "_kernel_step") and o.instance_name == instance]
+
+
+@pytest.mark.parametrize("kernels", ["compiled", "python"])
+def test_the_fmus_bind_the_kernels_they_ship(kernels, fmu_paths, monkeypatch):
+    """Each FMU carries the compiled kernels beside its bundled fmus/kernels.py; an instance binds them
+    (for every law in COMPILED_LAWS, not for DSEA), and none with CMGSIM_KERNELS=python."""
+    _choose(monkeypatch, kernels)
+    from orchestrator.reference import compiled_reference
+    for model in MODELS:
+        with zipfile.ZipFile(fmu_paths[model]) as z:
+            assert sum(n.endswith(f"/{LIBRARY_NAME}") for n in z.namelist()) == 1, model
+    # the monolithic reference loads the CmgArray FMU's kernels for its loops
+    assert (compiled_reference(fmu_paths["CmgArray"]) is not None) == (kernels == "compiled")
+    laws = {"SteeringLaw": sorted(COMPILED_LAWS) + [8]}
+    for model in MODELS:
+        for law in laws.get(model, [None]):
+            slave, held = Slave(fmu_paths[model], {} if law is None else {"law": law}), []
+            try:
+                slave.fmu.enterInitializationMode()
+                slave.fmu.exitInitializationMode()
+                held = _slaves(model, f"test{Slave.count}")
+                assert len(held) == 1, (model, len(held))
+                bound = held[0]._kernel_step is not None
+                assert bound == (kernels == "compiled" and law in (None, *COMPILED_LAWS)), (model, law)
+            finally:
+                slave.close()
+                del held
+
+
+def test_a_build_without_a_compiler_warns_and_its_fmus_run_the_python_kernels(tmp_path, fmu_dir, monkeypatch):
+    """No C compiler: the build says what the FMUs lose and still succeeds; the FMUs carry no compiled
+    kernels and give the run the FMUs with them give."""
+    from orchestrator.build import build_fmus
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        built = build_fmus(tmp_path / "fmus")
+    messages = " ".join(str(w.message) for w in caught)
+    assert "compiled kernels (kernels.c)" in messages and "Python kernels only" in messages, messages
+    for path in built.values():
+        with zipfile.ZipFile(path) as z:
+            assert not any(n.endswith(LIBRARY_NAME) for n in z.namelist())
+    scenario = SCEN / "rest_to_rest.toml"
+    without = _run(scenario, tmp_path / "without", tmp_path / "fmus", monkeypatch, "compiled")
+    shipped = _run(scenario, tmp_path / "with", fmu_dir, monkeypatch, "compiled")
+    assert isinstance(without, bytes) and without == shipped
