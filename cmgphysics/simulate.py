@@ -11,6 +11,7 @@ These runs are the truth against which the co-simulation is measured.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -53,11 +54,22 @@ def switching_torque(tau_before, tau_after, t_switch: float) -> Callable[[float]
 
 def simulate_open_loop(array: RotorArray, law, torque: Callable[[float], np.ndarray],
                        t_end: float, dt: float = 1e-3, sigma0=None,
-                       params: SteeringParams = SteeringParams(), record_every: int = 1) -> Trajectory:
-    """Steering law plus array only (thesis simulations I and II): sigma_dot = law(tau(t))."""
+                       params: SteeringParams = SteeringParams(), record_every: int = 1,
+                       compiled=None) -> Trajectory:
+    """Steering law plus array only (thesis simulations I and II): sigma_dot = law(tau(t)).
+
+    ``compiled``: the compiled form of these loops (fmus.kernels.ReferenceKernels), used for the laws it
+    has (its ``laws``), where it gives the same numbers as the loop below."""
     law = resolve_law(law)
     sigma = np.zeros(array.n) if sigma0 is None else np.asarray(sigma0, dtype=float).copy()
     nsteps = int(round(t_end / dt))
+    if compiled is not None and law.code in compiled.laws:
+        # the request at every time the loop below reads it: t_k, t_k + dt/2 (twice) and t_k + dt
+        times = [x for k in range(nsteps) for x in (k * dt, k * dt + 0.5 * dt, k * dt + dt)] + [nsteps * dt]
+        taus = np.array([np.asarray(torque(x), dtype=float) for x in times])
+        rows = compiled.open_loop(array, law.code, params, sigma, dt, nsteps, record_every, taus)
+        if rows is not None:
+            return Trajectory(**rows)
 
     memory = None      # a stateful law's memory, advanced once per step (as the FMU does)
 
@@ -68,9 +80,10 @@ def simulate_open_loop(array: RotorArray, law, torque: Callable[[float], np.ndar
 
     def record(t, s):
         tau = torque(t)
-        res = steer(law, array, s, tau, t, params, memory=memory)
-        J = array.jacobian(s)
-        rows.append((t, s.copy(), res.rate, tau, J @ res.rate, array.momentum(s), res.m, res.det_je))
+        h, J = array.momentum_jacobian(s.tolist())
+        res = steer(law, array, s, tau, t, params, J, memory=memory)
+        rows.append((t, s.copy(), res.rate, tau, np.array(linalg.matvec(J, res.rate.tolist())), np.array(h),
+                     res.m, res.det_je))
 
     for k in range(nsteps):
         t = k * dt
@@ -87,14 +100,14 @@ def simulate_closed_loop(array: RotorArray, law, body: sc.SpacecraftModel, q0, o
                          t_end: float, dt: float = 1e-3, sigma0=None,
                          params: SteeringParams = SteeringParams(), record_every: int = 10,
                          torque_ext: Callable[[float], np.ndarray] | None = None,
-                         target: Callable[[float], tuple] | None = None) -> Trajectory:
+                         target: Callable[[float], tuple] | None = None, compiled=None) -> Trajectory:
     """Spacecraft, Lyapunov law, steering and array in one ODE (rest-to-rest, motion-to-rest).
 
     torque_ext(t): an external torque on the body, body frame (eq. 6.3b with it added); target(t): the
     target as (q_target, omega_target in target axes), for the tracking form of eq. 6.5
     (:func:`cmgphysics.spacecraft.tracking_error`); without it, body.q_target, fixed.  Both are read at
     the start of each RK4 step and held over it, as the Spacecraft FMU holds its inputs over a
-    communication step.
+    communication step.  ``compiled``: as for :func:`simulate_open_loop`, without torque_ext and target.
     """
     law = resolve_law(law)
     n = array.n
@@ -102,6 +115,11 @@ def simulate_closed_loop(array: RotorArray, law, body: sc.SpacecraftModel, q0, o
     I_inv = np.linalg.inv(I)
     sigma = np.zeros(n) if sigma0 is None else np.asarray(sigma0, dtype=float)
     y = np.concatenate((sigma, sc.normalize_quaternion(q0, "q0"), np.asarray(omega0, dtype=float)))
+    nsteps = int(round(t_end / dt))
+    if compiled is not None and law.code in compiled.laws and torque_ext is None and target is None:
+        rows = compiled.closed_loop(array, law.code, params, body, I_inv, y, dt, nsteps, record_every)
+        if rows is not None:
+            return _closed_loop_trajectory(rows, I)
 
     held = {"ext": None, "target": (body.q_target, None)}       # the inputs over the current step
 
@@ -125,19 +143,14 @@ def simulate_closed_loop(array: RotorArray, law, body: sc.SpacecraftModel, q0, o
         bd, wd = sc.rigid_body_rhs(I, I_inv, beta, w, h, hdot, held["ext"])
         return np.concatenate((res.rate, bd, wd))
 
-    rows, extra = [], {"q": [], "omega": [], "V": [], "att_error": [], "H_inertial": []}
+    rows = []
 
     def record(t, y):
         s, beta, w, qe, we, tau, res, hdot, h = parts(t, y)
-        rows.append((t, s.copy(), res.rate, tau, hdot, h, res.m, res.det_je))
-        extra["q"].append(beta.copy())
-        extra["omega"].append(w.copy())
-        extra["V"].append(sc.lyapunov(qe, we, I, body.k))
-        extra["att_error"].append(sc.principal_angle(qe))
-        extra["H_inertial"].append(sc.rotation_matrix(beta) @ sc.body_momentum(I, w, h))
+        rows.append((t, s.copy(), res.rate, tau, hdot, h, res.m, res.det_je, beta.copy(), w.copy(),
+                     sc.lyapunov(qe, we, I, body.k), sc.principal_angle(qe)))
 
     memory = None      # a stateful law's memory, advanced once per step
-    nsteps = int(round(t_end / dt))
     for k in range(nsteps):
         t = k * dt
         hold(t)
@@ -145,12 +158,29 @@ def simulate_closed_loop(array: RotorArray, law, body: sc.SpacecraftModel, q0, o
             record(t, y)
         after = parts(t, y)[6].memory if law.stateful else None
         y = sc.rk4_step(f, t, y, dt)
-        y[n:n + 4] /= np.linalg.norm(y[n:n + 4])
+        b0, b1, b2, b3 = y[n:n + 4].tolist()
+        norm = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2 + b3 * b3)
+        y[n:n + 4] = [b0 / norm, b1 / norm, b2 / norm, b3 / norm]
         memory = after
     hold(nsteps * dt)
     record(nsteps * dt, y)
-    traj = _trajectory(rows)
-    traj.extra = {k: np.array(v) for k, v in extra.items()}
+    return _closed_loop_trajectory(dict(zip(CLOSED_LOOP_RECORDS, map(np.array, zip(*rows)))), I)
+
+
+#: what the open and the closed loop record at every row: the Trajectory's fields, then the closed
+#: loop's extra histories but H_inertial (computed from them, :func:`_closed_loop_trajectory`)
+OPEN_LOOP_RECORDS = ("t", "sigma", "sigma_dot", "torque_cmd", "torque_out", "h", "m", "det_je")
+CLOSED_LOOP_RECORDS = OPEN_LOOP_RECORDS + ("q", "omega", "V", "att_error")
+
+
+def _closed_loop_trajectory(rows: dict, I) -> Trajectory:
+    """The Trajectory of the closed loop's records, with the total momentum in inertial axes of each
+    row, R(q) (I omega + h) (eq. 6.2 rotated by the attitude)."""
+    traj = Trajectory(**{k: rows[k] for k in OPEN_LOOP_RECORDS})
+    traj.extra = {k: rows[k] for k in CLOSED_LOOP_RECORDS[len(OPEN_LOOP_RECORDS):]}
+    H_body = traj.extra["omega"] @ np.asarray(I, dtype=float).T + traj.h
+    R = np.moveaxis(sc.rotation_matrix(traj.extra["q"].T), -1, 0)
+    traj.extra["H_inertial"] = np.einsum("kij,kj->ki", R, H_body)
     return traj
 
 

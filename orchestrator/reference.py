@@ -6,7 +6,12 @@ geometry, law and spacecraft, so the mapping exists once.
 """
 from __future__ import annotations
 
+import functools
 import math
+import os
+import tempfile
+import zipfile
+from pathlib import Path
 
 import numpy as np
 
@@ -138,6 +143,41 @@ def reference_step(step: float, dt: float | None, closed_loop: bool) -> float:
     return step / per
 
 
+def compiled_reference(fmu: Path):
+    """The compiled loops of the reference (fmus.kernels.ReferenceKernels) from the kernels a built FMU
+    ships (or those ``CMGSIM_KERNELS`` names), loaded into this process; None where the Python loops run:
+    CMGSIM_KERNELS=python, not linux64, an FMU without them or with kernels laid out otherwise."""
+    from fmus import kernels
+    if kernels.python_chosen() or not kernels.compiled_platform():
+        return None
+    chosen = os.environ.get(kernels.SWITCH, "").strip()
+    lib = kernels.load(chosen) if chosen else _shipped_kernels(str(fmu), *_stamp(fmu))
+    return None if lib is None else kernels.ReferenceKernels(lib)
+
+
+def _stamp(path: Path) -> tuple:
+    st = path.stat()
+    return st.st_size, st.st_mtime_ns
+
+
+@functools.cache
+def _shipped_kernels(fmu: str, size: int, mtime: int):
+    """The kernels library inside an FMU (resources/<package>/cmgsim_kernels_linux64.so), loaded once per
+    version of the file (a library may be unlinked once loaded)."""
+    from fmus import kernels
+    with zipfile.ZipFile(fmu) as z:
+        names = [n for n in z.namelist() if n.startswith("resources/") and n.endswith("/" + kernels.LIBRARY_NAME)]
+        if not names:
+            return None
+        data = z.read(names[0])
+    with tempfile.NamedTemporaryFile(prefix="cmgsim_kernels_", suffix=".so", delete=False) as f:
+        f.write(data)
+    try:
+        return kernels.load(f.name)
+    finally:
+        os.unlink(f.name)
+
+
 def reference_run(sim, dt: float | None = None) -> tuple[Trajectory | None, str]:
     """(trajectory at the communication points, "") or (None, why the scenario has no monolithic
     reference); ``dt``: the RK4 step (see reference_step)."""
@@ -167,6 +207,7 @@ def reference_run(sim, dt: float | None = None) -> tuple[Trajectory | None, str]
     if float(cmg.v["gimbal_rate_max"]) < steering.params.rate_norm_max:
         return None, "the per-gimbal limit gimbal_rate_max can bind; the reference has only the norm limit"
     sigma0 = cmg.v["gimbal_angle0"].copy()
+    compiled = compiled_reference(sim.instances[r["cmg"]].path)
     t_end = sim.scen.stop_time - sim.scen.start_time
     dt = reference_step(sim.scen.step, dt, "spacecraft" in r)
     every = int(round(sim.scen.step / dt))
@@ -176,7 +217,7 @@ def reference_run(sim, dt: float | None = None) -> tuple[Trajectory | None, str]
         if drive is None:
             return None, why
         traj = simulate_closed_loop(cmg.array, steering.law, body.body, body.q0, body.omega0, t_end,
-                                    dt, sigma0, steering.params, record_every=every, **drive)
+                                    dt, sigma0, steering.params, record_every=every, compiled=compiled, **drive)
     else:
         st = r["steering"]
         sigs = [sim.signals[(st, f"torque_cmd[{i}]")] for i in (1, 2, 3)]
@@ -185,7 +226,7 @@ def reference_run(sim, dt: float | None = None) -> tuple[Trajectory | None, str]
         def torque(t):
             return np.array([s.at(t0 + t) for s in sigs])
         traj = simulate_open_loop(cmg.array, steering.law, torque, t_end, dt, sigma0, steering.params,
-                                  record_every=every)
+                                  record_every=every, compiled=compiled)
     traj.t = traj.t + sim.scen.start_time
     return traj, ""
 
