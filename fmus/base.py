@@ -319,6 +319,7 @@ class CmgSlave(Fmi2Slave):
         self._stale_params = True
         self._stale_outputs = True
         self._failure: str | None = None
+        self._suspect_inputs = False       # a non-finite value was set into a Real input: check_inputs looks
         # the compiled kernels bound to this instance (bind_kernels): step() and outputs(), or None, and
         # the memoryview through which they are given the time and the step
         self._kernel_step = self._kernel_outputs = self._kernel_io = None
@@ -430,10 +431,13 @@ class CmgSlave(Fmi2Slave):
         return self.GEOMETRY.array(hw.copy(), skew)
 
     def check_inputs(self):
-        """ModelError naming the first non-finite Real input (the compiled kernels check theirs, and decline)."""
-        for var in self.INTERFACE:
-            if var.causality == "input" and var.kind == "Real":
-                self.finite(var.name)
+        """ModelError naming the first non-finite Real input (set_real flags when one may be; the compiled
+        kernels check theirs, and decline)."""
+        if self._suspect_inputs:
+            for var in self.INTERFACE:
+                if var.causality == "input" and var.kind == "Real":
+                    self.finite(var.name)
+            self._suspect_inputs = False
 
     # ------------------------------------------------------------------ FMI entry points
     def _guarded(self, what: str, fn, *args) -> bool:
@@ -586,6 +590,8 @@ class CmgSlave(Fmi2Slave):
         self._stale_outputs = True
         if parameters:
             self._stale_params = True
+        if kind == "Real" and not all(map(math.isfinite, values)):
+            self._suspect_inputs = True
 
     def _bad_reference(self, what: str, kind: str, vr):
         var = self.vars.get(vr)
@@ -632,6 +638,7 @@ class CmgSlave(Fmi2Slave):
             self.configure()
         self.restore_internal_state(state["internal"])
         self._stale_outputs = True
+        self._suspect_inputs = True
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict) -> bytes:

@@ -46,7 +46,8 @@ def _run_one(spec: dict, files: dict, stop, tmp_root) -> dict:
         # runs), so no FMU is looked for in fmu_dir, the run's own empty folder
         res = run_scenario(files[spec["scenario"]], spec["overrides"], out_dir=Path(tmp) / "run", step=spec["step"],
                            master=spec["master"], fmu_dir=tmp, fmus=fmus, figures=False, compare_reference=False,
-                           stop_time=spec["stop_time"], inputs=spec["inputs"], stop=stop, rebuild=False)
+                           stop_time=spec["stop_time"], inputs=spec["inputs"], stop=stop, rebuild=False,
+                           rows_in_file=False)
         row.update(outcome(res.columns, res.data, res.summary, res.score))
         ideal = spec["values"].get("slew.ideal_settling_time")
         if ideal is not None and row["settling_time"] is not None:

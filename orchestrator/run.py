@@ -34,7 +34,8 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
                  progress=None, figures=True, compare_reference=True, stop_time=None,
                  inputs: dict | None = None, checkpoint_every: float | None = None,
                  rebuild: bool = True, stop=None, output_interval: float | None = None,
-                 variables: list[str] | None = None, fmus: dict[str, str] | None = None) -> RunResult:
+                 variables: list[str] | None = None, fmus: dict[str, str] | None = None,
+                 rows_in_file: bool = True) -> RunResult:
     """Co-simulate a scenario file; see `cmgsim run --help`.
 
     ``overrides``: (instance.variable, value) settings on top of the scenario's: a parameter's value,
@@ -46,7 +47,9 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     ``checkpoint_every``: simulated seconds between checkpoints (out_dir/checkpoint.json);
     ``rebuild``: False uses the FMUs in fmu_dir as they are (no check against the sources, no build;
     a missing one is a ScenarioError naming it);
-    ``fmus``: {instance: absolute .fmu path} replacing the scenario's [fmus] entries.
+    ``fmus``: {instance: absolute .fmu path} replacing the scenario's [fmus] entries;
+    ``rows_in_file``: False writes only the first and last rows to result.csv (a sweep's run, whose rows
+    are read from the RunResult: formatting the others would cost a quarter of the run).
 
     Reports and stops through callbacks (the caller presents and decides; the run installs no signal
     handler):
@@ -73,7 +76,7 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
             "master": scen.master, "stop_time": scen.stop_time, "inputs": inputs or {},
             "fmu_dir": str(Path(fmu_dir).resolve()), "fmus": dict(fmus or {}), "checkpoint_every": checkpoint_every,
             "figures": figures, "compare_reference": compare_reference,
-            "output_interval": output_interval, "variables": variables}
+            "output_interval": output_interval, "variables": variables, "rows_in_file": rows_in_file}
     return _execute(sim, out, plan, progress, stop, resume=None)
 
 
@@ -204,6 +207,8 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: d
     numbers = []         # the rows of the result as numbers (what summarize and the figures read)
     set_up = False
     rec = Recorder(sim)
+    if not plan.get("rows_in_file", True):
+        rec.every = len(points)        # the first and the last row (Recorder.writes)
     try:
         sim.setup()       # a refused or failed set-up touches nothing in out
         set_up = True
