@@ -59,14 +59,18 @@ def simulate_open_loop(array: RotorArray, law, torque: Callable[[float], np.ndar
     """Steering law plus array only (thesis simulations I and II): sigma_dot = law(tau(t)).
 
     ``compiled``: the compiled form of these loops (fmus.kernels.ReferenceKernels), used for the laws it
-    has (its ``laws``), where it gives the same numbers as the loop below."""
+    has (its ``laws``), where it gives the same numbers as the loop below; it is given the request at
+    every time the loop reads it, through ``torque.at_times(times)`` when the request has that (the
+    same numbers as ``torque(t)`` at each)."""
     law = resolve_law(law)
     sigma = np.zeros(array.n) if sigma0 is None else np.asarray(sigma0, dtype=float).copy()
     nsteps = int(round(t_end / dt))
     if compiled is not None and law.code in compiled.laws:
         # the request at every time the loop below reads it: t_k, t_k + dt/2 (twice) and t_k + dt
         times = [x for k in range(nsteps) for x in (k * dt, k * dt + 0.5 * dt, k * dt + dt)] + [nsteps * dt]
-        taus = np.array([np.asarray(torque(x), dtype=float) for x in times])
+        many = getattr(torque, "at_times", None)       # all of them in one call, if the request can
+        taus = np.asarray(many(times), dtype=float) if many is not None else \
+            np.array([np.asarray(torque(x), dtype=float) for x in times])
         rows = compiled.open_loop(array, law.code, params, sigma, dt, nsteps, record_every, taus)
         if rows is not None:
             return Trajectory(**rows)

@@ -223,8 +223,15 @@ def reference_run(sim, dt: float | None = None) -> tuple[Trajectory | None, str]
         sigs = [sim.signals[(st, f"torque_cmd[{i}]")] for i in (1, 2, 3)]
         t0 = sim.scen.start_time
 
-        def torque(t):
-            return np.array([s.at(t0 + t) for s in sigs])
+        class Torque:
+            """The request at t, and (``at_times``) at many times in one call, as simulate_open_loop may ask."""
+
+            def __call__(self, t):
+                return np.array([s.at(t0 + t) for s in sigs])
+
+            def at_times(self, times):
+                return np.column_stack([s.at_times(t0 + np.asarray(times)) for s in sigs])
+        torque = Torque()
         traj = simulate_open_loop(cmg.array, steering.law, torque, t_end, dt, sigma0, steering.params,
                                   record_every=every, compiled=compiled)
     traj.t = traj.t + sim.scen.start_time

@@ -84,6 +84,16 @@ class InputSignal:
         i = int(np.searchsorted(self.time, t + 1e-12 * max(1.0, abs(t)), side="right")) - 1
         return float(self.values[max(i, 0)])
 
+    def at_times(self, t: np.ndarray) -> np.ndarray:
+        """:meth:`at` of every time in an array, in one call: the same numbers."""
+        t = np.asarray(t, dtype=float)
+        if self.time.size == 1:
+            return np.full(t.shape, float(self.values[0]))
+        if self.interpolation == "linear":
+            return np.interp(t, self.time, self.values)
+        i = np.searchsorted(self.time, t + 1e-12 * np.maximum(1.0, np.abs(t)), side="right") - 1
+        return np.asarray(self.values, dtype=float)[np.maximum(i, 0)]
+
 
 #: the parameters that describe the CMG array's geometry, which the array and every model of it (the
 #: steering law's) must agree on: a scenario's [array] table (and --set array.x) gives each one to every
