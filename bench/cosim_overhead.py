@@ -2,7 +2,9 @@
 
 (a) the physics core stepped in-process with the same fixed step, the same coupling (Jacobi) and
     the same kernels and integrators as the FMUs (exact gimbal integration, RK4 <= 5 ms in momentum
-    form, the plain-float steering law and kinematics);
+    form, the plain-float steering law and kinematics), in Python;
+(a') the three slaves in-process, stepped through their own get_real/set_real/do_step with the
+    compiled kernels the FMUs ship (no FMI, no pythonfmu wrapper), Jacobi;
 (b) the three FMUs through the orchestrator's master (Jacobi; Gauss-Seidel, the default, shown too),
     and the whole `cmgsim run` (set-up, result.csv at every step, summary);
 (c) the same FMUs in Ecos in-process (ecospy), from the exported SSP;
@@ -95,6 +97,69 @@ def in_process(step=STEP, stop=STOP):
         rate_cmd = steer(4, array, sigma_in, tau_in, t, params, J_in).rate.tolist()
         out.append(sigma + q.tolist())
     return time.perf_counter() - t0, np.array(out)
+
+
+def in_process_compiled(kernels_library, step=STEP, stop=STOP):
+    """(a'): the three slaves in-process, through their own get_real/set_real/do_step (no FMI, no
+    pythonfmu wrapper), with the compiled kernels the FMUs ship; Jacobi coupling, the scenario's
+    parameters.  Returns (seconds in the stepping loop, the gimbal angles and attitude at every step)."""
+    import os
+
+    from fmus.cmg_array.cmg_array_fmu import CmgArray
+    from fmus.spacecraft.spacecraft_fmu import Spacecraft
+    from fmus.steering.steering_fmu import SteeringLaw
+    from orchestrator.scenario import load_scenario
+    scen = load_scenario(SCENARIO)
+    os.environ["CMGSIM_KERNELS"] = str(kernels_library)
+    try:
+        slaves = {"cmg": CmgArray(instance_name="cmg"), "steering": SteeringLaw(instance_name="steering"),
+                  "spacecraft": Spacecraft(instance_name="spacecraft")}
+        vr = {(i, v.name): k for i, s in slaves.items() for k, v in s.vars.items()}
+        for key, value in scen.parameters.items():
+            inst, name = key.split(".", 1)
+            s = slaves[inst]
+            values = np.ravel(value).tolist()
+            names = [e for e, _ in s._vars_by_name[name].elements()]
+            setter = s.set_integer if s._vars_by_name[name].kind == "Integer" else s.set_real
+            setter([vr[(inst, n)] for n in names], [type(x)(x) for x in values])
+        for s in slaves.values():
+            s.setup_experiment(0.0)
+        links = []          # (destination, its input vrs, source, its output vrs), in the scenario's order
+        for source, destination, _ in scen.connections:
+            (si, so), (di, dn) = source.split(".", 1), destination.split(".", 1)
+            outs = [e for e, _ in slaves[si]._vars_by_name[so].elements()]
+            ins = [e for e, _ in slaves[di]._vars_by_name[dn].elements()]
+            links.append((slaves[di], [vr[(di, n)] for n in ins], slaves[si], [vr[(si, n)] for n in outs]))
+        angles, q = slaves["cmg"].v["gimbal_angle"], slaves["spacecraft"].v["q"]     # NAMES, read in place
+        for _ in links:          # consistent inputs at the start, in initialization mode, as the master sets them
+            for dst, ins, src, outs in links:
+                dst.set_real(ins, src.get_real(outs))
+        for s in slaves.values():
+            s.exit_initialization_mode()
+        assert all(s._kernel_step is not None for s in slaves.values()), "the compiled kernels did not load"
+        latest = [src.get_real(outs) for _, _, src, outs in links]
+        n = int(round(stop / step))
+        rows = [angles.tolist() + q.tolist()]
+        t0 = time.perf_counter()
+        for k in range(n):
+            t = k * step
+            for (dst, ins, _, _), values in zip(links, latest):
+                dst.set_real(ins, values)
+            for s in slaves.values():
+                s.do_step(t, step)
+            latest = [src.get_real(outs) for _, _, src, outs in links]
+            rows.append(angles.tolist() + q.tolist())
+        return time.perf_counter() - t0, np.array(rows)
+    finally:
+        del os.environ["CMGSIM_KERNELS"]
+
+
+def shipped_kernels(fmu: Path, out: Path) -> Path:
+    """The compiled kernels the FMU carries, written to out."""
+    from fmus.kernels import LIBRARY_NAME
+    with zipfile.ZipFile(fmu) as z:
+        out.write_bytes(z.read(next(n for n in z.namelist() if n.endswith("/" + LIBRARY_NAME))))
+    return out
 
 
 def master_loop(master, fmu_dir):
@@ -286,6 +351,7 @@ def main():
         null_dir = build_null_fmus(fmu_dir, Path(tmp) / "null")
         ssp = export_ssp(Wiring(load_scenario(SCENARIO), fmu_dir), Path(tmp) / "r2r.ssp")
         ta, xa = timed(in_process)
+        tac, xac = timed(in_process_compiled, shipped_kernels(fmu_dir / "CmgArray.fmu", Path(tmp) / "kernels.so"))
         tb, xb = timed(master_loop, "jacobi", fmu_dir)
         tf, _ = timed(master_loop, "jacobi", null_dir)
         tg, _ = timed(master_loop, "gauss-seidel", fmu_dir)
@@ -300,6 +366,7 @@ def main():
     print(f"rest-to-rest, {STOP:g} s at {STEP * 1e3:g} ms = {steps} communication steps; median of {REPEATS}")
     print(f"calibration loop: {cal0:.1f} ms before, {cal1:.1f} ms after")
     print(f"(a) physics core in-process, Jacobi   : {per(ta):8.1f} us/step   real-time factor {STOP / ta:6.1f}")
+    print(f"(a') the slaves in-process, compiled   : {per(tac):8.1f} us/step   real-time factor {STOP / tac:6.1f}")
     print(f"(b) FMUs, orchestrator master, Jacobi  : {per(tb):8.1f} us/step   real-time factor {STOP / tb:6.1f}")
     print(f"    FMUs, orchestrator master, G-Seidel: {per(tg):8.1f} us/step   real-time factor {STOP / tg:6.1f}")
     print(f"    all of `cmgsim run`, Jacobi        : {per(tr):8.1f} us/step   real-time factor {STOP / tr:6.1f}")
@@ -311,11 +378,13 @@ def main():
           f"Gauss-Seidel {calls['gauss-seidel', fmu_dir]} / {calls['gauss-seidel', null_dir]}")
     print(f"goals: b/f = {tb / tf:.2f} (<= 1.5)   b'/f' Gauss-Seidel = {tg / tfg:.2f} (<= 2)   "
           f"`cmgsim run` real-time factor {STOP / tr:.0f} Jacobi (>= 100), {STOP / trg:.0f} Gauss-Seidel (>= 60)   "
-          f"(a) real-time factor {STOP / ta:.0f} (>= 1000)   b/c = {tb / tc:.2f} (<= 1)")
+          f"(a) real-time factor {STOP / ta:.0f}, (a') {STOP / tac:.0f} (>= 1000)   b/c = {tb / tc:.2f} (<= 1)")
     print(f"(a) and (b) agree to {agree:.1e} in gimbal angles and attitude (the recorded run to "
           f"{float(np.max(np.abs(xr - xb))):.1e}); Ecos q[1] at {STOP:g} s differs from (b) by "
           f"{abs(q1c - xb[-1, 4]):.1e}")
-    assert agree < 1e-9, "the in-process loop no longer computes what the FMUs compute"
+    agree_c = float(np.max(np.abs(xac - xb)))
+    print(f"(a') and (b) agree to {agree_c:.1e}")
+    assert agree < 1e-9 and agree_c == 0.0, "an in-process loop no longer computes what the FMUs compute"
 
 
 if __name__ == "__main__":
