@@ -345,7 +345,8 @@ class CmgSlave(Fmi2Slave):
             self.v[var.name] = view
             self._vars_by_name[var.name] = var
             for name, idx in var.elements():
-                self._register(var, name, used[var.kind] + (int(np.ravel_multi_index(idx, var.shape)) if var.shape else 0))
+                offset = int(np.ravel_multi_index(idx, var.shape)) if var.shape else 0
+                self._register(var, name, used[var.kind] + offset)
             used[var.kind] += size
 
     # ------------------------------------------------------------------ registration
@@ -537,9 +538,9 @@ class CmgSlave(Fmi2Slave):
     # type -- which corrupts the instance (module docstring).  These read and write the arrays directly
     # and turn a bad reference into a logged failure.
     def _call(self, vrs, kind: str, what: str):
-        """(positions in the buffer, reads an output, sets a parameter, how to read them) of a get or set of these references,
-        made once per list (a master passes the same lists at every step); None, the first bad reference
-        logged, if one is of no variable of this type or is an output to be set."""
+        """(positions in the buffer, reads an output, sets a parameter, how to read them) of a get or set of
+        these references, made once per list (a master passes the same lists at every step); None, the
+        first bad reference logged, if one is of no variable of this type or is an output to be set."""
         key = tuple(vrs)
         calls = self._calls[what][kind]
         call = calls.get(key)

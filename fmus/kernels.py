@@ -58,7 +58,8 @@ LAW_PARAMETERS = ("rate_norm_max", "C", "p", "alpha0", "mu", "gsr_eps0", "gsr_om
 
 
 class Law(ctypes.Structure):
-    _fields_ = [("law", ctypes.c_long), *((name, ctypes.c_double) for name in LAW_PARAMETERS), ("gsr_phase", _D)]
+    _fields_ = [("law", ctypes.c_long), *((name, ctypes.c_double) for name in LAW_PARAMETERS), ("gsr_phase", _D),
+                ("odsr_weights", _D)]
 
 
 class SteerCtx(ctypes.Structure):
@@ -77,7 +78,7 @@ class RefCtx(ctypes.Structure):
 
 
 #: the laws kernels.c compiles (cmgphysics.steering.LAWS codes); the others run in Python
-COMPILED_LAWS = frozenset({0, 1, 2, 4})
+COMPILED_LAWS = frozenset({0, 1, 2, 4, 7})
 
 #: the kernels of each context: <slave>_outputs(ctx) and <slave>_step(ctx) (kernels.c)
 _CONTEXTS = {"cmg_array": ArrayCtx, "spacecraft": SpacecraftCtx, "steer": SteerCtx}
@@ -166,11 +167,15 @@ def array_fields(array) -> tuple[dict, list]:
     return dict(n=array.n, w=pointer(w), a=pointer(a), b=pointer(b)), [w, a, b]
 
 
-def law_struct(code: int, params) -> tuple[Law, list]:
-    """The Law of a compiled law's code and its cmgphysics.steering.SteeringParams, and the arrays made
-    for it."""
+def law_struct(code: int, params, n: int) -> tuple[Law, list]:
+    """The Law of a compiled law's code and its cmgphysics.steering.SteeringParams for n gimbals, and the
+    arrays made for it; ValueError where o-DSR's weights are not n (as steering.odsr_inverse says)."""
     phase = floats(params.gsr_phase)
-    return Law(law=code, gsr_phase=pointer(phase), **{n: float(getattr(params, n)) for n in LAW_PARAMETERS}), [phase]
+    weights = floats(params.odsr_weights or (1.0,) * n) if code == 7 else np.ones(n)
+    if weights.size != n:
+        raise ValueError(f"odsr_weights has {weights.size} values for {n} gimbals")
+    return Law(law=code, gsr_phase=pointer(phase), odsr_weights=pointer(weights),
+               **{name: float(getattr(params, name)) for name in LAW_PARAMETERS}), [phase, weights]
 
 
 class ReferenceKernels:
@@ -191,7 +196,7 @@ class ReferenceKernels:
         out = {name: np.zeros((rows, size)) for name, size in sizes.items()}
         state = floats(y).copy()
         fields, keep = array_fields(array)
-        law, keep_law = law_struct(code, params)
+        law, keep_law = law_struct(code, params, n)
         given = {name: floats(v) for name, v in arrays.items()}
         field_of = {"sigma_dot": "rate", "torque_cmd": "tau", "torque_out": "hdot"}     # kernels.c's names
         ctx = RefCtx(nsteps=nsteps, every=every, dt=dt, law=law, k=float(k), y=pointer(state), **fields,

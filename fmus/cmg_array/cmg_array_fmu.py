@@ -74,7 +74,8 @@ class CmgArray(CmgSlave):
         self.bind_kernels(self._kernel_context)
 
     def _kernel_context(self):
-        """The compiled kernels' context on this instance's arrays (fmus.kernels.ArrayCtx), and the arrays made for it."""
+        """The compiled kernels' context on this instance's arrays (fmus.kernels.ArrayCtx), and the arrays
+        made for it."""
         fields, keep = kernels.array_fields(self.array)
         v, p = self.v, kernels.pointer
         return kernels.ArrayCtx(rate_max=self._rate_max, bandwidth=self._bandwidth, rate_cmd=p(v["gimbal_rate_cmd"]),

@@ -14,7 +14,7 @@
  * written nothing (except t): the slave's base (fmus/base.py) then runs the Python hooks, which raise
  * the error with its message (a non-finite input or state, a singular matrix, an overflow) or take a
  * path not compiled here (failed gimbals, a commanded target, DSEA and the laws that use numpy's
- * LAPACK).  So a compiled step never differs from a Python one in what it reports.
+ * LAPACK: 3, 5, 6, 8).  So a compiled step never differs from a Python one in what it reports.
  */
 #include <math.h>
 #include <stddef.h>
@@ -304,6 +304,32 @@ static void beta_dot(double b0, double b1, double b2, double b3, double w0, doub
 
 /* Spacecraft.compute_outputs for a fixed target (the parameter q_target): spacecraft.tracking_error,
  * control_torque, lyapunov and principal_angle */
+/* spacecraft.error_quaternion (quat_multiply((t0, -t1, -t2, -t3), q)) and control_torque with a
+ * diagonal K, eq. 6.5: the error quaternion qe and the request tau at attitude q and rate w */
+static void lyapunov_law(const double *target, const double *q, const double *w, double k, const double *K,
+                         double *qe, double *tau)
+{
+    double p0 = target[0], p1 = -target[1], p2 = -target[2], p3 = -target[3];
+    double q0 = q[0], q1 = q[1], q2 = q[2], q3 = q[3];
+    qe[0] = p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3;
+    qe[1] = p0 * q1 + q0 * p1 + p2 * q3 - p3 * q2;
+    qe[2] = p0 * q2 + q0 * p2 + p3 * q1 - p1 * q3;
+    qe[3] = p0 * q3 + q0 * p3 + p1 * q2 - p2 * q1;
+    for (int i = 0; i < 3; i++)
+        tau[i] = k * qe[i + 1] + K[i] * w[i];
+}
+
+/* spacecraft.lyapunov (eq. 6.4) and principal_angle of the error quaternion qe at rate w */
+static void lyapunov_and_angle(const double *inertia, double k, const double *qe, const double *w, double *V,
+                               double *angle)
+{
+    double Iw[3];
+    for (int r = 0; r < 3; r++)
+        Iw[r] = py_dot(inertia + 3 * r, 1, w, 1, 3);
+    *V = k * (pow(qe[0] - 1.0, 2.0) + qe[1] * qe[1] + qe[2] * qe[2] + qe[3] * qe[3]) + 0.5 * py_dot(w, 1, Iw, 1, 3);
+    *angle = 2.0 * atan2(norm(qe + 1, 3), fabs(qe[0]));
+}
+
 /* the inputs are finite (CmgSlave.check_inputs) */
 static int spacecraft_inputs_finite(const SpacecraftCtx *c)
 {
@@ -324,7 +350,7 @@ static int commanded_target(const SpacecraftCtx *c)
 
 int spacecraft_outputs(SpacecraftCtx *c)
 {
-    double w[3], qe[4], tq[3], Iw[3], V, angle;
+    double w[3], qe[4], tq[3], V, angle;
     if (!spacecraft_inputs_finite(c) || commanded_target(c))
         return DECLINED;        /* Spacecraft.target: the tracking law, or its refusals */
     if (!c->started) {
@@ -337,20 +363,8 @@ int spacecraft_outputs(SpacecraftCtx *c)
         for (int r = 0; r < 3; r++)
             w[r] = py_dot(c->inertia_inv + 3 * r, 1, u, 1, 3);
     }
-    /* error_quaternion: quat_multiply((t0, -t1, -t2, -t3), q) */
-    double p0 = c->q_target[0], p1 = -c->q_target[1], p2 = -c->q_target[2], p3 = -c->q_target[3];
-    double q0 = c->q[0], q1 = c->q[1], q2 = c->q[2], q3 = c->q[3];
-    qe[0] = p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3;
-    qe[1] = p0 * q1 + q0 * p1 + p2 * q3 - p3 * q2;
-    qe[2] = p0 * q2 + q0 * p2 + p3 * q1 - p1 * q3;
-    qe[3] = p0 * q3 + q0 * p3 + p1 * q2 - p2 * q1;
-    for (int i = 0; i < 3; i++)
-        tq[i] = c->k * qe[i + 1] + c->K[i] * w[i];
-    for (int r = 0; r < 3; r++)
-        Iw[r] = py_dot(c->inertia + 3 * r, 1, w, 1, 3);
-    V = c->k * (pow(qe[0] - 1.0, 2.0) + qe[1] * qe[1] + qe[2] * qe[2] + qe[3] * qe[3]) +
-        0.5 * py_dot(w, 1, Iw, 1, 3);
-    angle = 2.0 * atan2(norm(qe + 1, 3), fabs(qe[0]));
+    lyapunov_law(c->q_target, c->q, w, c->k, c->K, qe, tq);
+    lyapunov_and_angle(c->inertia, c->k, qe, w, &V, &angle);
     for (int i = 0; i < 3; i++) {
         c->omega[i] = w[i];
         c->torque_cmd[i] = tq[i];
@@ -503,12 +517,14 @@ int spacecraft_step(SpacecraftCtx *c)
 #define LAW_SR 1
 #define LAW_GSR 2
 #define LAW_SCALED_NULL_MOTION 4
+#define LAW_ODSR 7
 
 /* a law and its parameters (cmgphysics.steering.SteeringParams, those the compiled laws read) */
 typedef struct {
     long law;
     double rate_norm_max, C, p, alpha0, mu, gsr_eps0, gsr_omega;
     const double *gsr_phase;            /* 3 */
+    const double *odsr_weights;         /* n: W_i of the o-DSR inverse */
 } Law;
 
 typedef struct {
@@ -598,9 +614,44 @@ static int scaled_null_motion(const Law *c, const double *J, long n, const doubl
 
 /* SteeringLaw.compute_outputs with no failed gimbal and a compiled law: steering.steer (the law, its
  * limit_rate, det_je and m), then the command's torque J rate */
+/* steering.odsr_inverse (Wie 2005; Valk et al. 2018, eqs. 60-63): (1/h) W A^T (A W A^T + lam E(t))^-1 tau
+ * with A = J / h, h the mean wheel momentum (kinematics.reference_momentum) of the wheels w, W the
+ * weights on the diagonal and lam = alpha0 exp(-mu det(A A^T)) off it */
+static int odsr_inverse(const Law *c, const double *J, long n, const double *w, const double *tau, double t,
+                        double *out)
+{
+    double A[3 * MAX_GIMBALS], AW[3 * MAX_GIMBALS], p[MAX_GIMBALS], G[9], M[9], E[9], S[9], y[3], h, lam;
+    h = py_sum(w, n) / n;
+    for (long i = 0; i < 3 * n; i++)
+        A[i] = J[i] / h;
+    gram(A, n, G);
+    lam = c->alpha0 * exp(-c->mu * det3(G));
+    if (!isfinite(lam))
+        return DECLINED;
+    for (int r = 0; r < 3; r++)
+        for (long j = 0; j < n; j++) {
+            for (long k = 0; k < n; k++)
+                p[k] = A[r * n + k] * (k == j ? c->odsr_weights[k] : lam);
+            AW[r * n + j] = py_sum(p, n);
+        }
+    for (int i = 0; i < 3; i++)
+        for (int l = 0; l < 3; l++)
+            M[3 * i + l] = py_dot(AW + i * n, 1, A + l * n, 1, n);
+    if (gsr_dither(c, t, E) != OK)
+        return DECLINED;
+    for (int i = 0; i < 9; i++)
+        S[i] = M[i] + lam * E[i];
+    if (solve3(S, tau, y) != OK)
+        return DECLINED;
+    tmatvec(AW, n, y, out);
+    for (long k = 0; k < n; k++)
+        out[k] = out[k] / h;
+    return OK;
+}
+
 /* steering.steer with J = J(sigma) given (and h, J from momentum_jacobian): the law at time t, its
  * limit_rate, det_je and m; rate (n) is the limited rate */
-static int steer(const Law *c, long n, const double *J, const double *tau, double t, double *rate,
+static int steer(const Law *c, long n, const double *w, const double *J, const double *tau, double t, double *rate,
                  double *m, double *det_je)
 {
     double M[9], E[9], rn, d = NAN;
@@ -620,6 +671,9 @@ static int steer(const Law *c, long n, const double *J, const double *tau, doubl
         break;
     case LAW_SCALED_NULL_MOTION:
         status = scaled_null_motion(c, J, n, M, tau, rate, &d);
+        break;
+    case LAW_ODSR:
+        status = odsr_inverse(c, J, n, w, tau, t, rate);
         break;
     default:
         return DECLINED;
@@ -663,7 +717,7 @@ int steer_outputs(SteerCtx *c)
         if (c->failed[i])
             return DECLINED;
     momentum_jacobian(n, c->w, c->a, c->b, c->angle, h, J);
-    if (steer(&c->law, n, J, c->torque_cmd, c->t, rate, &m, &det_je) != OK)
+    if (steer(&c->law, n, c->w, J, c->torque_cmd, c->t, rate, &m, &det_je) != OK)
         return DECLINED;
     matvec(J, n, rate, torque);
     for (long i = 0; i < n; i++)
@@ -707,7 +761,7 @@ static int reference_rate(const RefCtx *c, const double *s, const double *tau, d
                           double *m, double *det_je, double *h, double *J, double *hdot)
 {
     momentum_jacobian(c->n, c->w, c->a, c->b, s, h, J);
-    if (steer(&c->law, c->n, J, tau, t, rate, m, det_je) != OK)
+    if (steer(&c->law, c->n, c->w, J, tau, t, rate, m, det_je) != OK)
         return DECLINED;
     matvec(J, c->n, rate, hdot);
     return OK;
@@ -786,15 +840,7 @@ int reference_open_loop(RefCtx *c)
 /* the request of the Lyapunov law at state y, with the error quaternion: simulate_closed_loop's parts */
 static void closed_loop_request(const RefCtx *c, const double *y, double *qe, double *tau)
 {
-    const double *beta = y + c->n, *w = y + c->n + 4;
-    double p0 = c->q_target[0], p1 = -c->q_target[1], p2 = -c->q_target[2], p3 = -c->q_target[3];
-    double q0 = beta[0], q1 = beta[1], q2 = beta[2], q3 = beta[3];
-    qe[0] = p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3;
-    qe[1] = p0 * q1 + q0 * p1 + p2 * q3 - p3 * q2;
-    qe[2] = p0 * q2 + q0 * p2 + p3 * q1 - p1 * q3;
-    qe[3] = p0 * q3 + q0 * p3 + p1 * q2 - p2 * q1;
-    for (int i = 0; i < 3; i++)
-        tau[i] = c->k * qe[i + 1] + c->K[i] * w[i];
+    lyapunov_law(c->q_target, y + c->n, y + c->n + 4, c->k, c->K, qe, tau);
 }
 
 /* simulate_closed_loop's f: (sigma_dot, beta_dot, omega_dot), spacecraft.rigid_body_rhs without an
@@ -825,19 +871,15 @@ static int closed_loop_record(RefCtx *c, double t, const double *y)
 {
     long n = c->n, r = c->rows;
     const double *beta = y + n, *w = y + n + 4;
-    double qe[4], tau[3], Iw[3];
+    double qe[4], tau[3];
     closed_loop_request(c, y, qe, tau);
     if (reference_record(c, t, y, tau) != OK)
         return DECLINED;
     for (int i = 0; i < 4; i++)
         c->q[r * 4 + i] = beta[i];
-    for (int i = 0; i < 3; i++) {
+    for (int i = 0; i < 3; i++)
         c->omega[r * 3 + i] = w[i];
-        Iw[i] = py_dot(c->inertia + 3 * i, 1, w, 1, 3);
-    }
-    c->V[r] = c->k * (pow(qe[0] - 1.0, 2.0) + qe[1] * qe[1] + qe[2] * qe[2] + qe[3] * qe[3]) +
-              0.5 * py_dot(w, 1, Iw, 1, 3);
-    c->att_error[r] = 2.0 * atan2(norm(qe + 1, 3), fabs(qe[0]));
+    lyapunov_and_angle(c->inertia, c->k, qe, w, c->V + r, c->att_error + r);
     return OK;
 }
 

@@ -120,7 +120,7 @@ class SteeringLaw(CmgSlave):
         if code not in kernels.COMPILED_LAWS:
             return None
         fields, keep = kernels.array_fields(self.array)
-        law, made = kernels.law_struct(code, self.params)
+        law, made = kernels.law_struct(code, self.params, self.array.n)
         v, p = self.v, kernels.pointer
         return kernels.SteerCtx(law=law, torque_cmd=p(v["torque_cmd"]), angle=p(v["gimbal_angle"]),
                                 failed=p(v["failed"]), rate_cmd=p(v["gimbal_rate_cmd"]), m=p(v["m"]),

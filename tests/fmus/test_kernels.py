@@ -29,13 +29,13 @@ def _choose(monkeypatch, kernels: str):
         monkeypatch.delenv(SWITCH, raising=False)
 
 
-def _run(scenario, out, fmu_dir, monkeypatch, kernels: str):
+def _run(scenario, out, fmu_dir, monkeypatch, kernels: str, overrides=()):
     """(result.csv's bytes, or the error's message) of the first STOP seconds of a scenario."""
     from orchestrator.run import run_scenario
     _choose(monkeypatch, kernels)
     try:
-        run_scenario(scenario, out_dir=out, fmu_dir=fmu_dir, rebuild=False, figures=False, compare_reference=False,
-                     stop_time=STOP)
+        run_scenario(scenario, list(overrides), out_dir=out, fmu_dir=fmu_dir, rebuild=False, figures=False,
+                     compare_reference=False, stop_time=STOP)
     except Exception as exc:          # noqa: BLE001 -- a failing run must fail the same way in both
         return f"{type(exc).__name__}: {exc}".replace(str(out), "OUT")
     return (out / "result.csv").read_bytes()
@@ -46,6 +46,23 @@ def test_compiled_and_python_kernels_give_the_same_run(scenario, tmp_path, fmu_d
     compiled = _run(scenario, tmp_path / "compiled", fmu_dir, monkeypatch, "compiled")
     python = _run(scenario, tmp_path / "python", fmu_dir, monkeypatch, "python")
     assert isinstance(compiled, bytes) == isinstance(python, bytes), (compiled, python)
+    assert compiled == python
+
+
+#: compiled laws no shipped scenario runs, with the scenario that runs them here (the o-DSR weights are
+#: Valk et al.'s for an x-axis request, as valk2018_x_torque.toml's comment gives them)
+OTHER_LAWS = {"odsr_valk2018": ("valk2018_x_torque", [("steering.law", 7),
+                                                      ("steering.odsr_weights", [1e-3, 0.1, 0.1, 0.1])]),
+              "odsr_roof6": ("roof6_slew", [("steering.law", 7)]),
+              "gsr_rest_to_rest": ("rest_to_rest", [("steering.law", 2)])}
+
+
+@pytest.mark.parametrize("case", sorted(OTHER_LAWS))
+def test_compiled_and_python_kernels_give_the_same_run_of_the_other_laws(case, tmp_path, fmu_dir, monkeypatch):
+    scenario, overrides = OTHER_LAWS[case]
+    compiled = _run(SCEN / f"{scenario}.toml", tmp_path / "compiled", fmu_dir, monkeypatch, "compiled", overrides)
+    python = _run(SCEN / f"{scenario}.toml", tmp_path / "python", fmu_dir, monkeypatch, "python", overrides)
+    assert isinstance(compiled, bytes), compiled
     assert compiled == python
 
 
@@ -64,7 +81,7 @@ def _reference(scenario, out, fmu_dir, monkeypatch, kernels: str):
 @pytest.mark.parametrize("scenario", sorted(SCEN.glob("*.toml")), ids=lambda p: p.stem)
 def test_compiled_and_python_loops_give_the_same_reference(scenario, tmp_path, fmu_dir, monkeypatch):
     """The monolithic reference (cmgphysics.simulate) in the loops compiled in the FMUs' kernels (laws 0,
-    1, 2, 4 without disturbance or commanded target) and in Python: the same bytes."""
+    1, 2, 4, 7 without disturbance or commanded target) and in Python: the same bytes."""
     compiled = _reference(scenario, tmp_path / "compiled", fmu_dir, monkeypatch, "compiled")
     python = _reference(scenario, tmp_path / "python", fmu_dir, monkeypatch, "python")
     assert compiled == python
