@@ -20,6 +20,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from bench.cosim_overhead import calibration  # noqa: E402
 from orchestrator.build import ensure_fmus  # noqa: E402
 from orchestrator.reference import given_parameters, reference_run  # noqa: E402
 from orchestrator.scenario import prepare_scenario  # noqa: E402
@@ -46,16 +47,6 @@ def timed_reference(name: str, fmu_dir: Path, kernels: str) -> tuple[float, obje
         assert traj is not None, why
     os.environ.pop("CMGSIM_KERNELS", None)
     return statistics.median(walls), traj
-
-
-def calibration() -> float:
-    """ms for a fixed pure-Python loop (min of 5), as in cosim_overhead.py."""
-    def spin():
-        t0, acc = time.perf_counter(), 0
-        for i in range(200_000):
-            acc += i * i
-        return time.perf_counter() - t0
-    return 1e3 * min(spin() for _ in range(5))
 
 
 def main():
