@@ -138,3 +138,18 @@ def test_a_build_without_a_compiler_warns_and_its_fmus_run_the_python_kernels(tm
     without = _run(scenario, tmp_path / "without", tmp_path / "fmus", monkeypatch, "compiled")
     shipped = _run(scenario, tmp_path / "with", fmu_dir, monkeypatch, "compiled")
     assert isinstance(without, bytes) and without == shipped
+
+
+def test_the_compiled_laws_codes_are_the_registrys():
+    """kernels.c names each law it compiles by its code (#define LAW_...): the codes of
+    cmgphysics.steering.LAWS, and exactly the laws of COMPILED_LAWS."""
+    import re
+
+    from cmgphysics.steering import LAW_NAMES
+    from orchestrator.build import KERNELS_SOURCE
+    defined = {name: int(code) for name, code in
+               re.findall(r"^#define LAW_(\w+) (\d+)$", KERNELS_SOURCE.read_text(encoding="utf-8"), re.M)}
+    registry = {"PSEUDOINVERSE": "pseudoinverse", "SR": "sr_inverse", "GSR": "gsr_inverse",
+                "SCALED_NULL_MOTION": "scaled_null_motion", "ODSR": "odsr"}
+    assert {name: LAW_NAMES[registry[name]] for name in defined} == defined
+    assert set(defined.values()) == COMPILED_LAWS
