@@ -24,8 +24,6 @@ from pathlib import Path
 
 import numpy as np
 
-from cmgphysics.steering import LAW_NAMES
-
 #: the compiled kernels' file, beside this module in an FMU's resources
 LIBRARY_NAME = "cmgsim_kernels_linux64.so"
 #: the environment variable that chooses the Python kernels ("python") although compiled ones load
@@ -79,10 +77,11 @@ class RefCtx(ctypes.Structure):
                                           "q", "omega", "V", "att_error"))]
 
 
-#: the laws kernels.c compiles (their codes in cmgphysics.steering.LAWS, which kernels.c's LAW_ names
-#: repeat); the others run in Python
-COMPILED_LAWS = frozenset(LAW_NAMES[name] for name in
-                          ("pseudoinverse", "sr_inverse", "gsr_inverse", "scaled_null_motion", "odsr"))
+#: the laws kernels.c compiles, by their codes in cmgphysics.steering.LAWS (pseudoinverse, sr_inverse,
+#: gsr_inverse, scaled_null_motion, odsr), which kernels.c's LAW_ names repeat (a test holds the three to
+#: one another; the Spacecraft's FMU does not import the steering laws to read them); the others run in Python
+COMPILED_LAWS = frozenset({0, 1, 2, 4, 7})
+ODSR = 7
 
 #: the kernels of each context: <slave>_outputs(ctx) and <slave>_step(ctx) (kernels.c)
 _CONTEXTS = {"cmg_array": ArrayCtx, "spacecraft": SpacecraftCtx, "steer": SteerCtx}
@@ -175,7 +174,7 @@ def law_struct(code: int, params, n: int) -> tuple[Law, list]:
     """The Law of a compiled law's code and its cmgphysics.steering.SteeringParams for n gimbals, and the
     arrays made for it; ValueError where o-DSR's weights are not n (as steering.odsr_inverse says)."""
     phase = floats(params.gsr_phase)
-    weights = floats(params.odsr_weights or (1.0,) * n) if code == LAW_NAMES["odsr"] else np.ones(n)
+    weights = floats(params.odsr_weights or (1.0,) * n) if code == ODSR else np.ones(n)
     if weights.size != n:
         raise ValueError(f"odsr_weights has {weights.size} values for {n} gimbals")
     return Law(law=code, gsr_phase=pointer(phase), odsr_weights=pointer(weights),

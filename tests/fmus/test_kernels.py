@@ -15,7 +15,7 @@ import zipfile
 
 import pytest
 
-from fmus.kernels import COMPILED_LAWS, LIBRARY_NAME, SWITCH
+from fmus.kernels import COMPILED_LAWS, LIBRARY_NAME, ODSR, SWITCH
 from support import MODELS, SCEN, Slave
 
 #: simulated seconds of each scenario compared (the whole run where it is shorter)
@@ -152,4 +152,4 @@ def test_the_compiled_laws_codes_are_the_registrys():
     registry = {"PSEUDOINVERSE": "pseudoinverse", "SR": "sr_inverse", "GSR": "gsr_inverse",
                 "SCALED_NULL_MOTION": "scaled_null_motion", "ODSR": "odsr"}
     assert {name: LAW_NAMES[registry[name]] for name in defined} == defined
-    assert set(defined.values()) == COMPILED_LAWS
+    assert set(defined.values()) == COMPILED_LAWS and ODSR == LAW_NAMES["odsr"]
