@@ -553,10 +553,10 @@ class CmgSlave(Fmi2Slave):
             if len(calls) > 1000:      # a host that never passes the same list twice
                 calls.clear()
             positions = tuple(index[vr] for vr in key)
-            # a get reads a run of positions as one slice, others through an itemgetter (a tuple of them)
+            # a get reads a run of positions (one, or none) as one slice, others through an itemgetter
             start = positions[0] if positions else 0
-            read = (slice(start, start + len(positions)) if positions == tuple(range(start, start + len(positions)))
-                    else operator.itemgetter(*positions) if len(positions) > 1 else slice(start, start + 1))
+            run = slice(start, start + len(positions))
+            read = run if positions == tuple(range(run.start, run.stop)) else operator.itemgetter(*positions)
             call = calls[key] = (positions, not self._output_vrs.isdisjoint(key),
                                  not self._parameter_vrs.isdisjoint(key), read)
         return call
