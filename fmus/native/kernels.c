@@ -385,6 +385,22 @@ static int renormalized(double *b)
     return OK;
 }
 
+/* the classical RK4 step, as every Python integrator writes it (spacecraft.propagate_momentum,
+ * propagate_disturbed and rk4_step): a stage's argument y + c k, then y + (h / 6) (k1 + 2 k2 + 2 k3 + k4),
+ * elementwise */
+static void rk4_stage(double *out, const double *y, double c, const double *k, long size)
+{
+    for (long i = 0; i < size; i++)
+        out[i] = y[i] + c * k[i];
+}
+
+static void rk4_combine(double *y, long size, double h, const double *k1, const double *k2, const double *k3,
+                        const double *k4)
+{
+    for (long i = 0; i < size; i++)
+        y[i] = y[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+}
+
 /* the right-hand side of spacecraft.propagate_momentum */
 static void momentum_rhs(const double *A, const double *g, const double *d, double t, const double *y,
                          double *out)
@@ -405,20 +421,15 @@ static void propagate_momentum(const double *A, const double *g, const double *d
 {
     double h = dt / substeps, p[7], q[7], r[7], u[7], s[7];
     for (long k = 0; k < substeps; k++) {
-        double t = k * h, c = 0.5 * h, gk;
+        double t = k * h, c = 0.5 * h;
         momentum_rhs(A, g, d, t, y, p);
-        for (int i = 0; i < 7; i++)
-            s[i] = y[i] + c * p[i];
+        rk4_stage(s, y, c, p, 7);
         momentum_rhs(A, g, d, t + c, s, q);
-        for (int i = 0; i < 7; i++)
-            s[i] = y[i] + c * q[i];
+        rk4_stage(s, y, c, q, 7);
         momentum_rhs(A, g, d, t + c, s, r);
-        for (int i = 0; i < 7; i++)
-            s[i] = y[i] + h * r[i];
+        rk4_stage(s, y, h, r, 7);
         momentum_rhs(A, g, d, t + h, s, u);
-        gk = h / 6.0;
-        for (int i = 0; i < 7; i++)
-            y[i] += gk * (p[i] + 2.0 * q[i] + 2.0 * r[i] + u[i]);
+        rk4_combine(y, 7, h, p, q, r, u);
     }
 }
 
@@ -449,17 +460,13 @@ static void propagate_disturbed(const double *A, const double *g, const double *
     for (long k = 0; k < substeps; k++) {
         double t = k * h;
         disturbed_rhs(A, g, d, e, t, y, p);
-        for (int i = 0; i < 10; i++)
-            s[i] = y[i] + 0.5 * h * p[i];
+        rk4_stage(s, y, 0.5 * h, p, 10);
         disturbed_rhs(A, g, d, e, t + 0.5 * h, s, q);
-        for (int i = 0; i < 10; i++)
-            s[i] = y[i] + 0.5 * h * q[i];
+        rk4_stage(s, y, 0.5 * h, q, 10);
         disturbed_rhs(A, g, d, e, t + 0.5 * h, s, r);
-        for (int i = 0; i < 10; i++)
-            s[i] = y[i] + h * r[i];
+        rk4_stage(s, y, h, r, 10);
         disturbed_rhs(A, g, d, e, t + h, s, u);
-        for (int i = 0; i < 10; i++)
-            y[i] = y[i] + h / 6.0 * (p[i] + 2.0 * q[i] + 2.0 * r[i] + u[i]);
+        rk4_combine(y, 10, h, p, q, r, u);
     }
 }
 
@@ -790,14 +797,6 @@ static int reference_record(RefCtx *c, double t, const double *s, const double *
     return OK;
 }
 
-/* cmgphysics.spacecraft.rk4_step's combination y + (h / 6) (k1 + 2 k2 + 2 k3 + k4), elementwise */
-static void rk4_combine(double *y, long size, double h, const double *k1, const double *k2, const double *k3,
-                        const double *k4)
-{
-    for (long i = 0; i < size; i++)
-        y[i] = y[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-}
-
 /* simulate.simulate_open_loop of a stateless compiled law */
 int reference_open_loop(RefCtx *c)
 {
@@ -816,16 +815,13 @@ int reference_open_loop(RefCtx *c)
             return DECLINED;
         if (reference_rate(c, s, tau, t, k1, &m, &d, h, J, hdot) != OK)
             return DECLINED;
-        for (long i = 0; i < n; i++)
-            u[i] = s[i] + 0.5 * dt * k1[i];
+        rk4_stage(u, s, 0.5 * dt, k1, n);
         if (reference_rate(c, u, tau + 3, t + 0.5 * dt, k2, &m, &d, h, J, hdot) != OK)
             return DECLINED;
-        for (long i = 0; i < n; i++)
-            u[i] = s[i] + 0.5 * dt * k2[i];
+        rk4_stage(u, s, 0.5 * dt, k2, n);
         if (reference_rate(c, u, tau + 3, t + 0.5 * dt, k3, &m, &d, h, J, hdot) != OK)
             return DECLINED;
-        for (long i = 0; i < n; i++)
-            u[i] = s[i] + dt * k3[i];
+        rk4_stage(u, s, dt, k3, n);
         if (reference_rate(c, u, tau + 6, t + dt, k4, &m, &d, h, J, hdot) != OK)
             return DECLINED;
         rk4_combine(s, n, dt, k1, k2, k3, k4);
@@ -900,16 +896,13 @@ int reference_closed_loop(RefCtx *c)
             return DECLINED;
         if (closed_loop_rhs(c, t, y, k1) != OK)
             return DECLINED;
-        for (long i = 0; i < size; i++)
-            u[i] = y[i] + 0.5 * dt * k1[i];
+        rk4_stage(u, y, 0.5 * dt, k1, size);
         if (closed_loop_rhs(c, t + 0.5 * dt, u, k2) != OK)
             return DECLINED;
-        for (long i = 0; i < size; i++)
-            u[i] = y[i] + 0.5 * dt * k2[i];
+        rk4_stage(u, y, 0.5 * dt, k2, size);
         if (closed_loop_rhs(c, t + 0.5 * dt, u, k3) != OK)
             return DECLINED;
-        for (long i = 0; i < size; i++)
-            u[i] = y[i] + dt * k3[i];
+        rk4_stage(u, y, dt, k3, size);
         if (closed_loop_rhs(c, t + dt, u, k4) != OK)
             return DECLINED;
         rk4_combine(y, size, dt, k1, k2, k3, k4);
