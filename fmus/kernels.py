@@ -127,15 +127,10 @@ def library():
     = ``python`` chooses the Python kernels, a path to a library that one, and without it the kernels
     beside this module load."""
     choice = os.environ.get(SWITCH, "").strip()
-    if python_chosen() or not compiled_platform():
+    if choice.lower() == "python" or not compiled_platform():
         return None
     path = Path(choice) if choice else Path(__file__).resolve().parent / LIBRARY_NAME
     return load(str(path)) if path.is_file() else None
-
-
-def python_chosen() -> bool:
-    """``CMGSIM_KERNELS=python``: the Python kernels run, wherever compiled ones would load."""
-    return os.environ.get(SWITCH, "").strip().lower() == "python"
 
 
 def pointer(arr: np.ndarray):

@@ -148,10 +148,10 @@ def compiled_reference(fmu: Path):
     ships (or those ``CMGSIM_KERNELS`` names), loaded into this process; None where the Python loops run:
     CMGSIM_KERNELS=python, not linux64, an FMU without them or with kernels laid out otherwise."""
     from fmus import kernels
-    if kernels.python_chosen() or not kernels.compiled_platform():
-        return None
-    chosen = os.environ.get(kernels.SWITCH, "").strip()
-    lib = kernels.load(chosen) if chosen else _shipped_kernels(str(fmu), *_stamp(fmu))
+    if os.environ.get(kernels.SWITCH, "").strip():     # python, or a library: the slaves' own rule
+        lib = kernels.library()
+    else:
+        lib = _shipped_kernels(str(fmu), *_stamp(fmu)) if kernels.compiled_platform() else None
     return None if lib is None else kernels.ReferenceKernels(lib)
 
 

@@ -49,7 +49,7 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     a missing one is a ScenarioError naming it);
     ``fmus``: {instance: absolute .fmu path} replacing the scenario's [fmus] entries;
     ``rows_in_file``: False writes only the first and last rows to result.csv (a sweep's run, whose rows
-    are read from the RunResult: formatting the others would cost a quarter of the run).
+    are read from the RunResult and whose folder is removed: formatting the others is wasted).
 
     Reports and stops through callbacks (the caller presents and decides; the run installs no signal
     handler):
