@@ -77,6 +77,8 @@ class InputSignal:
     interpolation: str = "previous"
 
     def at(self, t: float) -> float:
+        """The value at time t, in plain floats: the master's setters and the recorder call it every step,
+        where the array form (at_times) costs several times as much."""
         if self.time.size == 1:
             return float(self.values[0])
         if self.interpolation == "linear":
@@ -85,7 +87,8 @@ class InputSignal:
         return float(self.values[max(i, 0)])
 
     def at_times(self, t: np.ndarray) -> np.ndarray:
-        """:meth:`at` of every time in an array, in one call: the same numbers."""
+        """:meth:`at` of every time in an array, in one call, by the same operations (the same numbers;
+        tests/orchestrator/test_orchestrator.py compares them)."""
         t = np.asarray(t, dtype=float)
         if self.time.size == 1:
             return np.full(t.shape, float(self.values[0]))

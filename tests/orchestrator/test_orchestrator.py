@@ -580,3 +580,16 @@ def test_optional_inputs_may_be_left_out_and_keep_their_start_values(tmp_path, f
     scen.fmus["spacecraft"] = str(foreign / "Spacecraft.fmu")
     with pytest.raises(ScenarioError, match=r"input spacecraft.torque_ext\[1\] is neither connected nor given"):
         Wiring(scen, fmus)
+
+
+@pytest.mark.parametrize("interpolation", ["previous", "linear"])
+def test_an_input_signal_at_many_times_is_its_value_at_each(interpolation):
+    """InputSignal.at_times (what the compiled open-loop reference reads) gives at()'s numbers, at the
+    table's own times, between them, before and after them, and for a constant."""
+    from orchestrator.scenario import InputSignal
+    rng = np.random.default_rng(3)
+    table = InputSignal(np.array([0.0, 0.83, 0.83, 2.0, 3.5]), rng.normal(size=5), interpolation)
+    times = np.concatenate([table.time, rng.uniform(-1.0, 5.0, 200), [0.83 - 1e-13, 0.83 + 1e-13]])
+    for signal in (table, InputSignal(np.array([0.0]), np.array([0.25]), interpolation)):
+        many = signal.at_times(times)
+        assert many.tobytes() == np.array([signal.at(t) for t in times.tolist()]).tobytes()
