@@ -16,7 +16,9 @@ and refuses other shapes; with more null directions the steering laws use numpy
 (an SVD basis, or the projector I - J+ J).  ``solve`` uses the adjugate (Cramer's
 rule), which for 3 x 3 systems is as accurate as an LU solve away from
 singularity and raises :class:`numpy.linalg.LinAlgError` at an exactly singular
-matrix, as ``numpy.linalg.solve`` does.
+matrix, as ``numpy.linalg.solve`` does.  The extended Jacobian of law 3 (4 x 4 on the CMG pyramid) is
+solved by Gaussian elimination (:func:`solve_det`) and its condition number taken from
+:func:`singular_values` (one-sided Jacobi), written with explicit loops that the compiled kernels repeat.
 """
 from __future__ import annotations
 
@@ -134,3 +136,86 @@ def null_vector(J: Matrix) -> Vector:
         minor = [row[:i] + row[i + 1:] for row in J]
         out.append(det(minor) if i % 2 == 0 else -det(minor))
     return out
+
+
+def solve_det(A: Matrix, b: Vector) -> tuple[float, Vector | None]:
+    """(det(A), x with A x = b) by Gaussian elimination with partial pivoting (the first row of largest
+    |pivot|, as LAPACK's getrf chooses); x is None where a pivot is exactly zero (det(A) then 0.0)."""
+    n = len(A)
+    U = [list(row) for row in A]
+    y = list(b)
+    det = 1.0
+    for k in range(n):
+        p, big = k, abs(U[k][k])
+        for i in range(k + 1, n):
+            if abs(U[i][k]) > big:
+                p, big = i, abs(U[i][k])
+        if big == 0.0:
+            return 0.0, None
+        if p != k:
+            U[k], U[p] = U[p], U[k]
+            y[k], y[p] = y[p], y[k]
+            det = -det
+        pivot = U[k][k]
+        det = det * pivot
+        for i in range(k + 1, n):
+            f = U[i][k] / pivot
+            row, top = U[i], U[k]
+            for j in range(k + 1, n):
+                row[j] = row[j] - f * top[j]
+            y[i] = y[i] - f * y[k]
+    x = [0.0] * n
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for j in range(i + 1, n):
+            s = s - U[i][j] * x[j]
+        x[i] = s / U[i][i]
+    return det, x
+
+
+#: one-sided Jacobi: columns i, j count as orthogonal once |c_i . c_j| <= JACOBI_TOL |c_i| |c_j|
+JACOBI_TOL = 1e-15
+#: and it stops after this many sweeps over the pairs whatever is left (a 4 x 4 takes 4 to 6)
+JACOBI_SWEEPS = 30
+
+
+def singular_values(A: Matrix) -> Vector:
+    """The singular values of a small matrix, largest first: one-sided Jacobi (Hestenes 1958) on the
+    columns, which, unlike the eigenvalues of A^T A, keeps the small ones accurate relative to the largest
+    (a condition number up to about 1e15 is resolved)."""
+    m = len(A)
+    cols = [list(c) for c in zip(*A)]
+    n = len(cols)
+    for _ in range(JACOBI_SWEEPS):
+        rotated = False
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                u, v = cols[i], cols[j]
+                alpha = beta = gamma = 0.0
+                for k in range(m):
+                    alpha = alpha + u[k] * u[k]
+                    beta = beta + v[k] * v[k]
+                    gamma = gamma + u[k] * v[k]
+                if abs(gamma) <= JACOBI_TOL * math.sqrt(alpha * beta):
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                if abs(zeta) > 1e150:       # zeta^2 would overflow: t = 1 / (2 zeta) to first order
+                    t = 0.5 / zeta
+                else:
+                    t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                s = c * t
+                for k in range(m):
+                    x, y = u[k], v[k]
+                    u[k] = c * x - s * y
+                    v[k] = s * x + c * y
+        if not rotated:
+            break
+    out = []
+    for c in cols:
+        acc = 0.0
+        for x in c:
+            acc = acc + x * x
+        out.append(math.sqrt(acc))
+    return sorted(out, reverse=True)

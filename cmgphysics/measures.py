@@ -4,6 +4,9 @@ All functions take J of shape (m, n) with m <= n.
 """
 from __future__ import annotations
 
+import math
+from operator import mul
+
 import numpy as np
 
 from . import linalg
@@ -96,25 +99,37 @@ def det_extended_jacobian(J: np.ndarray) -> float:
 
 
 def manipulability_gradient(array: RotorArray, sigma, J: np.ndarray | None = None) -> np.ndarray:
-    """Gradient of det(J J^T) and of m with respect to sigma.
-
-    Uses d det(M)/d sigma_i = 2 c_i^T adj(M) j_i with M = J J^T, j_i the i-th
-    column of J and c_i = d j_i / d sigma_i = -w_i hhat_i.  The adjugate keeps the
-    formula finite at a singularity (where grad m itself is undefined; it is
-    returned as grad det / (2 m) with m floored at 1e-12).
+    """Gradient of det(J J^T) and of m with respect to sigma (:func:`gradients_of_m`, as arrays).
 
     Returns
     -------
     grad_det, grad_m : ndarray, shape (n,)
     """
-    if J is None:
-        J = array.jacobian(sigma)
-    C = -array.element_directions(sigma) * array.w
-    M = gram(J)
-    adj = adjugate(M)
-    grad_det = 2.0 * np.einsum("in,ij,jn->n", C, adj, J)
-    mval = np.sqrt(max(np.linalg.det(M), 0.0))
-    return grad_det, grad_det / (2.0 * max(mval, 1e-12))
+    sigma = np.asarray(sigma, dtype=float).tolist()
+    J = array.momentum_jacobian(sigma)[1] if J is None else np.asarray(J, dtype=float).tolist()
+    grad_det, grad_m = gradients_of_m(array, sigma, J, linalg.gram(J))
+    return np.array(grad_det), np.array(grad_m)
+
+
+def gradients_of_m(array: RotorArray, sigma: list, J: list, M: list) -> tuple[list, list]:
+    """(grad det(J J^T), grad m) of one configuration in plain floats, given J(sigma) and M = J J^T.
+
+    Uses d det(M)/d sigma_i = 2 c_i^T adj(M) j_i with j_i the i-th column of J and c_i = d j_i /
+    d sigma_i = -w_i hhat_i.  The adjugate keeps the formula finite at a singularity (where grad m
+    itself is undefined; it is returned as grad det / (2 m) with m floored at 1e-12).  The SteeringLaw
+    FMU's compiled kernels repeat these operations (fmus/native/kernels.c).
+    """
+    adj = linalg.adjugate(M)
+    scale = 2.0 * max(math.sqrt(max(linalg.det(M), 0.0)), 1e-12)
+    grad_det, grad_m = [], []
+    for i, ((w, a, b), s) in enumerate(zip(array._elements, sigma)):
+        c, sn = w * math.cos(s), w * math.sin(s)
+        ci = [-(ar * c + br * sn) for ar, br in zip(a, b)]
+        v = [sum(map(mul, row, [Jr[i] for Jr in J])) for row in adj]        # adj(M) j_i
+        g = 2.0 * sum(map(mul, ci, v))
+        grad_det.append(g)
+        grad_m.append(g / scale)
+    return grad_det, grad_m
 
 
 def adjugate(M: np.ndarray) -> np.ndarray:

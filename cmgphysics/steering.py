@@ -151,7 +151,7 @@ class SteeringResult:
 
 # --------------------------------------------------------------------------- helpers
 # The laws work on plain floats (cmgphysics.linalg): J is a list of m rows, tau and the rates are
-# lists.  Laws 3 and 5, whose gradients are batched numpy computations, convert to arrays.
+# lists.  Law 3 with more than one null direction (an SVD basis) converts to arrays.
 
 def pseudoinverse_solution(J, tau, M=None) -> list:
     """J+ tau = J^T (J J^T)^-1 tau (eq. 2.6); minimum-norm least squares if J J^T is singular.
@@ -285,11 +285,11 @@ def optimality_condition(array: RotorArray, sigma) -> np.ndarray:
     ``sigma`` may be one configuration (n,) or a batch (B, n); G has shape () or (B,).  Needs one degree
     of redundancy (n = m + 1); for more, :func:`null_space_gradient` is the condition.
     """
-    S = np.atleast_2d(np.asarray(sigma, dtype=float))
-    J, _, grad_m = _manipulability_gradients(array, S)
+    if np.ndim(sigma) == 1:
+        return optimality_value(array, np.asarray(sigma, dtype=float).tolist())
+    J, _, grad_m = _manipulability_gradients(array, np.asarray(sigma, dtype=float))
     N = measures.null_vector(J)
-    G = np.sum(grad_m * N, axis=-1)
-    return G if np.ndim(sigma) == 2 else G[0]
+    return np.sum(grad_m * N, axis=-1)
 
 
 def null_space_gradient(array: RotorArray, sigma) -> np.ndarray:
@@ -307,17 +307,25 @@ def null_space_gradient(array: RotorArray, sigma) -> np.ndarray:
     return y if np.ndim(sigma) == 2 else y[0]
 
 
-def optimality_gradient(array: RotorArray, sigma, step: float = 1e-6, with_value: bool = False):
-    """dG/dsigma by central differences (the last row of J_e, eq. 4.12), one batched call.
+def optimality_value(array: RotorArray, sigma: list) -> float:
+    """G(sigma) of one configuration in plain floats (:func:`optimality_condition`, which batches)."""
+    J = array.momentum_jacobian(sigma)[1]
+    grad_m = measures.gradients_of_m(array, sigma, J, linalg.gram(J))[1]
+    return sum(map(mul, grad_m, linalg.null_vector(J)))
 
-    ``with_value``: return (G(sigma), dG/dsigma), G evaluated in the same call.
+
+def optimality_gradient(array: RotorArray, sigma, step: float = 1e-6, with_value: bool = False):
+    """dG/dsigma by central differences (the last row of J_e, eq. 4.12), in plain floats (a list).
+
+    ``with_value``: return (G(sigma), dG/dsigma).
     """
-    sigma = np.asarray(sigma, dtype=float)
-    n = sigma.size
-    d = step * np.eye(n)
-    G = optimality_condition(array, np.vstack([sigma + d, sigma - d, sigma]))
-    grad = (G[:n] - G[n:2 * n]) / (2 * step)
-    return (float(G[-1]), grad) if with_value else grad
+    sigma = [float(x) for x in sigma]
+    grad = []
+    for i, s in enumerate(sigma):
+        up, down = list(sigma), list(sigma)
+        up[i], down[i] = s + step, s - step
+        grad.append((optimality_value(array, up) - optimality_value(array, down)) / (2.0 * step))
+    return (optimality_value(array, sigma), grad) if with_value else grad
 
 
 #: transversality |N . dG/dsigma| / |dG/dsigma| = |det J_e| / (m |dG/dsigma|) below which J_e counts
@@ -343,24 +351,25 @@ def extended_jacobian(J, tau, state: SteeringState):
     J_e as many extra rows (:func:`null_space_extension`, docs/theory.md section 4).
     """
     array, sigma, params = state.array, state.sigma, state.params
-    J = np.array(J)
-    if J.shape[1] <= J.shape[0]:     # no redundancy (e.g. a failed gimbal): G is vacuous, J_e = J
-        state.det_je = float(np.linalg.det(J)) if J.shape[1] == J.shape[0] else 0.0
-        return pseudoinverse_solution(J.tolist(), tau, state.gram)
-    if J.shape[1] > J.shape[0] + 1:  # several null directions: n - m rows (null_space_extension)
-        return _extended_jacobian_any(J, tau, state)
-    G, dG = optimality_gradient(array, sigma, with_value=True)
-    Je = np.vstack([J, dG])
-    rhs = np.append(tau, -params.ej_gain * G)
-    state.det_je = float(np.linalg.det(Je))
-    m = measures.manipulability(J)
-    row = np.linalg.norm(Je[-1])
-    transversality = abs(state.det_je) / (m * row) if m * row > 0 else 0.0
+    n, m = len(J[0]), len(J)
+    if n <= m:     # no redundancy (e.g. a failed gimbal): G is vacuous, J_e = J
+        state.det_je = linalg.det(J) if n == m else 0.0
+        return pseudoinverse_solution(J, tau, state.gram)
+    if n > m + 1:  # several null directions: n - m rows (null_space_extension)
+        return _extended_jacobian_any(np.array(J), tau, state)
+    G, dG = optimality_gradient(array, sigma.tolist(), with_value=True)
+    Je = [*J, dG]
+    rhs = [*tau, -params.ej_gain * G]
+    state.det_je, x = linalg.solve_det(Je, rhs)
+    mval = math.sqrt(max(linalg.det(state.gram), 0.0))
+    row = linalg.norm(dG)
+    transversality = abs(state.det_je) / (mval * row) if mval * row > 0 else 0.0
     state.je_singular = transversality < JE_TRANSVERSALITY_MIN and \
-        m / float(np.prod(array.w[: J.shape[0]])) > M_SINGULAR_REL
-    if np.linalg.cond(Je) > JE_COND_MAX:
-        return np.linalg.lstsq(Je, rhs, rcond=None)[0]
-    return np.linalg.solve(Je, rhs)
+        mval / math.prod(array.w.tolist()[:m]) > M_SINGULAR_REL
+    sv = linalg.singular_values(Je)
+    if x is None or not sv[-1] * JE_COND_MAX >= sv[0]:      # cond(J_e) > JE_COND_MAX (or NaN)
+        return np.linalg.lstsq(np.array(Je), np.array(rhs), rcond=None)[0].tolist()
+    return x
 
 
 def null_space_extension(array: RotorArray, sigma, J: np.ndarray, step: float = 1e-6):
@@ -438,11 +447,18 @@ def scaled_null_motion(J, tau, state: SteeringState):
 
 
 def local_gradient(J, tau, state: SteeringState):
-    """Pseudoinverse plus null motion up the gradient of m: J+ tau + k (I - J+ J) grad m."""
-    Jn = np.array(J)
-    _, grad_m = measures.manipulability_gradient(state.array, state.sigma, Jn)
-    null_motion = state.params.gradient_gain * (null_projector(Jn) @ grad_m)
-    return np.add(pseudoinverse_solution(J, tau, state.gram), null_motion)
+    """Pseudoinverse plus null motion up the gradient of m: J+ tau + k (I - J+ J) grad m, the projection
+    written grad m - J^T (J J^T)^-1 J grad m (plain floats; numpy's pinv where J J^T is singular)."""
+    M = state.gram
+    grad_m = measures.gradients_of_m(state.array, state.sigma.tolist(), J, M)[1]
+    try:
+        y = linalg.solve(M, linalg.matvec(J, grad_m))
+    except np.linalg.LinAlgError:
+        projected = (null_projector(np.array(J)) @ np.array(grad_m)).tolist()
+    else:
+        projected = [g - x for g, x in zip(grad_m, linalg.tmatvec(J, y))]
+    k = state.params.gradient_gain
+    return [r + k * x for r, x in zip(pseudoinverse_solution(J, tau, M), projected)]
 
 
 def sda_inverse(J, tau, state: SteeringState):
