@@ -54,7 +54,7 @@ class SpacecraftCtx(ctypes.Structure):
 
 
 #: the steering parameters the compiled laws read (cmgphysics.steering.SteeringParams)
-LAW_PARAMETERS = ("rate_norm_max", "C", "p", "alpha0", "mu", "gsr_eps0", "gsr_omega")
+LAW_PARAMETERS = ("rate_norm_max", "C", "p", "alpha0", "mu", "gsr_eps0", "gsr_omega", "gradient_gain", "ej_gain")
 
 
 class Law(ctypes.Structure):
@@ -78,9 +78,9 @@ class RefCtx(ctypes.Structure):
 
 
 #: the laws kernels.c compiles, by their codes in cmgphysics.steering.LAWS (pseudoinverse, sr_inverse,
-#: gsr_inverse, scaled_null_motion, odsr), which kernels.c's LAW_ names repeat (a test holds the three to
+#: gsr_inverse, extended_jacobian, scaled_null_motion, local_gradient, odsr), which kernels.c's LAW_ names repeat (a test holds the three to
 #: one another; the Spacecraft's FMU does not import the steering laws to read them); the others run in Python
-COMPILED_LAWS = frozenset({0, 1, 2, 4, 7})
+COMPILED_LAWS = frozenset({0, 1, 2, 3, 4, 5, 7})
 ODSR = 7
 
 #: the kernels of each context: <slave>_outputs(ctx) and <slave>_step(ctx) (kernels.c)

@@ -13,8 +13,8 @@
  * then the outputs at t + dt).  Each returns OK once it has written its results, or DECLINED having
  * written nothing (except t): the slave's base (fmus/base.py) then runs the Python hooks, which raise
  * the error with its message (a non-finite input or state, a singular matrix, an overflow) or take a
- * path not compiled here (failed gimbals, a commanded target, DSEA and the laws that use numpy's
- * LAPACK: 3, 5, 6, 8).  So a compiled step never differs from a Python one in what it reports.
+ * path not compiled here (failed gimbals, a commanded target, the laws that use numpy's LAPACK: 6 and 8,
+ * and 3 on more than four gimbals or where its J_e needs the least-squares solution).  So a compiled step never differs from a Python one in what it reports.
  */
 #include <math.h>
 #include <stddef.h>
@@ -167,6 +167,111 @@ static void null_vector4(const double *J, double *N)
     N[3] = -(a0 * m12 - a1 * m02 + a2 * m01);
 }
 
+/* linalg.solve_det of an n x n system (n <= 4), row-major: det(A) and x by Gaussian elimination with
+ * partial pivoting; DECLINED (det 0.0, x not written) where a pivot is exactly zero */
+static int solve_det(const double *A, long n, const double *b, double *det_out, double *x)
+{
+    double U[16], y[4], det = 1.0;
+    for (long i = 0; i < n * n; i++)
+        U[i] = A[i];
+    for (long i = 0; i < n; i++)
+        y[i] = b[i];
+    for (long k = 0; k < n; k++) {
+        long p = k;
+        double big = fabs(U[k * n + k]);
+        for (long i = k + 1; i < n; i++)
+            if (fabs(U[i * n + k]) > big) {
+                p = i;
+                big = fabs(U[i * n + k]);
+            }
+        if (big == 0.0) {
+            *det_out = 0.0;
+            return DECLINED;
+        }
+        if (p != k) {
+            for (long j = 0; j < n; j++) {
+                double tmp = U[k * n + j];
+                U[k * n + j] = U[p * n + j];
+                U[p * n + j] = tmp;
+            }
+            double tmp = y[k];
+            y[k] = y[p];
+            y[p] = tmp;
+            det = -det;
+        }
+        double pivot = U[k * n + k];
+        det = det * pivot;
+        for (long i = k + 1; i < n; i++) {
+            double f = U[i * n + k] / pivot;
+            for (long j = k + 1; j < n; j++)
+                U[i * n + j] = U[i * n + j] - f * U[k * n + j];
+            y[i] = y[i] - f * y[k];
+        }
+    }
+    for (long i = n - 1; i >= 0; i--) {
+        double s = y[i];
+        for (long j = i + 1; j < n; j++)
+            s = s - U[i * n + j] * x[j];
+        x[i] = s / U[i * n + i];
+    }
+    *det_out = det;
+    return OK;
+}
+
+/* linalg.singular_values of an m x n matrix (m, n <= 4), row-major, by one-sided Jacobi: the largest
+ * (big) and the smallest (small); DECLINED where one is not finite */
+#define JACOBI_TOL 1e-15
+#define JACOBI_SWEEPS 30
+static int singular_value_range(const double *A, long m, long n, double *big, double *small)
+{
+    double cols[4][4];
+    for (long j = 0; j < n; j++)
+        for (long k = 0; k < m; k++)
+            cols[j][k] = A[k * n + j];
+    for (int sweep = 0; sweep < JACOBI_SWEEPS; sweep++) {
+        int rotated = 0;
+        for (long i = 0; i < n - 1; i++)
+            for (long j = i + 1; j < n; j++) {
+                double *u = cols[i], *v = cols[j], alpha = 0.0, beta = 0.0, gamma = 0.0, zeta, t, cs, sn;
+                for (long k = 0; k < m; k++) {
+                    alpha = alpha + u[k] * u[k];
+                    beta = beta + v[k] * v[k];
+                    gamma = gamma + u[k] * v[k];
+                }
+                if (fabs(gamma) <= JACOBI_TOL * sqrt(alpha * beta))
+                    continue;
+                rotated = 1;
+                zeta = (beta - alpha) / (2.0 * gamma);
+                if (fabs(zeta) > 1e150)
+                    t = 0.5 / zeta;
+                else
+                    t = copysign(1.0, zeta) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
+                cs = 1.0 / sqrt(1.0 + t * t);
+                sn = cs * t;
+                for (long k = 0; k < m; k++) {
+                    double x = u[k], y = v[k];
+                    u[k] = cs * x - sn * y;
+                    v[k] = sn * x + cs * y;
+                }
+            }
+        if (!rotated)
+            break;
+    }
+    for (long j = 0; j < n; j++) {
+        double acc = 0.0;
+        for (long k = 0; k < m; k++)
+            acc = acc + cols[j][k] * cols[j][k];
+        acc = sqrt(acc);
+        if (!isfinite(acc))
+            return DECLINED;
+        if (j == 0 || acc > *big)
+            *big = acc;
+        if (j == 0 || acc < *small)
+            *small = acc;
+    }
+    return OK;
+}
+
 /* ------------------------------------------------------------------ cmgphysics.kinematics */
 
 /* RotorArray.momentum_jacobian of a three-dimensional array: h (3) and J (3 x n, row-major); unit i
@@ -186,6 +291,34 @@ static void momentum_jacobian(long n, const double *w, const double *a, const do
         J[2 * n + i] = bi[2] * c - ai[2] * sn;
     }
     h[0] = h0; h[1] = h1; h[2] = h2;
+}
+
+/* measures.gradients_of_m of a three-dimensional array: grad m (n) given J(sigma) and M = J J^T */
+static void gradient_of_m(long n, const double *w, const double *a, const double *b, const double *sigma,
+                          const double *J, const double *M, double *grad_m)
+{
+    double A = M[0], B = M[1], C = M[2], D = M[3], E = M[4], F = M[5], G = M[6], H = M[7], I = M[8];
+    double adj[9] = {E * I - F * H, C * H - B * I, B * F - C * E,
+                     F * G - D * I, A * I - C * G, C * D - A * F,
+                     D * H - E * G, B * G - A * H, A * E - B * D};
+    double d = det3(M), r;
+    if (0.0 > d)
+        d = 0.0;
+    r = sqrt(d);
+    if (1e-12 > r)
+        r = 1e-12;
+    double scale = 2.0 * r;
+    for (long i = 0; i < n; i++) {
+        const double *ai = a + 3 * i, *bi = b + 3 * i;
+        double c = w[i] * cos(sigma[i]), sn = w[i] * sin(sigma[i]), ci[3], ji[3], v[3];
+        for (int k = 0; k < 3; k++) {
+            ci[k] = -(ai[k] * c + bi[k] * sn);
+            ji[k] = J[k * n + i];
+        }
+        for (int k = 0; k < 3; k++)
+            v[k] = py_dot(adj + 3 * k, 1, ji, 1, 3);
+        grad_m[i] = 2.0 * py_dot(ci, 1, v, 1, 3) / scale;
+    }
 }
 
 /* ------------------------------------------------------------------ CmgArray (fmus/cmg_array) */
@@ -523,13 +656,15 @@ int spacecraft_step(SpacecraftCtx *c)
 #define LAW_PSEUDOINVERSE 0
 #define LAW_SR 1
 #define LAW_GSR 2
+#define LAW_EXTENDED_JACOBIAN 3
 #define LAW_SCALED_NULL_MOTION 4
+#define LAW_LOCAL_GRADIENT 5
 #define LAW_ODSR 7
 
 /* a law and its parameters (cmgphysics.steering.SteeringParams, those the compiled laws read) */
 typedef struct {
     long law;
-    double rate_norm_max, C, p, alpha0, mu, gsr_eps0, gsr_omega;
+    double rate_norm_max, C, p, alpha0, mu, gsr_eps0, gsr_omega, gradient_gain, ej_gain;
     const double *gsr_phase;            /* 3 */
     const double *odsr_weights;         /* n: W_i of the o-DSR inverse */
 } Law;
@@ -656,10 +791,80 @@ static int odsr_inverse(const Law *c, const double *J, long n, const double *w, 
     return OK;
 }
 
+/* steering.local_gradient: J+ tau + k (grad m - J^T (J J^T)^-1 J grad m) */
+static int local_gradient(const Law *c, long n, const double *w, const double *a, const double *b,
+                          const double *sigma, const double *J, const double *M, const double *tau, double *out)
+{
+    double g[MAX_GIMBALS], Jg[3], y[3], back[MAX_GIMBALS];
+    gradient_of_m(n, w, a, b, sigma, J, M, g);
+    matvec(J, n, g, Jg);
+    if (solve3(M, Jg, y) != OK)
+        return DECLINED;            /* numpy's pinv */
+    tmatvec(J, n, y, back);
+    if (pseudoinverse(J, n, M, tau, out) != OK)
+        return DECLINED;
+    for (long i = 0; i < n; i++)
+        out[i] = out[i] + c->gradient_gain * (g[i] - back[i]);
+    return OK;
+}
+
+/* steering.optimality_value of four gimbals: G = grad m . N */
+static double optimality_value(const double *w, const double *a, const double *b, const double *sigma)
+{
+    double h[3], J[12], M[9], g[4], N[4];
+    momentum_jacobian(4, w, a, b, sigma, h, J);
+    gram(J, 4, M);
+    gradient_of_m(4, w, a, b, sigma, J, M, g);
+    null_vector4(J, N);
+    return py_dot(g, 1, N, 1, 4);
+}
+
+#define OPTIMALITY_STEP 1e-6    /* steering.optimality_gradient's step */
+#define JE_COND_MAX 1e12        /* steering.JE_COND_MAX */
+
+/* steering.extended_jacobian on three or four gimbals: J_e = [J; dG/dsigma], solved for [tau; -k G];
+ * DECLINED where the Python takes numpy's least squares (cond(J_e) > JE_COND_MAX) */
+static int extended_jacobian(const Law *c, long n, const double *w, const double *a, const double *b,
+                             const double *sigma, const double *J, const double *M, const double *tau,
+                             double *out, double *det_je)
+{
+    double G, Je[16], rhs[4], x[4], big, small, det;
+    int solved;
+    if (n == 3) {
+        *det_je = det3(J);
+        return pseudoinverse(J, n, M, tau, out);
+    }
+    if (n != 4)
+        return DECLINED;            /* several null directions: numpy's SVD basis */
+    for (long i = 0; i < 4; i++) {
+        double up[4], down[4];
+        for (long j = 0; j < 4; j++)
+            up[j] = down[j] = sigma[j];
+        up[i] = sigma[i] + OPTIMALITY_STEP;
+        down[i] = sigma[i] - OPTIMALITY_STEP;
+        Je[12 + i] = (optimality_value(w, a, b, up) - optimality_value(w, a, b, down)) / (2.0 * OPTIMALITY_STEP);
+    }
+    G = optimality_value(w, a, b, sigma);
+    for (int i = 0; i < 12; i++)
+        Je[i] = J[i];
+    for (int i = 0; i < 3; i++)
+        rhs[i] = tau[i];
+    rhs[3] = -c->ej_gain * G;
+    solved = solve_det(Je, 4, rhs, &det, x) == OK;
+    if (singular_value_range(Je, 4, 4, &big, &small) != OK)
+        return DECLINED;
+    if (!solved || !(small * JE_COND_MAX >= big))
+        return DECLINED;            /* numpy's lstsq */
+    *det_je = det;
+    for (int i = 0; i < 4; i++)
+        out[i] = x[i];
+    return OK;
+}
+
 /* steering.steer with J = J(sigma) given (and h, J from momentum_jacobian): the law at time t, its
  * limit_rate, det_je and m; rate (n) is the limited rate */
-static int steer(const Law *c, long n, const double *w, const double *J, const double *tau, double t, double *rate,
-                 double *m, double *det_je)
+static int steer(const Law *c, long n, const double *w, const double *a, const double *b, const double *sigma,
+                 const double *J, const double *tau, double t, double *rate, double *m, double *det_je)
 {
     double M[9], E[9], rn, d = NAN;
     int status;
@@ -676,8 +881,14 @@ static int steer(const Law *c, long n, const double *w, const double *J, const d
         if (status == OK)
             status = sr_inverse(c, J, n, M, tau, E, rate);
         break;
+    case LAW_EXTENDED_JACOBIAN:
+        status = extended_jacobian(c, n, w, a, b, sigma, J, M, tau, rate, &d);
+        break;
     case LAW_SCALED_NULL_MOTION:
         status = scaled_null_motion(c, J, n, M, tau, rate, &d);
+        break;
+    case LAW_LOCAL_GRADIENT:
+        status = local_gradient(c, n, w, a, b, sigma, J, M, tau, rate);
         break;
     case LAW_ODSR:
         status = odsr_inverse(c, J, n, w, tau, t, rate);
@@ -724,7 +935,7 @@ int steer_outputs(SteerCtx *c)
         if (c->failed[i])
             return DECLINED;
     momentum_jacobian(n, c->w, c->a, c->b, c->angle, h, J);
-    if (steer(&c->law, n, c->w, J, c->torque_cmd, c->t, rate, &m, &det_je) != OK)
+    if (steer(&c->law, n, c->w, c->a, c->b, c->angle, J, c->torque_cmd, c->t, rate, &m, &det_je) != OK)
         return DECLINED;
     matvec(J, n, rate, torque);
     for (long i = 0; i < n; i++)
@@ -768,7 +979,7 @@ static int reference_rate(const RefCtx *c, const double *s, const double *tau, d
                           double *m, double *det_je, double *h, double *J, double *hdot)
 {
     momentum_jacobian(c->n, c->w, c->a, c->b, s, h, J);
-    if (steer(&c->law, c->n, c->w, J, tau, t, rate, m, det_je) != OK)
+    if (steer(&c->law, c->n, c->w, c->a, c->b, s, J, tau, t, rate, m, det_je) != OK)
         return DECLINED;
     matvec(J, c->n, rate, hdot);
     return OK;

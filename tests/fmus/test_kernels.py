@@ -54,7 +54,12 @@ def test_compiled_and_python_kernels_give_the_same_run(scenario, tmp_path, fmu_d
 OTHER_LAWS = {"odsr_valk2018": ("valk2018_x_torque", [("steering.law", 7),
                                                       ("steering.odsr_weights", [1e-3, 0.1, 0.1, 0.1])]),
               "odsr_roof6": ("roof6_slew", [("steering.law", 7)]),
-              "gsr_rest_to_rest": ("rest_to_rest", [("steering.law", 2)])}
+              "gsr_rest_to_rest": ("rest_to_rest", [("steering.law", 2)]),
+              # the thesis's simulation II, where law 3 stalls at a singularity of J_e
+              "extended_jacobian_sim2": ("sim2_switching_torque", [("steering.law", 3)]),
+              "extended_jacobian_rest_to_rest": ("rest_to_rest", [("steering.law", 3)]),
+              "local_gradient_sim1": ("sim1_constant_torque", [("steering.law", 5)]),
+              "local_gradient_roof6": ("roof6_slew", [("steering.law", 5)])}
 
 
 @pytest.mark.parametrize("case", sorted(OTHER_LAWS))
@@ -80,8 +85,8 @@ def _reference(scenario, out, fmu_dir, monkeypatch, kernels: str):
 
 @pytest.mark.parametrize("scenario", sorted(SCEN.glob("*.toml")), ids=lambda p: p.stem)
 def test_compiled_and_python_loops_give_the_same_reference(scenario, tmp_path, fmu_dir, monkeypatch):
-    """The monolithic reference (cmgphysics.simulate) in the loops compiled in the FMUs' kernels (laws 0,
-    1, 2, 4, 7 without disturbance or commanded target) and in Python: the same bytes."""
+    """The monolithic reference (cmgphysics.simulate) in the loops compiled in the FMUs' kernels (the laws
+    of COMPILED_LAWS, without disturbance or commanded target) and in Python: the same bytes."""
     compiled = _reference(scenario, tmp_path / "compiled", fmu_dir, monkeypatch, "compiled")
     python = _reference(scenario, tmp_path / "python", fmu_dir, monkeypatch, "python")
     assert compiled == python
@@ -150,6 +155,7 @@ def test_the_compiled_laws_codes_are_the_registrys():
     defined = {name: int(code) for name, code in
                re.findall(r"^#define LAW_(\w+) (\d+)$", KERNELS_SOURCE.read_text(encoding="utf-8"), re.M)}
     registry = {"PSEUDOINVERSE": "pseudoinverse", "SR": "sr_inverse", "GSR": "gsr_inverse",
-                "SCALED_NULL_MOTION": "scaled_null_motion", "ODSR": "odsr"}
+                "EXTENDED_JACOBIAN": "extended_jacobian", "SCALED_NULL_MOTION": "scaled_null_motion",
+                "LOCAL_GRADIENT": "local_gradient", "ODSR": "odsr"}
     assert {name: LAW_NAMES[registry[name]] for name in defined} == defined
     assert set(defined.values()) == COMPILED_LAWS and ODSR == LAW_NAMES["odsr"]
