@@ -193,18 +193,21 @@ def envelope_reach(array: RotorArray, sigma, h, requested, failed=None) -> np.nd
     masks = _masks(sigma, failed)
     rn, judged = _judged(requested)
     r = np.where(judged[:, None], requested / np.where(judged, rn, 1.0)[:, None], np.nan)
-    keys = {}
-    for k in np.flatnonzero(judged):
-        sub, _, h_failed = working(array, sigma[k], masks[k])
-        key = (tuple(np.round(r[k], 12)), tuple(masks[k]), tuple(np.round(h_failed, 12)))
-        keys.setdefault(key, []).append(k)
-        if len(keys) > MAX_REACH_DIRECTIONS:
-            return None
+    idx = np.flatnonzero(judged)
+    # the points that share a direction (to 12 decimals), a failed-gimbal pattern and the failed
+    # gimbals' momentum share rho; + 0.0 makes a rounded -0.0 the key of 0.0
+    key = np.round(r[idx], 12) + 0.0
+    if masks[idx].any():
+        shift = np.array([working(array, sigma[k], masks[k])[2] for k in idx]).reshape(len(idx), -1)
+        key = np.hstack([key, masks[idx], np.round(shift, 12) + 0.0])
+    _, first, group = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    if len(first) > MAX_REACH_DIRECTIONS:
+        return None
     reach = np.full(len(h), np.nan)
-    for key, ks in keys.items():
-        sub, _, h_failed = working(array, sigma[ks[0]], masks[ks[0]])
-        rho = radial_extent(sub, r[ks[0]], h_failed)
-        reach[ks] = h[ks] @ r[ks[0]] / rho
+    for g, i in enumerate(first):
+        k, ks = idx[i], idx[group.reshape(-1) == g]
+        sub, _, h_failed = working(array, sigma[k], masks[k])
+        reach[ks] = h[ks] @ r[k] / radial_extent(sub, r[k], h_failed)
     return reach
 
 
