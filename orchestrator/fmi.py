@@ -87,17 +87,36 @@ def recorded_optional_inputs(path: Path | str) -> set[str]:
     return set() if interface is None else {e.get("name") for e in interface.iterfind("OptionalInput")}
 
 
+_described: dict[tuple, tuple] = {}
+
+
+def _file_key(path: Path | str) -> tuple:
+    """A file's identity for the per-process caches below: its resolved path and version."""
+    p = Path(path).resolve()
+    st = p.stat()
+    return str(p), st.st_ino, st.st_mtime_ns, st.st_ctime_ns, st.st_size
+
+
+def described(path: Path | str) -> tuple:
+    """(fmpy's model description, recorded_guid, recorded_optional_inputs, recorded_geometry) of an FMU
+    file, read once per file (and version) per process: a sweep's runs wire the same FMUs thousands of
+    times.  Raises what reading a broken file raises."""
+    key = _file_key(path)
+    if key not in _described:
+        _described[key] = (read_model_description(key[0]), recorded_guid(key[0]), recorded_optional_inputs(key[0]),
+                           recorded_geometry(key[0]))
+    return _described[key]
+
+
 def unzipped(path: Path | str) -> str:
     """One extraction per FMU file (and version) per process, removed at exit.
 
     Loading the same binary path again reuses the loaded library instead of loading a
     fresh copy per instance, which keeps a long-running process (sweeps, soak) flat.
     """
-    p = Path(path).resolve()
-    st = p.stat()
-    key = (str(p), st.st_mtime_ns, st.st_size)
+    key = _file_key(path)
     if key not in _unzipped:
-        _unzipped[key] = extract(str(p))
+        _unzipped[key] = extract(key[0])
     return _unzipped[key]
 
 

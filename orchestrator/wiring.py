@@ -152,10 +152,7 @@ class Wiring:
     """A scenario resolved against its FMUs' model descriptions (no FMU loaded)."""
 
     def __init__(self, scen: Scenario, fmu_dir: Path, overrides: list[tuple[str, object]] = ()):
-        from fmpy import read_model_description
-
-        from .fmi import recorded_guid
-        from .fmi import recorded_geometry, recorded_optional_inputs
+        from .fmi import described
         self.scen = scen
         check_experiment(scen)
         self.instances: dict[str, Instance] = {}
@@ -169,18 +166,16 @@ class Wiring:
             if not path.is_file():
                 raise scen.error(f"instance {inst}: no FMU at {path}", inst)
             try:
-                md = read_model_description(str(path))
+                md, built_for, optional, record = described(path)
             except Exception as exc:
                 raise scen.error(f"instance {inst}: {path} is not a readable FMU ({exc})", inst) from None
             if md.coSimulation is None:
                 raise scen.error(f"instance {inst}: {path} has no co-simulation interface", inst)
-            built_for = recorded_guid(path)
             if built_for is not None and built_for != md.guid:
                 raise scen.error(f"instance {inst}: the GUID of {path.name}'s modelDescription.xml ({md.guid}) does "
                                  f"not match the GUID its binary and resources were built with ({built_for})", inst)
             self.instances[inst] = Instance(inst, path, md, {v.name: v for v in md.modelVariables})
-            self.optional[inst] = recorded_optional_inputs(path)
-            record = recorded_geometry(path)
+            self.optional[inst] = optional
             if record is not None:
                 self.geometries[inst] = record
         self._check_same_array(scenario_geometry(scen, overrides))
