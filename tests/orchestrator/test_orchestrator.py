@@ -404,6 +404,17 @@ def test_every_row_is_one_consistent_point(rest_to_rest_by_master, master):
         assert np.array_equal(h_in, h_out)
 
 
+@pytest.mark.parametrize("master", ["gauss-seidel", "jacobi"])
+def test_result_csv_holds_every_number_exactly(rest_to_rest_by_master, master):
+    """Every line of result.csv is the repr of its row's numbers (an exact round trip), also where the
+    recorder takes the text of the line before for the very same value object (Recorder.row: under
+    Jacobi every connected input is its source's output one line earlier)."""
+    res = rest_to_rest_by_master[master]
+    lines = (res.out_dir / "result.csv").read_text().splitlines()
+    assert lines[0].split(",") == res.columns
+    assert lines[1:] == [",".join(map(repr, row)) for row in res.data.tolist()]
+
+
 @pytest.mark.parametrize("master,name", [("gauss-seidel", "applied:cmg.gimbal_rate_cmd"),
                                          ("jacobi", "cmg.gimbal_rate_cmd")])
 def test_the_rates_the_gimbals_moved_with_are_recorded(rest_to_rest_by_master, master, name):
