@@ -566,19 +566,25 @@ def error_time_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8.0, 4.6))
     styles = ["-", "--", ":", "-."]
+    drawn = False
     for k, (_, label, mine) in enumerate(_groups(rows)):
         x = np.sort([r["time_err_to_95"] for r in mine if not r["outcome"].startswith("failed")
                      and r.get("time_err_to_95") is not None])
         if x.size:
             ax.step(np.concatenate([[0.0], x]), np.arange(x.size + 1) / x.size, where="post", lw=1.3,
                     ls=styles[(k // 10) % len(styles)], color=f"C{k % 10}", label=label)
+            drawn = True
     ax.axvline(GOAL_T_ERR, color="k", lw=0.8, ls="--")
     ax.text(GOAL_T_ERR, 0.02, f" goal: {GOAL_T_ERR:g} s", fontsize=8)
     ax.set_xlabel("time with torque error > 10 % on the way to 95 % of the envelope (s)")
     ax.set_ylabel("fraction of runs with at most that time")
     ax.set_ylim(0, 1.01)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+    if drawn:
+        ax.legend(fontsize=7, loc="lower right")
+    else:
+        ax.text(0.5, 0.5, "no run has a time_err_to_95 (no request was judged)", transform=ax.transAxes,
+                ha="center", fontsize=9)
     fig.tight_layout()
     return save_figure(fig, path, fmt)
 
