@@ -70,10 +70,6 @@ class Recorder:
         self._shown = list(dict.fromkeys(src[k] for k in self.recorded))
         at = {v: j for j, v in enumerate(self._shown)}
         self._shown_at = [at[src[k]] for k in self.recorded]
-        #: the text of each value of the last line made, by the value's id, and those values, kept alive
-        #: so that no other object can take one of their ids (row())
-        self._texts: dict[int, str] = {}
-        self._kept: list = []
 
     def writes(self, k: int, last: int) -> bool:
         """Whether communication point k of 0..last is a row of result.csv: the first, the last and every
@@ -117,10 +113,7 @@ class Recorder:
 
         Each distinct value is formatted once (repr: an exact round trip): a connected input
         repeats its source output, so formatting each output once and reusing the text
-        nearly halves the cost of the recorder, the largest part of the master.  A value that is the
-        very object of the line before (a constant input; under Jacobi an input held over the step,
-        which is its source's output of the line before; the outputs of an FMU that did not change) takes
-        that line's text.
+        nearly halves the cost of the recorder, the largest part of the master.
         """
         sim = self.sim
         src, consts, varying, held = self._plan
@@ -130,8 +123,5 @@ class Recorder:
         numbers = [values[k] for k in src]
         if not write:
             return numbers, None
-        shown = [values[k] for k in self._shown]
-        before = self._texts
-        text = [before.get(id(v)) or repr(v) for v in shown]
-        self._texts, self._kept = dict(zip(map(id, shown), text)), shown
+        text = [repr(values[k]) for k in self._shown]
         return numbers, ",".join([text[j] for j in self._shown_at]) + "\n"

@@ -406,9 +406,8 @@ def test_every_row_is_one_consistent_point(rest_to_rest_by_master, master):
 
 @pytest.mark.parametrize("master", ["gauss-seidel", "jacobi"])
 def test_result_csv_holds_every_number_exactly(rest_to_rest_by_master, master):
-    """Every line of result.csv is the repr of its row's numbers (an exact round trip), also where the
-    recorder takes the text of the line before for the very same value object (Recorder.row: under
-    Jacobi every connected input is its source's output one line earlier)."""
+    """Every line of result.csv is the repr of its row's numbers (an exact round trip), although the
+    recorder formats each distinct value of a row once and reuses the text (Recorder.row)."""
     res = rest_to_rest_by_master[master]
     lines = (res.out_dir / "result.csv").read_text().splitlines()
     assert lines[0].split(",") == res.columns
