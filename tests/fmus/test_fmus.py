@@ -601,6 +601,17 @@ def test_cmgsim_validate_runs_every_fmu_quietly(fmu_paths):
     assert "Warning" not in r.stdout + r.stderr      # every input the checks leave out was given
 
 
+def test_the_standalone_runs_release_pythonfmus_state_before_exit():
+    """`cmgsim validate` runs the FMUs through fmpy.simulate_fmu; pythonfmu's binary frees its interpreter
+    state twice at exit unless orchestrator.fmi's exit hook releases it first, so validate loads that
+    module (a crash seen once at the exit of this suite's validate run, after its table)."""
+    import subprocess
+    import sys
+    code = "import sys, orchestrator.validate; print('orchestrator.fmi' in sys.modules)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.stdout.strip() == "True", r.stdout + r.stderr
+
+
 def test_cmgsim_validate_array_runs_the_array_s_fmus(array_fmu_paths):
     import subprocess
     import sys
