@@ -314,7 +314,11 @@ def optimality_value(array: RotorArray, sigma: list) -> float:
     return sum(map(mul, grad_m, linalg.null_vector(J)))
 
 
-def optimality_gradient(array: RotorArray, sigma, step: float = 1e-6, with_value: bool = False):
+#: the central-difference step of dG/dsigma (optimality_gradient), rad
+OPTIMALITY_STEP = 1e-6
+
+
+def optimality_gradient(array: RotorArray, sigma, step: float = OPTIMALITY_STEP, with_value: bool = False):
     """dG/dsigma by central differences (the last row of J_e, eq. 4.12), in plain floats (a list).
 
     ``with_value``: return (G(sigma), dG/dsigma).

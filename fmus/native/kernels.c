@@ -14,7 +14,9 @@
  * written nothing (except t): the slave's base (fmus/base.py) then runs the Python hooks, which raise
  * the error with its message (a non-finite input or state, a singular matrix, an overflow) or take a
  * path not compiled here (failed gimbals, a commanded target, the laws that use numpy's LAPACK: 6 and 8,
- * and 3 on more than four gimbals or where its J_e needs the least-squares solution).  So a compiled step never differs from a Python one in what it reports.
+ * and 3 on more than four gimbals or where its J_e needs the least-squares solution).  So a compiled step
+ * never differs from a Python one in what it reports.  The constants the Python names (linalg.JACOBI_TOL,
+ * steering.JE_COND_MAX, ...) are #defines here, which tests/fmus/test_kernels.py holds to them.
  */
 #include <math.h>
 #include <stddef.h>
@@ -220,8 +222,8 @@ static int solve_det(const double *A, long n, const double *b, double *det_out, 
 
 /* linalg.singular_values of an m x n matrix (m, n <= 4), row-major, by one-sided Jacobi: the largest
  * (big) and the smallest (small); DECLINED where one is not finite */
-#define JACOBI_TOL 1e-15
-#define JACOBI_SWEEPS 30
+#define JACOBI_TOL 1e-15      /* linalg.JACOBI_TOL */
+#define JACOBI_SWEEPS 30      /* linalg.JACOBI_SWEEPS */
 static int singular_value_range(const double *A, long m, long n, double *big, double *small)
 {
     double cols[4][4];
@@ -819,7 +821,7 @@ static double optimality_value(const double *w, const double *a, const double *b
     return py_dot(g, 1, N, 1, 4);
 }
 
-#define OPTIMALITY_STEP 1e-6    /* steering.optimality_gradient's step */
+#define OPTIMALITY_STEP 1e-6    /* steering.OPTIMALITY_STEP */
 #define JE_COND_MAX 1e12        /* steering.JE_COND_MAX */
 
 /* steering.extended_jacobian on three or four gimbals: J_e = [J; dG/dsigma], solved for [tau; -k G];

@@ -159,3 +159,15 @@ def test_the_compiled_laws_codes_are_the_registrys():
                 "LOCAL_GRADIENT": "local_gradient", "ODSR": "odsr"}
     assert {name: LAW_NAMES[registry[name]] for name in defined} == defined
     assert set(defined.values()) == COMPILED_LAWS and ODSR == LAW_NAMES["odsr"]
+
+
+def test_the_compiled_laws_constants_are_the_pythons():
+    """kernels.c repeats some constants of the Python kernels as #defines; they must be the same numbers."""
+    import re
+
+    from cmgphysics import linalg, steering
+    from orchestrator.build import KERNELS_SOURCE
+    defined = dict(re.findall(r"^#define (\w+) (\S+)", KERNELS_SOURCE.read_text(encoding="utf-8"), re.M))
+    python = {"JACOBI_TOL": linalg.JACOBI_TOL, "JACOBI_SWEEPS": linalg.JACOBI_SWEEPS,
+              "OPTIMALITY_STEP": steering.OPTIMALITY_STEP, "JE_COND_MAX": steering.JE_COND_MAX}
+    assert {name: float(defined[name]) for name in python} == python
