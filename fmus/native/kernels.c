@@ -111,16 +111,24 @@ static double det3(const double *M)
     return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g);
 }
 
+/* linalg.adjugate of a 3 x 3 matrix, row-major */
+static void adjugate3(const double *M, double *adj)
+{
+    double a = M[0], b = M[1], c = M[2], d = M[3], e = M[4], f = M[5], g = M[6], h = M[7], i = M[8];
+    double out[9] = {e * i - f * h, c * h - b * i, b * f - c * e,
+                     f * g - d * i, a * i - c * g, c * d - a * f,
+                     d * h - e * g, b * g - a * h, a * e - b * d};
+    for (int k = 0; k < 9; k++)
+        adj[k] = out[k];
+}
+
 /* linalg.solve of a 3 x 3 system by the adjugate; DECLINED where the Python raises LinAlgError */
 static int solve3(const double *M, const double *b, double *x)
 {
-    double a = M[0], bb = M[1], c = M[2], d = M[3], e = M[4], f = M[5], g = M[6], h = M[7], i = M[8];
-    double D = det3(M);
+    double D = det3(M), adj[9];
     if (D == 0.0 || !isfinite(D))
         return DECLINED;
-    double adj[9] = {e * i - f * h, c * h - bb * i, bb * f - c * e,
-                     f * g - d * i, a * i - c * g, c * d - a * f,
-                     d * h - e * g, bb * g - a * h, a * e - bb * d};
+    adjugate3(M, adj);
     for (int r = 0; r < 3; r++)
         x[r] = py_dot(adj + 3 * r, 1, b, 1, 3) / D;
     return OK;
@@ -299,11 +307,8 @@ static void momentum_jacobian(long n, const double *w, const double *a, const do
 static void gradient_of_m(long n, const double *w, const double *a, const double *b, const double *sigma,
                           const double *J, const double *M, double *grad_m)
 {
-    double A = M[0], B = M[1], C = M[2], D = M[3], E = M[4], F = M[5], G = M[6], H = M[7], I = M[8];
-    double adj[9] = {E * I - F * H, C * H - B * I, B * F - C * E,
-                     F * G - D * I, A * I - C * G, C * D - A * F,
-                     D * H - E * G, B * G - A * H, A * E - B * D};
-    double d = det3(M), r;
+    double adj[9], d = det3(M), r;
+    adjugate3(M, adj);
     if (0.0 > d)
         d = 0.0;
     r = sqrt(d);
