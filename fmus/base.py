@@ -78,7 +78,7 @@ import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, Boolean
 from pythonfmu.enums import Fmi2Status
 
-from fmus import kernels
+from fmus import kernels, lifecycle
 
 #: Units used by the slaves, as exponents of the SI base units (FMI 2.0 BaseUnit).
 UNITS: dict[str, dict[str, int]] = {
@@ -118,6 +118,9 @@ class Var:
     optional : for inputs, its start value means "none" (no failure, no disturbance, no
         command), so a host may leave it unconnected; the description says so and the model
         description lists it (:func:`cmgsim_annotation`), which is how the orchestrator knows.
+    tunable : for parameters, ``variability="tunable"``: a host may change it between steps (the
+        slave applies it at once, or refuses it and keeps the value it had); the others are fixed
+        when initialization ends.
     """
 
     name: str
@@ -132,6 +135,7 @@ class Var:
     high: float | None = None
     strict: bool = False
     optional: bool = False
+    tunable: bool = False
 
     def _comparisons(self) -> str:
         """The bounds as comparisons: ">= 0", "> 0 and < 1.5707963267948966"; "" if none."""
@@ -300,6 +304,17 @@ def geometry_text(geometry) -> str:
     return f"{geometry.name} (geometry {geometry.key}: {geometry.n} gimbals, {skew}; {geometry.source})"
 
 
+#: the states in which a get, a set is allowed (fmus.lifecycle), for the per-call check of _get and _set
+_GETTABLE = lifecycle.ALLOWED["fmi2GetReal"]
+_SETTABLE = lifecycle.ALLOWED["fmi2SetReal"]
+
+
+def _reason(exc: Exception) -> str:
+    """An exception as a message says it: a model's refusal as it is, anything else as an internal error."""
+    model = isinstance(exc, (ModelError, ValueError, FloatingPointError, np.linalg.LinAlgError))
+    return f"{exc}" if model else f"internal error {type(exc).__name__}: {exc}"
+
+
 class CmgSlave(Fmi2Slave):
     """Base of the cmgsim slaves; see the module docstring."""
 
@@ -309,6 +324,8 @@ class CmgSlave(Fmi2Slave):
     GEOMETRY: ClassVar[Any] = None
     author = "cmgsim"
     license = "MIT"
+    log_categories = {**Fmi2Slave.log_categories,
+                      lifecycle.REFUSED: "A call or value refused with fmi2Error; the instance is as it was."}
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -319,7 +336,7 @@ class CmgSlave(Fmi2Slave):
         self._stale_params = True
         self._stale_outputs = True
         self._failure: str | None = None
-        self._suspect_inputs = False       # a non-finite value was set into a Real input: check_inputs looks
+        self._phase = "instantiated"          # the FMI state machine's state (fmus.lifecycle.STATES)
         # the compiled kernels bound to this instance (bind_kernels): step() and outputs(), or None, and
         # the memoryview through which they are given the time and the step
         self._kernel_step = self._kernel_outputs = self._kernel_io = None
@@ -336,7 +353,8 @@ class CmgSlave(Fmi2Slave):
         self._views = {kind: memoryview(buffer) for kind, buffer in self._buffer.items()}
         self._calls = {what: {kind: {} for kind in dtypes} for what in ("get", "set")}
         self._output_vrs: set[int] = set()
-        self._parameter_vrs: set[int] = set()
+        self._fixed_vrs: set[int] = set()
+        self._tunable_vrs: set[int] = set()
         used = dict.fromkeys(dtypes, 0)
         for var in self.INTERFACE:
             size = int(np.prod(var.shape, dtype=int))
@@ -352,7 +370,8 @@ class CmgSlave(Fmi2Slave):
     # ------------------------------------------------------------------ registration
     def _register(self, var: Var, name: str, position: int):
         cls = {"Real": Real, "Integer": Integer, "Boolean": Boolean}[var.kind]
-        variability = (Fmi2Variability.fixed if var.causality == "parameter" else
+        variability = ((Fmi2Variability.tunable if var.tunable else Fmi2Variability.fixed)
+                       if var.causality == "parameter" else
                        Fmi2Variability.continuous if var.kind == "Real" else Fmi2Variability.discrete)
         sv = cls(name, causality=CAUSALITY[var.causality], variability=variability, description=var.full_description)
         self.register_variable(sv)
@@ -363,7 +382,7 @@ class CmgSlave(Fmi2Slave):
         if var.causality == "output":
             self._output_vrs.add(vr)
         if var.causality == "parameter":
-            self._parameter_vrs.add(vr)
+            (self._tunable_vrs if var.tunable else self._fixed_vrs).add(vr)
 
     # ------------------------------------------------------------------ hooks
     def configure(self):
@@ -431,18 +450,25 @@ class CmgSlave(Fmi2Slave):
         skew = math.degrees(float(self.checked("skew_angle"))) if "skew_angle" in self.v else None
         return self.GEOMETRY.array(hw.copy(), skew)
 
-    def check_inputs(self):
-        """ModelError naming the first non-finite Real input (set_real flags when one may be; the compiled
-        kernels check theirs, and decline)."""
-        if self._suspect_inputs:
-            for var in self.INTERFACE:
-                if var.causality == "input" and var.kind == "Real":
-                    self.finite(var.name)
-            self._suspect_inputs = False
-
     # ------------------------------------------------------------------ FMI entry points
+    # Each checks the FMI state machine first (fmus.lifecycle): under cmgsim's linux64 front an illegal call
+    # never gets here, under pythonfmu's own binary this is the only gate.
+    def _refuse(self, message: str):
+        """Refuse a call or a value: logged at error level in the category lifecycle.REFUSED, which the front
+        turns into fmi2Error with the instance as it was."""
+        self.log(message, Fmi2Status.error, category=lifecycle.REFUSED)
+
+    def _allowed(self, call: str) -> bool:
+        """Whether the state allows the FMI function ``call``; if not, the call is refused, naming both."""
+        if self._phase in lifecycle.ALLOWED[call]:
+            return True
+        failed = f" (the instance failed before: {self._failure})" if self._phase == "error" and self._failure else ""
+        self._refuse(lifecycle.refusal(call, self._phase) + failed)
+        return False
+
     def _guarded(self, what: str, fn, *args) -> bool:
-        """Run fn; on a model error log it, poison the outputs with NaN and remember the failure.
+        """Run fn; on a model error log it, poison the outputs with NaN, remember the failure and enter the
+        error state.
 
         No exception may leave a pythonfmu 0.7 slave (see the module docstring).
         """
@@ -452,9 +478,9 @@ class CmgSlave(Fmi2Slave):
             fn(*args)
             return True
         except Exception as exc:     # noqa: BLE001 -- an escaping exception corrupts the instance
-            kind = "" if isinstance(exc, (ModelError, ValueError, FloatingPointError, np.linalg.LinAlgError)) \
-                else f"internal error {type(exc).__name__}: "
-            self._failure = f"{self.instance_name} ({type(self).__name__}), {what} at t = {self._time:g}: {kind}{exc}"
+            self._failure = f"{self.instance_name} ({type(self).__name__}), {what} at t = {self._time:g}: " \
+                            f"{_reason(exc)}"
+            self._phase = "error"
             self.log(self._failure, Fmi2Status.error)
             for var in self.INTERFACE:
                 if var.causality == "output" and var.kind == "Real":
@@ -463,8 +489,6 @@ class CmgSlave(Fmi2Slave):
 
     def _configure_if_needed(self):
         if self._stale_params:
-            if self._initialized:
-                raise ModelError("parameters are fixed after initialization")
             self.configure()
             self._stale_params = False
 
@@ -476,51 +500,61 @@ class CmgSlave(Fmi2Slave):
     def _evaluate_outputs(self):
         self._configure_if_needed()
         if self._stale_outputs:
-            self.check_inputs()
             self.compute_outputs()
             self._stale_outputs = False
 
-    def _prepare_step(self):
-        self._configure_if_needed()
-        self.check_inputs()
-
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
-        self._time = float(start_time)
+        if self._allowed("fmi2SetupExperiment"):
+            self._time = float(start_time)
+
+    def enter_initialization_mode(self):
+        if self._allowed("fmi2EnterInitializationMode"):
+            self._phase = "initialization mode"
 
     def exit_initialization_mode(self):
-        """Initialization ends; an instance that has refused a value fails this call (module docstring),
-        also when an earlier call found the refusal and failed with it."""
-        failed_before = self._failure is not None
+        """Initialization ends: the parameters are applied (a refused one fails this call, and the instance
+        enters the error state) and the slave starts."""
+        if not self._allowed("fmi2ExitInitializationMode"):
+            return
         self._sync()
         self._guarded("exitInitializationMode", self.start)
-        if failed_before:
-            self.log(f"{self._failure} (cannot initialize)", Fmi2Status.error)
         self._initialized = True
         self._stale_outputs = True
+        if self._failure is None:
+            self._phase = "step complete"
+
+    def terminate(self):
+        if self._allowed("fmi2Terminate"):
+            self._phase = "terminated"
 
     def do_step(self, current_time: float, step_size: float) -> bool:
-        """Step, then evaluate the outputs at the end of the step, so that a failure in either is
-        reported by this call.  False (fmi2Discard) once the instance has failed; the log says why."""
+        """Step, then evaluate the outputs at the end of the step, so that a failure in either is reported
+        by this call.  A step that fails returns False (fmi2Discard), the log says why, and the instance
+        keeps the values it had at the start of the step, its last successful time (step failed)."""
+        if self._phase != "step complete":
+            return self._allowed("fmi2DoStep")
         step = self._kernel_step
-        if step is not None and not self._stale_params and self._failure is None and 0.0 < step_size < math.inf:
+        if step is not None and not self._stale_params and 0.0 < step_size < math.inf:
             io = self._kernel_io
             io[0], io[1] = current_time, step_size
             if step() == kernels.OK:
                 self._time = current_time + step_size
                 self._stale_outputs = False
                 return True
-        if self._stale_params or self._stale_outputs:
-            self._guarded("do_step", self._prepare_step)
-        if self._failure is not None:
-            self.log(f"{self._failure} (no step possible)", Fmi2Status.error)
+        if not (math.isfinite(step_size) and step_size > 0):
+            self._refuse(f"fmi2DoStep: the communication step size {step_size!r} must be positive and finite; the "
+                         f"call is refused and changes nothing")
             return False
+        before = self._snapshot()
         if self._guarded("do_step", self._step, current_time, step_size):
-            self._sync()
-        return self._failure is None
+            return True
+        failure = self._failure
+        self._restore(before)
+        self._failure, self._phase = failure, "step failed"
+        return False
 
     def _step(self, t: float, dt: float):
-        if not (math.isfinite(dt) and dt > 0):
-            raise ModelError(f"communication step size {dt!r} must be positive")
+        self._configure_if_needed()
         self.advance(t, dt)
         for name, value in self.state().items():
             # a sum of plain floats is cheap next to numpy's reductions on 4 elements; only a non-finite
@@ -531,16 +565,35 @@ class CmgSlave(Fmi2Slave):
                 raise ModelError(f"the state {name} became non-finite over [{t:g}, {t + dt:g}] s with {inputs}")
         self._time = t + dt
         self._stale_outputs = True
+        self._evaluate_outputs()
+
+    def _snapshot(self) -> tuple:
+        """Everything a failed step or a refused state must not change, to put back (:meth:`_restore`)."""
+        return (self._time, {kind: buffer.copy() for kind, buffer in self._buffer.items()},
+                json.dumps(self.internal_state()), self._initialized, self._stale_params, self._stale_outputs,
+                self._failure, self._phase)
+
+    def _restore(self, snapshot: tuple):
+        self._time, buffers, internal, self._initialized, stale_params, stale_outputs, self._failure, \
+            self._phase = snapshot
+        for kind, buffer in buffers.items():
+            self._buffer[kind][:] = buffer
+        self._stale_params = stale_params
+        if not stale_params:
+            self.configure()           # the parameters it had were accepted
+        self.restore_internal_state(json.loads(internal))
+        self._stale_outputs = stale_outputs
 
     # ------------------------------------------------------------------ get/set (pythonfmu's, made fast and safe)
     # pythonfmu's own get_real & co. look each reference up, check its type and call one getter per
     # scalar (tens of us per call for a dozen outputs), and raise TypeError on a reference of another
     # type -- which corrupts the instance (module docstring).  These read and write the arrays directly
-    # and turn a bad reference into a logged failure.
+    # and refuse a bad reference.
     def _call(self, vrs, kind: str, what: str):
-        """(positions in the buffer, reads an output, sets a parameter, how to read them) of a get or set of
-        these references, made once per list (a master passes the same lists at every step); None, the
-        first bad reference logged, if one is of no variable of this type or is an output to be set."""
+        """(positions in the buffer, reads an output, sets a parameter, the first fixed parameter it sets or
+        None, how to read them) of a get or set of these references, made once per list (a master passes
+        the same lists at every step); None, the first bad reference refused, if one is of no variable of
+        this type or is an output to be set."""
         key = tuple(vrs)
         calls = self._calls[what][kind]
         call = calls.get(key)
@@ -557,15 +610,19 @@ class CmgSlave(Fmi2Slave):
             start = positions[0] if positions else 0
             run = slice(start, start + len(positions))
             read = run if positions == tuple(range(run.start, run.stop)) else operator.itemgetter(*positions)
+            fixed = next((self.vars[vr].name for vr in key if vr in self._fixed_vrs), None)
             call = calls[key] = (positions, not self._output_vrs.isdisjoint(key),
-                                 not self._parameter_vrs.isdisjoint(key), read)
+                                 fixed is not None or not self._tunable_vrs.isdisjoint(key), fixed, read)
         return call
 
     def _get(self, vrs, kind: str, bad):
+        if self._phase not in _GETTABLE:
+            self._allowed(f"fmi2Get{kind}")
+            return [bad] * len(vrs)
         call = self._call(vrs, kind, "get")
         if call is None:
             return [bad] * len(vrs)
-        _, outputs, _, read = call
+        _, outputs, _, _, read = call
         if outputs and (self._stale_outputs or self._stale_params):
             evaluate = self._kernel_outputs
             if evaluate is not None and not self._stale_params and self._failure is None:
@@ -578,10 +635,25 @@ class CmgSlave(Fmi2Slave):
         return view[read].tolist() if type(read) is slice else list(read(view))
 
     def _set(self, vrs, values, kind: str):
+        if self._phase not in _SETTABLE:
+            self._allowed(f"fmi2Set{kind}")
+            return
         call = self._call(vrs, kind, "set")
         if call is None:
             return
-        positions, _, parameters, _ = call
+        positions, _, parameters, fixed, _ = call
+        if kind == "Real" and not all(map(math.isfinite, values)):
+            bad = next(i for i, x in enumerate(values) if not math.isfinite(x))
+            self._refuse(f"fmi2SetReal: {self.vars[vrs[bad]].name} = {values[bad]!r} is not finite; the call is "
+                         f"refused, no value of it is set")
+            return
+        if parameters and self._initialized:
+            if fixed is not None:
+                self._refuse(f"fmi2Set{kind}: {fixed} is a fixed parameter: it can be set only before "
+                             f"fmi2ExitInitializationMode; the call is refused, no value of it is set")
+            else:
+                self._tune(positions, values, kind)
+            return
         view = self._views[kind]
         try:
             for i, x in zip(positions, values):
@@ -591,19 +663,29 @@ class CmgSlave(Fmi2Slave):
         self._stale_outputs = True
         if parameters:
             self._stale_params = True
-        if kind == "Real" and not all(map(math.isfinite, values)):
-            self._suspect_inputs = True
+
+    def _tune(self, positions, values, kind: str):
+        """Tunable parameters set between steps: applied at once (``configure``, which keeps the state), or, if
+        the model refuses them, refused with every parameter as it was."""
+        buffer = self._buffer[kind]
+        old = buffer[list(positions)].copy()
+        buffer[list(positions)] = values
+        try:
+            self.configure()
+        except Exception as exc:     # noqa: BLE001 -- see _guarded
+            buffer[list(positions)] = old
+            self._guarded(f"set{kind}", self.configure)      # the values it had were accepted
+            self._refuse(f"fmi2Set{kind}: {_reason(exc)}; the call is refused, the parameters keep their values")
+            return
+        self._stale_outputs = True
 
     def _bad_reference(self, what: str, kind: str, vr):
         var = self.vars.get(vr)
         why = ("no variable of this FMU" if var is None else
                f"{var.name} is an output and cannot be set" if what == "set" and vr in self._output_vrs else
                f"{var.name} is not of type {kind}")
-        self._guarded(f"{what}{kind}", self._raise, ModelError(f"valueReference {vr}: {why}"))
-
-    @staticmethod
-    def _raise(exc):
-        raise exc
+        self._refuse(f"fmi2{what.capitalize()}{kind}: valueReference {vr}: {why}; the call is refused"
+                     + (", no value of it is set" if what == "set" else ""))
 
     def get_real(self, vrs):
         return self._get(vrs, "Real", math.nan)
@@ -624,34 +706,121 @@ class CmgSlave(Fmi2Slave):
         self._set(vrs, values, "Boolean")
 
     # ------------------------------------------------------------------ state
+    # A state is everything the instance holds, the FMI state machine's state with it; serialized, it is a
+    # header line that says whose state it is (fmus.lifecycle: STATE_MAGIC, format, model, GUID, state,
+    # length), then JSON (floats round-trip exactly).  A state that is not this FMU's, or not whole, is
+    # refused with nothing changed.
+    @property
+    def built_guid(self) -> str:
+        """The GUID the FMU was built with (orchestrator.fmi.GUID_RECORD in its resources); "" for a slave
+        made in-process."""
+        if not hasattr(self, "_guid"):
+            try:
+                with open(f"{self.resources}/cmgsim_guid.txt", encoding="utf-8") as f:
+                    self._guid = f.read().strip()
+            except (OSError, TypeError):
+                self._guid = ""
+        return self._guid
+
     def _get_fmu_state(self) -> dict:
-        return {"v": {k: a.tolist() for k, a in self.v.items()},
-                "time": self._time, "initialized": self._initialized,
-                "stale_params": self._stale_params, "internal": self.internal_state()}
+        if not self._allowed("fmi2GetFMUstate"):
+            return {"refused": f"fmi2GetFMUstate was refused in state {self._phase}"}
+        return {"model": type(self).__name__, "guid": self.built_guid, "phase": self._phase,
+                "v": {k: a.tolist() for k, a in self.v.items()}, "time": self._time, "initialized": self._initialized,
+                "stale_params": self._stale_params, "failure": self._failure, "internal": self.internal_state()}
 
     def _set_fmu_state(self, state: dict):
-        for k, value in state["v"].items():
-            self.v[k][...] = np.asarray(value, dtype=self.v[k].dtype).reshape(self.v[k].shape)
-        self._time = state["time"]
-        self._initialized = state["initialized"]
-        self._stale_params = state["stale_params"]
-        if not self._stale_params:
-            self.configure()
-        self.restore_internal_state(state["internal"])
-        self._stale_outputs = True
-        self._suspect_inputs = True
+        if not self._allowed("fmi2SetFMUstate"):
+            return
+        why = self._foreign(state)
+        if why:
+            self._refuse(f"fmi2SetFMUstate: {why}; the call is refused and changes nothing")
+            return
+        before = self._snapshot()
+        try:
+            for k, value in state["v"].items():
+                self.v[k][...] = np.asarray(value, dtype=self.v[k].dtype).reshape(self.v[k].shape)
+            self._time, self._initialized, self._failure = state["time"], state["initialized"], state["failure"]
+            self._stale_params, self._phase = state["stale_params"], state["phase"]
+            if not self._stale_params:
+                self.configure()
+            self.restore_internal_state(state["internal"])
+            self._stale_outputs = True
+        except Exception as exc:     # noqa: BLE001 -- see _guarded
+            self._restore(before)
+            self._refuse(f"fmi2SetFMUstate: the state cannot be applied ({_reason(exc)}); the call is refused and "
+                         f"changes nothing")
+
+    def _foreign(self, state) -> str:
+        """Why ``state`` is not a state of this FMU that can be applied as it is ("" if it is)."""
+        if not isinstance(state, dict):
+            return f"not an FMU state of this FMU ({type(state).__name__})"
+        if "refused" in state:
+            return state["refused"]
+        missing = [k for k in ("model", "guid", "phase", "v", "time", "initialized", "stale_params", "failure",
+                               "internal") if k not in state]
+        if missing:
+            return f"the state has no {', '.join(missing)}"
+        if (state["model"], state["guid"]) != (type(self).__name__, self.built_guid):
+            return (f"a state of {state['model']} (GUID {state['guid'] or 'none'}), not of this FMU, "
+                    f"{type(self).__name__} (GUID {self.built_guid or 'none'})")
+        if state["phase"] not in lifecycle.STATES or state["phase"] == "fatal":
+            return f"its FMI state {state['phase']!r} is not one a state can be taken in"
+        if not isinstance(state["time"], (int, float)) or not math.isfinite(state["time"]):
+            return f"its time {state['time']!r} is not a finite number"
+        values = state["v"]
+        if not isinstance(values, dict):
+            return "its variables are not a table"
+        for var in self.INTERFACE:
+            if var.name not in values:
+                return f"it has no variable {var.name}"
+            try:
+                arr = np.asarray(values[var.name], dtype=self.v[var.name].dtype)
+            except (TypeError, ValueError) as exc:
+                return f"its {var.name} is not a value of type {var.kind} ({exc})"
+            if arr.shape != self.v[var.name].shape:
+                return f"its {var.name} has the shape {arr.shape}, this FMU's {self.v[var.name].shape}"
+            if var.kind == "Real" and var.causality != "output" and not np.all(np.isfinite(arr)):
+                return f"its {var.name} = {arr.tolist()} is not finite"
+        extra = sorted(set(values) - set(self.v))
+        return f"it has variables this FMU does not: {', '.join(extra)}" if extra else ""
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict) -> bytes:
-        return json.dumps(state).encode("utf-8")
+        payload = json.dumps(state).encode("utf-8")
+        header = (f"{lifecycle.STATE_MAGIC} {lifecycle.STATE_FORMAT} {state.get('model', '-')} {state.get('guid') or '-'}"
+                  f" {lifecycle.STATES.index(state['phase']) if 'phase' in state else 0} {len(payload)}\n")
+        return header.encode("utf-8") + payload
 
     @staticmethod
     def _fmu_state_from_bytes(data: bytes) -> dict:
-        return json.loads(data.decode("utf-8"))
+        """The state in ``data`` (pythonfmu calls this on the class: no instance to log for), or
+        {"refused": why not}, which fmi2SetFMUstate then refuses; never raises."""
+        try:
+            header, newline, payload = bytes(data).partition(b"\n")
+            words = header.decode("utf-8", "replace").split()
+            if not newline or len(words) != 6 or words[0] != lifecycle.STATE_MAGIC:
+                return {"refused": f"the {len(data)} bytes are not a serialized state of a cmgsim FMU"}
+            if words[1] != str(lifecycle.STATE_FORMAT):
+                return {"refused": f"a serialized state of format version {words[1]}: this FMU reads version "
+                                   f"{lifecycle.STATE_FORMAT}"}
+            if words[5] != str(len(payload)):
+                return {"refused": f"the serialized state is truncated or altered: its header gives {words[5]} bytes "
+                                   f"of state, {len(payload)} follow it"}
+            state = json.loads(payload.decode("utf-8"))
+            return state if isinstance(state, dict) else {"refused": "the serialized state is not a table"}
+        except Exception as exc:     # noqa: BLE001 -- an exception here is pythonfmu's fmi2Fatal
+            return {"refused": f"the serialized state cannot be read ({_reason(exc)})"}
 
     # ------------------------------------------------------------------ modelDescription
     def to_xml(self, model_options: dict | None = None) -> Element:
-        root = super().to_xml(model_options or {})
+        # pythonfmu reads the start values through get_*, which the FMI state machine allows only from
+        # initialization mode on; the values read are the start values either way
+        phase, self._phase = self._phase, "initialization mode"
+        try:
+            root = super().to_xml(model_options or {})
+        finally:
+            self._phase = phase
         root.set("version", _package_version())
         # optional in FMI 2.0, and the build's clock: equal sources build equal FMUs (orchestrator/build.py,
         # which also replaces pythonfmu's uuid1 GUID by one derived from the content)

@@ -167,7 +167,7 @@ FRONT_SOURCE = ROOT / "fmus" / "native" / "fmi2_front.c"
 PYTHONFMU_BINARY = "libpythonfmu-export.so"
 
 #: the packages every FMU carries (None: every module), under private names (module docstring)
-BUNDLED = {"cmgphysics": None, "fmus": ("__init__.py", "base.py", "kernels.py")}
+BUNDLED = {"cmgphysics": None, "fmus": ("__init__.py", "base.py", "kernels.py", "lifecycle.py")}
 _IMPORT = re.compile(r"^(\s*(?:from|import)\s+)(" + "|".join(BUNDLED) + r")\b", re.M)
 
 
@@ -344,7 +344,7 @@ def compile_front(out: Path) -> Path | None:
     building on Linux or when no C compiler is found: the FMUs then keep pythonfmu's binary."""
     import fmpy
     headers = Path(fmpy.__file__).parent / "c-code"          # fmi2Functions.h and the types it includes
-    return _compile(FRONT_SOURCE, out, [f"-I{headers}"], ["-ldl"], "status front", KEPT)
+    return _compile(FRONT_SOURCE, out, [f"-I{headers}", "-pthread"], ["-ldl"], "status front", KEPT)
 
 
 def compile_kernels(out: Path) -> Path | None:

@@ -61,8 +61,10 @@ class Slave:
     def outputs(self):
         return self.get([v.name for v in self.md.modelVariables if v.causality == "output"])
 
-    def close(self):
-        self.fmu.terminate()
+    def close(self, terminate: bool = True):
+        """fmi2Terminate (allowed once initialized: fmus/lifecycle.py) unless told not to, then fmi2FreeInstance."""
+        if terminate:
+            self.fmu.terminate()
         self.fmu.freeInstance()
 
 

@@ -75,8 +75,9 @@ class Spacecraft(CmgSlave):
         Var("omega0", "parameter", [0.0] * 3, "rad/s", "initial body rate", (3,)),
         Var("q_target", "parameter", [1.0, 0.0, 0.0, 0.0], "1", "target Euler parameters (normalized on use), fixed "
             "(thesis); a host that drives the input q_target_cmd leaves this at its start value", (4,)),
-        Var("k", "parameter", 2.0, "N.m", "attitude gain k (eq. 6.5)", low=0.0, strict=True),
-        Var("K", "parameter", [8.0, 7.0, 6.0], "N.m.s", "rate gain, diagonal of K (eq. 6.5)", (3,), low=0.0, strict=True),
+        Var("k", "parameter", 2.0, "N.m", "attitude gain k (eq. 6.5)", low=0.0, strict=True, tunable=True),
+        Var("K", "parameter", [8.0, 7.0, 6.0], "N.m.s", "rate gain, diagonal of K (eq. 6.5)", (3,), low=0.0, strict=True,
+            tunable=True),
     )
 
     def __init__(self, **kwargs):

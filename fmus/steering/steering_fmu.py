@@ -53,7 +53,7 @@ def _parameter_var(par, n: int) -> Var:
         default = list(default) or [1.0] * n
     uses = "" if not par.laws else f" [{', '.join(par.laws)}]"
     return Var(par.name, "parameter", default, par.unit, par.description + uses, (n,) if par.per_gimbal else (),
-               low=par.low, strict=par.strict)
+               low=par.low, strict=par.strict, tunable=True)
 
 
 def interface(geometry) -> tuple[Var, ...]:

@@ -267,34 +267,50 @@ def test_state_save_restore_and_serialize_are_bit_identical(all_fmu_paths, model
 # ------------------------------------------------------------------ bad input
 
 def _fails_with_message(path, start, inp, expect):
-    """A refused parameter fails fmi2ExitInitializationMode with fmi2Error; a refused input set after
-    it fails the next fmi2DoStep with fmi2Discard and fmi2Terminated (fmus/base.py).  The message
-    names the variable, at error level, and the instance still terminates and frees."""
-    s = Slave(path, start)
+    """A value the FMU refuses, with a message at error level naming the variable.  A parameter
+    ``configure`` refuses fails fmi2ExitInitializationMode with fmi2Error: the instance is then in the
+    error state, where fmi2Terminate is an illegal call and fmi2Reset and fmi2FreeInstance work
+    (fmus/lifecycle.py).  A non-finite value is refused at its fmi2SetReal (fmi2Error), before
+    initialization (start) or after it (inp), and the instance is as it was: it initializes and steps."""
+    s = Slave(path)
+    nonfinite = {k: v for k, v in start.items() if not np.isfinite(v)}
+    if nonfinite:
+        with pytest.raises(FMICallException) as info:
+            s.set(nonfinite)
+        assert info.value.status == 3
+    s.set({k: v for k, v in start.items() if k not in nonfinite})
     s.fmu.enterInitializationMode()
-    if inp is None:
+    if inp is None and not nonfinite:
         with pytest.raises(FMICallException) as info:
             s.fmu.exitInitializationMode()
         assert info.value.status == 3
-    else:
-        s.fmu.exitInitializationMode()
-        s.set(inp)
+        assert any(status == 3 and all(e in m for e in expect) for status, m in s.log), s.log
         with pytest.raises(FMICallException) as info:
-            s.fmu.doStep(0.0, 0.1)
-        assert info.value.status == 2 and s.fmu.getBooleanStatus(3)
+            s.fmu.terminate()
+        assert info.value.status == 3 and "fmi2Terminate is not allowed in state error" in s.log[-1][1]
+        s.fmu.reset()
+        s.close(terminate=False)
+        return
+    s.fmu.exitInitializationMode()
+    if inp is not None:
+        with pytest.raises(FMICallException) as info:
+            s.set(inp)
+        assert info.value.status == 3
     assert any(status == 3 and all(e in m for e in expect) for status, m in s.log), s.log
+    s.fmu.doStep(0.0, 0.1)
+    assert np.all(np.isfinite(s.outputs()))
     s.close()
 
 
 @pytest.mark.parametrize("model,start,inp,expect", [
-    ("CmgArray", {}, vec("gimbal_rate_cmd", [0, np.nan, 0, 0]), ["gimbal_rate_cmd[2]", "nan", "not finite"]),
+    ("CmgArray", {}, vec("gimbal_rate_cmd", [0, np.nan, 0, 0]), ["gimbal_rate_cmd[2] = nan is not finite"]),
     ("CmgArray", {"h_wheel[3]": 0.0}, None, ["h_wheel[3] = 0.0", "positive"]),
     ("SteeringLaw", {}, vec("torque_cmd", [np.inf, 0, 0]), ["torque_cmd[1] = inf"]),
     ("SteeringLaw", {"law": len(LAWS)}, None, [f"law = {len(LAWS)}", "unknown steering law"]),
     ("SteeringLaw", {"h_wheel[1]": -1.0}, None, ["h_wheel[1] = -1.0"]),
     ("SteeringLaw", {"mu": -1000.0}, None, ["mu = -1000.0 must be >= 0"]),
     ("Spacecraft", {"q0[1]": 0.0}, None, ["q0", "cannot be normalized"]),
-    ("Spacecraft", {"q_target[1]": np.nan}, None, ["q_target[1] = nan"]),
+    ("Spacecraft", {"q_target[1]": np.nan}, None, ["q_target[1] = nan is not finite"]),
     ("Spacecraft", {"I[1,2]": 2.0}, None, ["inertia I", "not symmetric"]),
     ("Spacecraft", {"I[3,3]": -1.0}, None, ["inertia I", "not positive definite"]),
     ("Spacecraft", {}, vec("h_cmg", [0, 0, np.nan]), ["h_cmg[3] = nan"]),
@@ -396,9 +412,10 @@ def test_a_plain_host_learns_that_and_why_a_parameter_was_refused(fmu_paths, mod
         "[ERROR] " + expect)] and len(lines) == 2, r.stdout
 
 
-def test_after_a_refusal_a_plain_host_can_terminate_reset_and_free_the_instance(fmu_paths):
-    """fmi2Error leaves the instance sound (unlike the fmi2Fatal of an exception in pythonfmu 0.7):
-    fmi2Terminate, fmi2Reset and fmi2FreeInstance work, and after the reset the same instance runs."""
+def test_after_a_refusal_a_plain_host_can_reset_and_free_the_instance(fmu_paths):
+    """fmi2Error leaves the instance sound (unlike the fmi2Fatal of an exception in pythonfmu 0.7): in
+    the error state fmi2Terminate is refused as the FMI state machine says, fmi2Reset and
+    fmi2FreeInstance work, and after the reset the same instance runs."""
     import subprocess
     import sys
     code = f"""
@@ -417,7 +434,10 @@ try:
     fmu.exitInitializationMode()
 except FMICallException as exc:
     print("exitInitializationMode", exc.status)
-fmu.terminate()                       # fmpy raises on any status worse than fmi2Warning
+try:
+    fmu.terminate()                   # fmpy raises on any status worse than fmi2Warning
+except FMICallException as exc:
+    print("terminate", exc.status)
 fmu.reset()
 fmu.setupExperiment(startTime=0.0)
 fmu.setInteger([vr["law"]], [0])
@@ -434,34 +454,42 @@ print("freed")
     assert r.returncode == 0 and "corrupted" not in r.stderr, r.stderr
     lines = r.stdout.splitlines()
     assert lines[0].startswith("[ERROR] SteeringLaw (SteeringLaw), evaluating outputs at t = 0: law = 9: unknown")
-    assert lines[1:] == ["exitInitializationMode 3", "m 1.0884851649026996", "freed"], r.stdout
+    assert lines[1] == "exitInitializationMode 3"
+    assert lines[2].startswith("[ERROR] fmi2Terminate is not allowed in state error (allowed in: step complete, "
+                               "step failed); the call is refused and changes nothing (the instance failed before: "
+                               "SteeringLaw (SteeringLaw), evaluating outputs at t = 0: law = 9"), r.stdout
+    assert lines[3:] == ["terminate 3", "m 1.0884851649026996", "freed"], r.stdout
 
 
 def test_a_plain_host_learns_why_a_step_failed(fmu_paths):
-    """A failing step stays fmi2Discard with fmi2Terminated (fmpy then stops and returns the rows so
-    far); its reason now reaches fmpy's default logger without debug logging too."""
+    """A failing step (here a disturbance that overflows the momentum) is fmi2Discard with
+    fmi2Terminated: fmpy then stops and returns the rows so far, the last at the step's start, the
+    last successful time, with the values of that time (FMI 2.0 lets a host read them); its reason
+    reaches fmpy's default logger without debug logging."""
     import subprocess
     import sys
     code = f"""
 import numpy as np
 from fmpy import simulate_fmu
-sig = np.array([(0.0, 0.0), (0.5, 0.0), (0.5, np.nan), (1.0, np.nan)],
-               dtype=[("time", float), ("gimbal_rate_cmd[2]", float)])
-res = simulate_fmu({str(fmu_paths["CmgArray"])!r}, input=sig, stop_time=1.0, output_interval=0.1,
-                   output=["gimbal_angle[2]"])
-print("last", res["time"][-1])
+sig = np.array([(0.0, 0.0), (0.5, 0.0), (0.5, 1e308), (1.0, 1e308)],
+               dtype=[("time", float), ("torque_ext[1]", float)])
+res = simulate_fmu({str(fmu_paths["Spacecraft"])!r}, input=sig, stop_time=1.0, output_interval=0.1,
+                   output=["omega[1]", "q[1]"])
+print("last", res["time"][-1], res["omega[1]"][-1], res["q[1]"][-1])
 """
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     errors = [line for line in r.stdout.splitlines() if line.startswith("[ERROR]")]
-    assert errors and errors[0] == "[ERROR] CmgArray (CmgArray), do_step at t = 0.5: gimbal_rate_cmd[2] = nan is " \
-        "not finite", r.stdout
-    assert r.stdout.splitlines()[-1] == "last 0.5", r.stdout
+    assert errors and errors[0].startswith("[ERROR] Spacecraft (Spacecraft), do_step at t = 0.5: the attitude "
+                                           "quaternion overflowed over the step"), r.stdout
+    last = r.stdout.splitlines()[-1].split()
+    assert last[:2] == ["last", "0.5"] and float(last[2]) == 0.0 and float(last[3]) == 1.0, r.stdout
 
 
-def test_a_refusal_a_getter_finds_fails_it_and_then_initialization(fmu_paths):
+def test_a_refusal_a_getter_finds_fails_it_and_then_initialization_is_refused(fmu_paths):
     """An output read in initialization mode evaluates the model first (the orchestrator's set-up does):
-    that fmi2GetReal fails, and fmi2ExitInitializationMode after it too (fmus/base.py)."""
+    that fmi2GetReal fails, the instance enters the error state, and fmi2ExitInitializationMode is then
+    an illegal call, whose message gives the failure (fmus/lifecycle.py)."""
     s = Slave(fmu_paths["SteeringLaw"], {"law": 9})
     s.fmu.enterInitializationMode()
     with pytest.raises(FMICallException) as info:
@@ -471,9 +499,12 @@ def test_a_refusal_a_getter_finds_fails_it_and_then_initialization(fmu_paths):
         s.fmu.exitInitializationMode()
     assert info.value.status == 3
     errors = [m for status, m in s.log if status == 3]
-    assert len(errors) == 2 and errors[1] == errors[0] + " (cannot initialize)" and "law = 9" in errors[0], s.log
-    assert np.isnan(s.get(["m"])[0])        # no new message, fmi2OK: the instance has failed already
-    s.close()
+    assert len(errors) == 2 and "law = 9" in errors[0], s.log
+    assert errors[1] == ("fmi2ExitInitializationMode is not allowed in state error (allowed in: initialization "
+                         "mode); the call is refused and changes nothing (the instance failed before: "
+                         f"{errors[0]})"), s.log
+    assert np.isnan(s.get(["m"])[0])        # a get is allowed in the error state, for diagnosis
+    s.close(terminate=False)
 
 
 @pytest.mark.parametrize("logging_on", [False, True])
@@ -495,26 +526,25 @@ def test_errors_reach_the_host_whatever_logging_on_and_the_rest_only_with_it(fmu
     with pytest.raises(FMICallException) as info:
         fmu.getReal([9999])
     assert info.value.status == 3
-    assert log == [(3, f"{name} (CmgArray), getReal at t = 0: valueReference 9999: no variable of this FMU")]
+    assert log == [(3, "fmi2GetReal: valueReference 9999: no variable of this FMU; the call is refused")]
     fmu.terminate()
     fmu.freeInstance()
     release(name)
 
 
 def test_after_a_failure_outputs_are_nan_and_every_step_is_refused(fmu_paths):
-    s = Slave(fmu_paths["CmgArray"], {"h_wheel[1]": float("nan")})
+    s = Slave(fmu_paths["CmgArray"], {"h_wheel[1]": -1.0})
     s.fmu.enterInitializationMode()
     with pytest.raises(FMICallException) as info:
         s.fmu.exitInitializationMode()
     assert info.value.status == 3
-    assert any("h_wheel[1] = nan is not finite" in m for _, m in s.log)
+    assert any("h_wheel[1] = -1.0 must be positive" in m for _, m in s.log)
     for t in (0.0, 0.1):
         with pytest.raises(FMICallException) as info:
             s.fmu.doStep(t, 0.1)
-        assert info.value.status == 2
-        assert s.fmu.getBooleanStatus(3)     # fmi2Terminated: the slave asks the master to stop
+        assert info.value.status == 3 and s.log[-1][1].startswith("fmi2DoStep is not allowed in state error")
     assert np.all(np.isnan(s.get(["h[1]", "torque[2]"])))
-    s.close()
+    s.close(terminate=False)
 
 
 @pytest.mark.parametrize("call,expect", [
@@ -523,8 +553,9 @@ def test_after_a_failure_outputs_are_nan_and_every_step_is_refused(fmu_paths):
     (lambda s: s.fmu.getBoolean([s.vr["h_wheel[1]"]]), "h_wheel[1] is not of type Boolean"),
     (lambda s: s.fmu.getReal([9999]), "valueReference 9999: no variable of this FMU"),
 ])
-def test_a_bad_value_reference_is_logged_and_fails_the_instance(fmu_paths, call, expect):
-    """pythonfmu's own getters raise TypeError/KeyError here, which corrupts the instance (fmus/base.py)."""
+def test_a_bad_value_reference_is_refused_and_the_instance_steps_on(fmu_paths, call, expect):
+    """pythonfmu's own getters raise TypeError/KeyError here, which corrupts the instance (fmus/base.py);
+    these refuse the call and change nothing."""
     s = Slave(fmu_paths["CmgArray"])
     s.fmu.enterInitializationMode()
     s.fmu.exitInitializationMode()
@@ -532,9 +563,8 @@ def test_a_bad_value_reference_is_logged_and_fails_the_instance(fmu_paths, call,
         call(s)
     assert info.value.status == 3           # the call itself fails (fmus/native/fmi2_front.c)
     assert any(status == 3 and expect in m for status, m in s.log), s.log
-    with pytest.raises(FMICallException) as info:
-        s.fmu.doStep(0.0, 0.1)
-    assert info.value.status == 2
+    s.fmu.doStep(0.0, 0.1)
+    assert np.all(np.isfinite(s.outputs()))
     s.close()
 
 
@@ -547,10 +577,12 @@ def test_set_and_get_keep_element_order_and_types(fmu_paths):
     got = s.get([f"I[{r},{c}]" for r in (1, 2, 3) for c in (1, 2, 3)])
     assert got.tolist() == [11.0, 0.5, 0.5, 0.5, 22.0, 0.5, 0.5, 0.5, 33.0]
     st = Slave(fmu_paths["SteeringLaw"], {"law": 2})
+    st.fmu.enterInitializationMode()          # no get before it (FMI 2.0)
     assert st.fmu.getInteger([st.vr["law"]]) == [2]
     st.fmu.setBoolean([st.vr["failed[3]"]], [True])
     assert st.fmu.getBoolean([st.vr[f"failed[{i}]"] for i in range(1, 5)]) == [False, False, True, False]
     s.close()
+    st.fmu.exitInitializationMode()
     st.close()
 
 
@@ -636,7 +668,6 @@ sys.path.insert(0, {str(ROOT)!r})
 from orchestrator.fmi import instantiate, release
 for k in range(30):
     fmu, _ = instantiate({str(fmu_paths["CmgArray"])!r}, f"ns{{k}}")
-    fmu.terminate()
     fmu.freeInstance()
     release(f"ns{{k}}")
 ns = sys.modules.pop("cmg_array_fmu").__dict__
