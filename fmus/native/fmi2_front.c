@@ -265,9 +265,10 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                       : fmuType != fmi2CoSimulation ? "this FMU is for co-simulation only (fmuType fmi2CoSimulation)"
                       : !instanceName || !fmuGUID ? "fmi2Instantiate: instanceName and fmuGUID must not be NULL"
                       : NULL;
-    if (why) {
+    if (why) {     /* without pythonfmu's binary no instance of this FMU can be made: fmi2Fatal */
         if (functions->logger)
-            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError", why);
+            functions->logger(functions->componentEnvironment, instanceName, inner.error[0] ? fmi2Fatal : fmi2Error,
+                              inner.error[0] ? "logStatusFatal" : "logStatusError", why);
         return NULL;
     }
     Front *f = calloc(1, sizeof *f);

@@ -93,12 +93,13 @@ def live(fmu_paths):
 
 
 def state_of(s) -> dict:
-    """The instance's whole state, read through FMI (fmi2GetFMUstate, fmi2SerializeFMUstate): the JSON
-    of fmus/base.py's _get_fmu_state, {"v": {variable: value}, "time": t, "internal": {...}} with the
-    integrator's and the law's state beyond the variables (Spacecraft H, SteeringLaw memory)."""
+    """The instance's whole state, read through FMI (fmi2GetFMUstate, fmi2SerializeFMUstate): after the
+    header line (fmus/lifecycle.py), the JSON of fmus/base.py's _get_fmu_state, {"v": {variable: value},
+    "time": t, "internal": {...}} with the integrator's and the law's state beyond the variables
+    (Spacecraft H, SteeringLaw memory)."""
     fmu_state = s.fmu.getFMUstate()
     try:
-        return json.loads(s.fmu.serializeFMUstate(fmu_state).decode("utf-8"))
+        return json.loads(bytes(s.fmu.serializeFMUstate(fmu_state)).partition(b"\n")[2].decode("utf-8"))
     finally:
         s.fmu.freeFMUstate(fmu_state)
 
