@@ -49,8 +49,7 @@
     X(Instantiate) X(FreeInstance) X(SetupExperiment) X(EnterInitializationMode) \
     X(ExitInitializationMode) X(Terminate) X(Reset) X(GetReal) X(GetInteger) X(GetBoolean) X(GetString) \
     X(SetReal) X(SetInteger) X(SetBoolean) X(SetString) X(GetFMUstate) X(SetFMUstate) X(FreeFMUstate) \
-    X(SerializedFMUstateSize) X(SerializeFMUstate) X(DeSerializeFMUstate) X(GetDirectionalDerivative) \
-    X(SetRealInputDerivatives) X(GetRealOutputDerivatives) X(DoStep) X(CancelStep) X(GetStatus) \
+    X(SerializedFMUstateSize) X(SerializeFMUstate) X(DeSerializeFMUstate) X(DoStep) X(GetStatus) \
     X(GetRealStatus) X(GetIntegerStatus) X(GetBooleanStatus) X(GetStringStatus)
 
 /* pythonfmu's binary, loaded once per process (load_inner) */
@@ -201,8 +200,7 @@ static fmi2Status finish(Front *f, fmi2Status status, unsigned success)
     }
     if (f->refused && !f->failed)
         return fmi2Error;
-    if (status == fmi2Discard) {                 /* only fmi2DoStep: the slave refused the step */
-        f->state = STATE_STEP_FAILED;
+    if (status == fmi2Discard) {                 /* fmi2DoStep: the step failed (stepping() below) */
         return fmi2Discard;
     }
     if (f->failed || status == fmi2Error) {
@@ -520,14 +518,19 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
         snprintf(message, sizeof message, "fmi2DeSerializeFMUstate: %s; the call is refused and changes nothing", why);
         return refuse(f, message);
     }
-    FrontState *s = calloc(1, sizeof *s);
+    FrontState *s = *state ? front_state(f, *state) : calloc(1, sizeof *s);
     if (!s)
         return fmi2Error;
-    fmi2Status status = finish(f, inner.DeSerializeFMUstate(f->component, serializedState, size, &s->inner), 0);
+    fmi2FMUstate taken = NULL;
+    fmi2Status status = finish(f, inner.DeSerializeFMUstate(f->component, serializedState, size, &taken), 0);
     if (status > fmi2Warning) {
-        free(s);
+        if (!*state)
+            free(s);
         return status;
     }
+    if (s->inner)                               /* the state given is overwritten (FMI 2.0) */
+        inner.FreeFMUstate(f->component, &s->inner);
+    s->inner = taken;
     s->tag = STATE_TAG;
     s->state = taken_in;
     *state = s;
@@ -536,18 +539,26 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
 
 /* ------------------------------------------------------------------ the rest */
 
+/* a call of a capability the model description does not declare: refused, whatever the state */
+#define UNSUPPORTED(c, call, capability) \
+    { \
+        BEGIN(c, call) \
+        return refuse(f, "fmi2" #call ": this FMU does not provide it (" capability " in its model description); " \
+                         "the call is refused and changes nothing"); \
+    }
+
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
                                         const fmi2ValueReference vKnown_ref[], size_t nKnown,
                                         const fmi2Real dvKnown[], fmi2Real dvUnknown[])
-    FORWARD(c, GetDirectionalDerivative, 0, vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown, dvUnknown)
+    UNSUPPORTED(c, GetDirectionalDerivative, "providesDirectionalDerivative is false")
 
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                        const fmi2Integer order[], const fmi2Real value[])
-    FORWARD(c, SetRealInputDerivatives, 0, vr, nvr, order, value)
+    UNSUPPORTED(c, SetRealInputDerivatives, "canInterpolateInputs is false")
 
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                         const fmi2Integer order[], fmi2Real value[])
-    FORWARD(c, GetRealOutputDerivatives, 0, vr, nvr, order, value)
+    UNSUPPORTED(c, GetRealOutputDerivatives, "maxOutputDerivativeOrder is 0")
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint)
@@ -555,12 +566,14 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     BEGIN(c, DoStep)
     fmi2Status status = finish(f, inner.DoStep(f->component, currentCommunicationPoint, communicationStepSize,
                                                noSetFMUStatePriorToCurrentPoint), STATE_STEP_COMPLETE);
-    if (status == fmi2OK)
+    if (status == fmi2Discard)                  /* the slave refused the step: it keeps its start (fmus/base.py) */
+        f->state = STATE_STEP_FAILED;
+    else if (status == fmi2OK)
         f->last_successful_time = currentCommunicationPoint + communicationStepSize;
     return status;
 }
 
-fmi2Status fmi2CancelStep(fmi2Component c) FORWARD0(c, CancelStep, 0)
+fmi2Status fmi2CancelStep(fmi2Component c) UNSUPPORTED(c, CancelStep, "canRunAsynchronuously is false")
 
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
     FORWARD(c, GetStatus, 0, s, value)
