@@ -194,7 +194,7 @@ def _number(x) -> str:
 def interface_table(interface) -> list[dict]:
     """The interface as rows (for documentation and README tables)."""
     return [dict(name=v.name + ("" if not v.shape else "[" + ",".join(str(s) for s in v.shape) + "]"),
-                 causality=v.causality, type=v.kind, unit=v.unit, start=v.start, range=v.interval,
+                 causality=v.causality + (", tunable" if v.tunable else ""), type=v.kind, unit=v.unit, start=v.start, range=v.interval,
                  description=v.full_description)
             for v in interface]
 
@@ -366,6 +366,11 @@ class CmgSlave(Fmi2Slave):
                 offset = int(np.ravel_multi_index(idx, var.shape)) if var.shape else 0
                 self._register(var, name, used[var.kind] + offset)
             used[var.kind] += size
+
+    @classmethod
+    def documentation_tables(cls) -> tuple:
+        """Tables of the FMU's documentation beyond its variables: (title, text, column names, rows) each."""
+        return ()
 
     # ------------------------------------------------------------------ registration
     def _register(self, var: Var, name: str, position: int):

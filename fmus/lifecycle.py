@@ -62,6 +62,70 @@ STATE_FORMAT = 1
 STATE_HEADER_MAX = 512
 
 
+#: what a host gets, situation by situation: the README's and each FMU's documentation say it from here
+WHAT_A_HOST_GETS = (
+    ("a call its state does not allow: fmi2DoStep before fmi2ExitInitializationMode or after fmi2Terminate, "
+     "fmi2GetReal before fmi2EnterInitializationMode, fmi2SetupExperiment after it, ... (the table below)",
+     "**fmi2Error** and a message naming the call and the state; the instance stays in its state, nothing changed"),
+    ("a fixed parameter set after fmi2ExitInitializationMode (the hardware, the law, the inertia, the initial "
+     "and target attitudes)",
+     "**fmi2Error** at that set; the value is not stored and the instance steps on"),
+    ("a tunable parameter set between steps (the steering laws' gains and thresholds, the controller's gains)",
+     "applied at once, the state kept; a value the model refuses (k = -1): **fmi2Error** at that set, the old "
+     "value kept"),
+    ("a NaN or infinite value set, into an input or a parameter",
+     "**fmi2Error** at that set, no value of it stored"),
+    ("a value reference of no variable or of another type, or an output set",
+     "**fmi2Error** at that call, nothing changed"),
+    ("a parameter the model refuses when initialization ends (law = 99, h_wheel[i] <= 0, an inertia that is not "
+     "positive definite)",
+     "fmi2ExitInitializationMode, or an fmi2GetReal of an output before it: **fmi2Error**, the message naming the "
+     "variable and its value; the instance is then in the error state: fmi2GetXXX (the outputs NaN), "
+     "fmi2GetFMUstate, fmi2SetFMUstate, fmi2Reset and fmi2FreeInstance are allowed, the rest refused"),
+    ("a step that fails (a disturbance that overflows the state)",
+     "fmi2DoStep: **fmi2Discard**, fmi2GetBooleanStatus(fmi2Terminated) true, "
+     "fmi2GetRealStatus(fmi2LastSuccessfulTime) the step's start; the outputs are those of that time (the state "
+     "step failed: fmi2GetXXX, fmi2Terminate, fmi2GetFMUstate, fmi2SetFMUstate, fmi2Reset, fmi2FreeInstance)"),
+    ("fmi2DeSerializeFMUstate of bytes that are not a whole serialized state of this FMU, as built",
+     "**fmi2Error** naming why (not a state, truncated, another model or another build, another format "
+     "version); a state whose content does not fit (a variable missing or of another shape): fmi2SetFMUstate "
+     "**fmi2Error**; the instance as it was"),
+    ("a call the model description does not declare (directional derivatives, input and output derivatives, "
+     "fmi2CancelStep)",
+     "**fmi2Error**, nothing changed"),
+    ("the host process's exit, after any of these, with or without dlclose of the binary",
+     "a clean exit (pythonfmu 0.7 alone aborts plain C and fmpy hosts at exit)"),
+)
+
+
+def _cells():
+    return [[call] + [("x" if s in ALLOWED[call] else "") for s in STATES[:-1]] for call in ALLOWED]
+
+
+def host_guide_markdown() -> str:
+    """The README's block: what a host gets, and the states each call is allowed in."""
+    rows = ["| what the host does | what it gets |", "|---|---|"]
+    rows += [f"| {what} | {gets} |" for what, gets in WHAT_A_HOST_GETS]
+    rows += ["", "The calls each state allows (FMI 2.0.4, section 4.2.4; fatal allows none, and fmi2FreeInstance "
+             "there releases only the front's memory):", "",
+             "| call | " + " | ".join(STATES[:-1]) + " |", "|---|" + "---|" * (len(STATES) - 1)]
+    rows += ["| " + " | ".join(r) + " |" for r in _cells()]
+    return "\n".join(rows) + "\n"
+
+
+def host_guide_html() -> str:
+    """The same for an FMU's documentation/index.html."""
+    import html
+    import re
+    bold = lambda text: re.sub(r"\*\*(.*?)\*\*", r"<b>\1</b>", html.escape(text))
+    rows = "\n".join(f"<tr><td>{bold(what)}</td><td>{bold(gets)}</td></tr>" for what, gets in WHAT_A_HOST_GETS)
+    states = "".join(f"<th>{s}</th>" for s in STATES[:-1])
+    calls = "\n".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in _cells())
+    return (f"<table><tr><th>what the host does</th><th>what it gets</th></tr>\n{rows}</table>\n"
+            f"<p>The calls each state allows (FMI 2.0.4, section 4.2.4; fatal allows none):</p>\n"
+            f"<table><tr><th>call</th>{states}</tr>\n{calls}</table>\n")
+
+
 def mask(states) -> int:
     """The states as bits, as fmi2_lifecycle.h writes them."""
     return sum(1 << STATES.index(s) for s in states)

@@ -198,9 +198,23 @@ def privatized(text: str, tag: str) -> str:
 
 
 def documentation_html(spec: FmuSpec) -> str:
-    """index.html of an FMU: its docstring and its variable table."""
+    """index.html of an FMU, for a tool user who has only the .fmu: its docstring, its own tables (the
+    steering laws), its variables, what a host gets for each call sequence and its reference result."""
     from fmus.base import interface_table
+    from fmus.lifecycle import host_guide_html
     cls = spec.slave_class()
+    tables = "".join(
+        f"<h2>{html.escape(title)}</h2><p>{html.escape(text)}</p>\n<table><tr>"
+        + "".join(f"<th>{html.escape(c)}</th>" for c in columns) + "</tr>\n"
+        + "\n".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in rows)
+        + "</table>\n" for title, text, columns, rows in cls.documentation_tables())
+    tunable = [v.name for v in cls.INTERFACE if v.tunable]
+    tuning = (f"<p>Tunable (a host may change them between steps; they apply at once): {', '.join(tunable)}.  The "
+              f"other parameters are fixed when initialization ends.</p>" if tunable else
+              "<p>Every parameter is fixed when initialization ends.</p>")
+    reference = ("" if not reference_files(spec) else
+                 '<h2>Reference result</h2><p><a href="README.txt">README.txt</a>, beside this page, gives the fmpy '
+                 f"command that reproduces {spec.model}_ref.csv from {spec.model}_in.csv, and how to compare.</p>\n")
     module = importlib.import_module(f"fmus.{spec.folder}.{spec.module}")
     rows = "\n".join(
         "<tr>" + "".join(f"<td>{html.escape(str(r[k]))}</td>" for k in
@@ -212,11 +226,14 @@ def documentation_html(spec: FmuSpec) -> str:
 table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:.2em .5em;font-size:90%}}</style></head>
 <body><h1>{spec.model}</h1><p>{html.escape(cls.description)}</p>
 {geometry_html(cls.GEOMETRY)}<h2>Equations and conventions</h2><pre>{html.escape(module.__doc__ or '')}</pre>
-<h2>Variables</h2><p>Vectors use FMI structured names, 1-based: <code>x[1]</code>, <code>I[2,3]</code>.</p>
+{tables}<h2>Variables</h2><p>Vectors use FMI structured names, 1-based: <code>x[1]</code>, <code>I[2,3]</code>.</p>
 <p>Ranges in interval notation: a round bracket excludes its bound (the modelDescription's min and max cannot).</p>
 <table><tr><th>name</th><th>causality</th><th>type</th><th>unit</th><th>start</th><th>range</th><th>description</th></tr>
 {rows}</table>
-<p>Built by cmgsim with pythonfmu. Source equations: B. S. Budiman, Singularity avoidance algorithms for
+{tuning}<h2>What a host gets</h2><p>The FMU keeps the FMI 2.0 co-simulation state machine; a refusal changes
+nothing.  This holds for the linux64 binary; under the win64 binary (pythonfmu's own) the same calls
+and values are refused, but only fmi2DoStep's fmi2Discard shows it, and the message needs loggingOn.</p>
+{host_guide_html()}{reference}<p>Built by cmgsim with pythonfmu. Source equations: B. S. Budiman, Singularity avoidance algorithms for
 spacecraft attitude control using single gimbal control moment gyroscopes, Texas A&amp;M, 1991.</p>
 </body></html>
 """
@@ -229,7 +246,7 @@ def geometry_html(geometry) -> str:
         return ""
     from fmus.base import geometry_text
     skew = (f"The table below is at the default skew angle, {geometry.skew_deg:g} deg; the skew_angle parameter "
-            f"turns it (cmgphysics.kinematics, {geometry.key})." if geometry.parametric else
+            f"turns it." if geometry.parametric else
             "The table is fixed: there is no skew angle, and no skew_angle parameter.")
     rows = "\n".join(f"<tr><td>{i}</td><td>{' '.join(f'{x:.6f}' for x in u.gimbal_axis)}</td>"
                      f"<td>{' '.join(f'{x:.6f}' for x in u.spin_axis)}</td></tr>"

@@ -288,8 +288,12 @@ def cmd_describe(args) -> int:
     folder = ensure_fmus(Path(args.fmus))
     tables = tables_markdown({spec.model: folder / f"{spec.model}.fmu" for spec in FMUS})
     if args.readme:
+        from fmus.lifecycle import host_guide_markdown
+
+        from .describe import HOST_END, HOST_START
         try:
             changed = update_readme(Path(args.readme), tables)
+            changed = update_readme(Path(args.readme), host_guide_markdown(), HOST_START, HOST_END) or changed
         except ValueError as exc:
             raise UsageError(str(exc)) from None
         print(f"{args.readme}: {'updated' if changed else 'already up to date'}")

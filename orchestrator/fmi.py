@@ -8,20 +8,6 @@ instance arriving in another's callback).  So every instance this project loads
 shares one callback structure that lives as long as the process, and messages
 are filed by the instance name the FMU passes along, not by which callback ran.
 Instance names must therefore be unique among the instances alive at a time.
-
-pythonfmu 0.7's binary frees its interpreter state twice at process exit, on
-Linux: a static ``std::shared_ptr`` (``pyState``) is destroyed by the exit
-handlers, and the library's ``__attribute__((destructor))`` then assigns
-nullptr to the destroyed pointer (``finalizePythonInterpreter``), releasing
-its freed control block a second time (valgrind: an invalid read in
-finalizePythonInterpreter of a block freed in __run_exit_handlers).  Whether
-that corrupts the heap depends on what reused the block ("corrupted
-double-linked list" and SIGABRT after everything had run, seen here with the
-same code in some processes and not in others).  At interpreter exit, while
-Python is still alive, this module calls each loaded pythonfmu library's
-``finalizePythonInterpreter`` once (:func:`_release_pythonfmu_states`): the
-pointer is empty when the exit handlers come to it, and both releases find
-nothing to free.
 """
 from __future__ import annotations
 
@@ -122,31 +108,8 @@ def unzipped(path: Path | str) -> str:
 
 @atexit.register
 def _remove_unzipped():
-    _release_pythonfmu_states()
     for d in _unzipped.values():
         shutil.rmtree(d, ignore_errors=True)
-
-
-def _release_pythonfmu_states():
-    """Reset pythonfmu's static interpreter state in every pythonfmu FMU binary this process loaded, this
-    module's and fmpy.simulate_fmu's alike (module docstring); Linux only, where the double free is."""
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
-    import os
-    try:
-        with open("/proc/self/maps", encoding="utf-8", errors="replace") as maps:
-            paths = {line.split(None, 5)[5].strip().removesuffix(" (deleted)") for line in maps
-                     if len(line.split(None, 5)) == 6}
-    except OSError:
-        return
-    for path in sorted(p for p in paths if "/binaries/linux64/" in p and p.endswith(".so")):
-        try:     # already loaded (by name, even if its extraction is gone): the same library, not a new copy
-            lib = ctypes.CDLL(path, mode=os.RTLD_NOLOAD)
-        except OSError:
-            continue
-        if hasattr(lib, "fmi2Instantiate") and hasattr(lib, "finalizePythonInterpreter"):
-            lib.finalizePythonInterpreter()
 
 
 def _logger(component, instance_name, status, category, message):

@@ -6,11 +6,6 @@ from pathlib import Path
 
 import numpy as np
 
-# fmpy.simulate_fmu loads pythonfmu's binary, which frees its interpreter state twice at process exit;
-# orchestrator.fmi, once imported, releases it first (its docstring).  Without it a `cmgsim validate`
-# could end with "corrupted double-linked list" (SIGABRT) after its table, as once in a fresh clone.
-from . import fmi  # noqa: F401
-
 
 @dataclass(frozen=True)
 class Check:

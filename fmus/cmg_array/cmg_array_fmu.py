@@ -1,12 +1,13 @@
 """CmgArray: a CMG array driven by gimbal rate commands; CmgArray itself is the 4-CMG pyramid (thesis
-Fig. 2), CmgArray_<key> the array of geometry <key> of cmgphysics.kinematics.GEOMETRIES (slave_for).
+Fig. 2), CmgArray_<key> the array of another geometry (pyramid3..6, box, roof4, roof6: `cmgsim build
+--array KEY`).
 
-Equations (thesis eqs. 2.1-2.5b, cmgphysics.kinematics):
+Equations (thesis eqs. 2.1-2.5b):
     h(sigma)   = sum_i h_i (a_i cos sigma_i + b_i sin sigma_i)       array momentum, body frame
     torque     = J(sigma) sigma_dot,  J = dh/dsigma                   CMG output torque = dh/dt
 The pyramid's gimbal i sits at phi_i = (i-1) 90 deg, theta_i = skew_angle; every geometry's table of
-units (gimbal axis, spin axis at sigma = 0) is in documentation/index.html and in the model
-description's VendorAnnotations (Tool "cmgsim").
+units (gimbal axis, spin axis at sigma = 0) is in the FMU's documentation ("The array") and in its
+model description's VendorAnnotations (Tool "cmgsim").
 
 Failures: a gimbal with failed[i] true holds its angle; its rate is zero whatever
 is commanded (from the step in which the flag is seen).

@@ -1,6 +1,6 @@
 """Spacecraft: rigid body with a CMG array and the Lyapunov attitude law (thesis chapter VI).
 
-Equations (cmgphysics.spacecraft):
+Equations (thesis chapter VI):
     beta_dot  = 1/2 G(beta) omega                                  (eq. 6.1), q = beta, q[1] scalar
     I omega_dot = -omega x (I omega + h_cmg) - torque_cmg + torque_ext   (eq. 6.3b, external torque added)
     torque_cmd = k bv_e + K omega_e                                (eq. 6.5), K = diag(K[1..3])

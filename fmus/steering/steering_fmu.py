@@ -1,5 +1,5 @@
 """SteeringLaw: gimbal rate commands from a torque request (thesis chapters IV-V), for the 4-CMG pyramid;
-SteeringLaw_<key> steers the array of geometry <key> of cmgphysics.kinematics.GEOMETRIES (slave_for).
+SteeringLaw_<key> steers the array of another geometry (`cmgsim build --array KEY`).
 
     gimbal_rate_cmd = law(J(gimbal_angle), torque_cmd, t), then scaled so that
                       |gimbal_rate_cmd|_2 <= rate_norm_max (direction kept)
@@ -8,13 +8,13 @@ SteeringLaw_<key> steers the array of geometry <key> of cmgphysics.kinematics.GE
     det_Je          = det of the law's extended Jacobian: [J; dG/dsigma] for
                       law 3 (eq. 4.12), [J; N^T] with unit N otherwise (eq. 5.3b, |det| = m)
 
-Laws (parameter `law`): the registry cmgphysics.steering.LAWS, listed with their sources in the
-`law` parameter's description and in documentation/index.html; its min and max are the registry's first
-and last codes (0..8, no gaps).  `law` is an Integer, not an Enumeration: pythonfmu 0.7 has no
-Enumeration variable, and the scenarios, sweeps and SSP parameter sets give the law by its code.  Their parameters are the registry
-cmgphysics.steering.PARAMETERS (units, bounds, the laws that read each).  A stateful law (DSEA)
-advances its memory once per communication step, with the inputs the step started from; the memory
-is part of the FMU state.
+Laws (parameter `law`): by their codes, listed with their sources in the table "Steering laws" and in
+the `law` parameter's description; its min and max are the first and last codes (no gaps).  `law` is
+an Integer, not an Enumeration (pythonfmu 0.7 has no Enumeration variable): a host gives the code
+(fmpy: `--start-values law 8`).  Each law's parameters are in the variable table (units, bounds, the
+laws that read each); they are tunable: set between steps, they apply from the next evaluation on.
+A stateful law (DSEA) advances its memory once per communication step, with the inputs the step
+started from; the memory is part of the FMU state.
 
 Failed gimbals (input failed[i]) get a zero command and the law steers the
 others.  With three working gimbals there is no null space: the pseudoinverse,
@@ -25,7 +25,7 @@ every internal singularity of the 3-CMG array is then unavoidable.
 The outputs are direct feedthrough: they are computed from the inputs present
 when they are read.  The flight software carries its own model of the hardware
 (h_wheel, skew_angle), which may differ from the CmgArray's.  A law that cannot steer the array's
-number of gimbals (cmgphysics.steering.Law.max_redundancy) is refused when the parameters are applied.
+number of gimbals is refused, with the reason, when the parameters are applied.
 
 Sign convention: torque_cmd and torque_out are CMG output torques (dh/dt); the
 torque on the spacecraft is their negative.
@@ -87,12 +87,29 @@ def _description(geometry) -> str:
     return f"CMG steering law ({laws}) for the {geometry_text(geometry)}"
 
 
+def _law_table(geometry) -> tuple:
+    """The laws as the FMU's documentation lists them: code, name, source, the parameters each reads and
+    whether it steers this array."""
+    rows = []
+    for code, law in LAWS.items():
+        reads = ", ".join(p.name for p in PARAMETERS if law.name in p.laws) or "-"
+        limit = law.max_redundancy is not None and geometry.n - 3 > law.max_redundancy
+        rows.append((str(code) + (" (default)" if code == DEFAULT_LAW else ""), law.name, law.reference, reads,
+                     f"no: {law.limit}" if limit else "yes"))
+    return (("Steering laws", "The parameter law takes the code (an Integer; fmpy: --start-values law 8).",
+             ("code", "name", "source", "parameters it reads", "steers this array"), tuple(rows)),)
+
+
 class SteeringLaw(CmgSlave):
     GEOMETRY = DEFAULT_GEOMETRY
     _memory = _pending = None      #: a stateful law's memory: committed, and made by the last evaluation
     description = _description(DEFAULT_GEOMETRY)
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=0.01)
     INTERFACE = interface(DEFAULT_GEOMETRY)
+
+    @classmethod
+    def documentation_tables(cls) -> tuple:
+        return _law_table(cls.GEOMETRY)
 
     def configure(self):
         code = int(self.v["law"])

@@ -63,6 +63,14 @@ def test_documentation_is_bundled(all_fmu_paths, tmp_path):
         assert "Sign convention" in doc and "<table>" in doc
         # the array's FMUs say which array they are built for, with its table of units
         assert ("<h2>The array</h2>" in doc) == (model != "Spacecraft")
+        # written for a tool user who has only the .fmu: no module of cmgsim's, no link to the page itself,
+        # what a host gets for each call sequence, the laws by code where there are laws
+        assert not [w for w in ("cmgphysics", "orchestrator", "fmus.", "slave_for", "LAWS", "index.html") if w in doc]
+        assert "<h2>What a host gets</h2>" in doc and "fmi2DoStep is" not in doc and "fmi2Discard" in doc
+        assert ("<h2>Steering laws</h2>" in doc) == model.startswith("SteeringLaw")
+        if model.startswith("SteeringLaw"):
+            assert "<td>8 (default)</td><td>dsea</td>" in doc and "--start-values law 8" in doc
+        assert ("Tunable (a host may change them between steps" in doc) == (not model.startswith("CmgArray"))
 
 
 @pytest.mark.parametrize("model", ["CmgArray", "SteeringLaw", *ARRAY_MODELS])
@@ -631,17 +639,6 @@ def test_cmgsim_validate_runs_every_fmu_quietly(fmu_paths):
     rows = [line.split() for line in r.stdout.splitlines() if line.split()[:1] and line.split()[0] in fmu_paths]
     assert sorted(row[0] for row in rows) == sorted(fmu_paths) and all(row[2:4] == ["0", "ok"] for row in rows)
     assert "Warning" not in r.stdout + r.stderr      # every input the checks leave out was given
-
-
-def test_the_standalone_runs_release_pythonfmus_state_before_exit():
-    """`cmgsim validate` runs the FMUs through fmpy.simulate_fmu; pythonfmu's binary frees its interpreter
-    state twice at exit unless orchestrator.fmi's exit hook releases it first, so validate loads that
-    module (a crash seen once at the exit of this suite's validate run, after its table)."""
-    import subprocess
-    import sys
-    code = "import sys, orchestrator.validate; print('orchestrator.fmi' in sys.modules)"
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert r.stdout.strip() == "True", r.stdout + r.stderr
 
 
 def test_cmgsim_validate_array_runs_the_array_s_fmus(array_fmu_paths):

@@ -208,6 +208,19 @@ def test_readme_variable_tables_are_the_generated_ones(fmu_paths):
     assert block == tables_markdown(fmu_paths).strip("\n"), "run `cmgsim describe --readme README.md`"
 
 
+def test_readme_says_what_a_host_gets_as_the_state_machine_has_it():
+    from fmus.lifecycle import host_guide_markdown
+    from orchestrator.describe import HOST_END, HOST_START, generated_block
+    block = generated_block((ROOT / "README.md").read_text(), HOST_START, HOST_END)
+    assert block == host_guide_markdown(), "run `cmgsim describe --readme README.md`"
+
+
+def test_the_front_s_state_table_is_generated_from_the_registry():
+    """fmus/native/fmi2_lifecycle.h is fmus/lifecycle.py's table, as `python -m fmus.lifecycle` writes it."""
+    from fmus import lifecycle
+    assert lifecycle.HEADER.read_text(encoding="utf-8") == lifecycle.c_header(), "run `python -m fmus.lifecycle`"
+
+
 def test_ecospy_loads_with_the_tbb_from_pypi_alone(tmp_path):
     """ecospy's native library finds libtbb.so.12 from PyPI's tbb wheel, with no system package and no
     LD_LIBRARY_PATH set by hand; `cmgsim env` gives the `ecos` program that folder."""
