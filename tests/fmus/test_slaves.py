@@ -399,3 +399,44 @@ def test_an_ambiguous_target_is_refused_naming_the_variables(inputs, param, mess
     s.initialize()
     assert s.slave.do_step(0.0, 0.01) is False
     assert any(message in m for m in s.errors()), s.errors()
+
+
+# ------------------------------------------------------------------ the FMI state machine in the slave base
+#: the slave base's entry points, by the FMI function that reaches each (pythonfmu's binary calls them)
+ENTRY_POINTS = {
+    "fmi2SetupExperiment": lambda s: s.setup_experiment(0.0),
+    "fmi2EnterInitializationMode": lambda s: s.enter_initialization_mode(),
+    "fmi2ExitInitializationMode": lambda s: s.exit_initialization_mode(),
+    "fmi2Terminate": lambda s: s.terminate(),
+    "fmi2DoStep": lambda s: s.do_step(0.0, 0.01),
+    "fmi2GetReal": lambda s: s.get_real([0]),
+    "fmi2SetReal": lambda s: s.set_real([0], [0.0]),
+}
+
+
+def _in_state(cls, state):
+    s = cls(instance_name=f"gate-{state}")
+    steps = {"instantiated": 0, "initialization mode": 2, "step complete": 3, "terminated": 4}[state]
+    for call in ("fmi2SetupExperiment", "fmi2EnterInitializationMode", "fmi2ExitInitializationMode",
+                 "fmi2Terminate")[:steps]:
+        ENTRY_POINTS[call](s)
+    s._get_log_queue().clear()
+    return s
+
+
+@pytest.mark.parametrize("cls", [CmgArray, SteeringLaw, Spacecraft])
+def test_the_slave_base_refuses_what_the_state_machine_forbids(cls):
+    """Under pythonfmu's own binary (win64) the slave base is the only gate: each entry point checks the
+    table of fmus/lifecycle.py, logs the refusal at error level in its category and changes nothing
+    (do_step returns False, pythonfmu's fmi2Discard)."""
+    from fmus import lifecycle
+    for state in ("instantiated", "initialization mode", "step complete", "terminated"):
+        for call, enter in ENTRY_POINTS.items():
+            s = _in_state(cls, state)
+            result = enter(s)
+            log = [(m.status, m.category, m.msg) for m in s._get_log_queue()]
+            if state in lifecycle.ALLOWED[call]:
+                assert not [m for m in log if m[1] == lifecycle.REFUSED], (state, call, log)
+            else:
+                assert log == [(Fmi2Status.error, lifecycle.REFUSED, lifecycle.refusal(call, state))], (state, call)
+                assert s._phase == state and (call != "fmi2DoStep" or result is False)
