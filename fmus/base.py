@@ -792,6 +792,8 @@ class CmgSlave(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_to_bytes(state: dict) -> bytes:
+        if not isinstance(state, dict):      # never raise here (pythonfmu's fmi2Fatal): no state, no bytes
+            return b""
         payload = json.dumps(state).encode("utf-8")
         header = (f"{lifecycle.STATE_MAGIC} {lifecycle.STATE_FORMAT} {state.get('model', '-')} {state.get('guid') or '-'}"
                   f" {lifecycle.STATES.index(state['phase']) if 'phase' in state else 0} {len(payload)}\n")

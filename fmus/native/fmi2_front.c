@@ -389,27 +389,37 @@ static FrontState *front_state(Front *f, fmi2FMUstate state)
     return s;
 }
 
+/* *state becomes a front state holding pythonfmu's state `taken`, made by a call that returned status,
+ * taken in the state machine's state taken_in; a state given in *state (checked before the call) is
+ * overwritten, as FMI 2.0 says */
+static fmi2Status hand_out(Front *f, fmi2FMUstate *state, fmi2Status status, fmi2FMUstate taken, unsigned taken_in)
+{
+    if (status > fmi2Warning)
+        return status;
+    FrontState *s = *state ? (FrontState *)*state : calloc(1, sizeof *s);
+    if (!s) {
+        inner.FreeFMUstate(f->component, &taken);
+        return fmi2Error;
+    }
+    if (s->inner)
+        inner.FreeFMUstate(f->component, &s->inner);
+    s->tag = STATE_TAG;
+    s->state = taken_in;
+    s->inner = taken;
+    *state = s;
+    return status;
+}
+
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state)
 {
     BEGIN(c, GetFMUstate)
     NOT_NULL(state)
-    FrontState *s = *state ? front_state(f, *state) : calloc(1, sizeof *s);
-    if (!s)
+    if (*state && !front_state(f, *state))
         return fmi2Error;
     fmi2FMUstate taken = NULL;
+    unsigned now = f->state;
     fmi2Status status = finish(f, inner.GetFMUstate(f->component, &taken), 0);
-    if (status > fmi2Warning) {
-        if (!*state)
-            free(s);
-        return status;
-    }
-    if (s->inner)                               /* the state given is overwritten (FMI 2.0) */
-        inner.FreeFMUstate(f->component, &s->inner);
-    s->tag = STATE_TAG;
-    s->state = f->state;
-    s->inner = taken;
-    *state = s;
-    return status;
+    return hand_out(f, state, status, taken, now);
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state)
@@ -518,23 +528,11 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
         snprintf(message, sizeof message, "fmi2DeSerializeFMUstate: %s; the call is refused and changes nothing", why);
         return refuse(f, message);
     }
-    FrontState *s = *state ? front_state(f, *state) : calloc(1, sizeof *s);
-    if (!s)
+    if (*state && !front_state(f, *state))
         return fmi2Error;
     fmi2FMUstate taken = NULL;
     fmi2Status status = finish(f, inner.DeSerializeFMUstate(f->component, serializedState, size, &taken), 0);
-    if (status > fmi2Warning) {
-        if (!*state)
-            free(s);
-        return status;
-    }
-    if (s->inner)                               /* the state given is overwritten (FMI 2.0) */
-        inner.FreeFMUstate(f->component, &s->inner);
-    s->inner = taken;
-    s->tag = STATE_TAG;
-    s->state = taken_in;
-    *state = s;
-    return status;
+    return hand_out(f, state, status, taken, taken_in);
 }
 
 /* ------------------------------------------------------------------ the rest */
