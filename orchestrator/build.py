@@ -349,8 +349,8 @@ def _specs(models) -> list[FmuSpec]:
 
 
 #: what the FMUs lose without the front, and without the compiled kernels
-KEPT = ("these FMUs keep pythonfmu's binary, which reports no refusal before fmi2DoStep and logs nothing "
-        "without loggingOn")
+KEPT = ("these FMUs keep pythonfmu's binary, which reports no refusal before fmi2DoStep, logs nothing without "
+        "loggingOn and may abort a plain C or fmpy host at exit")
 KERNELS_KEPT = "these FMUs run the Python kernels only (the same results, several times slower per step)"
 #: the compiled kernels' source (fmus/kernels.py loads them); FMUs of a build without them still work
 KERNELS_SOURCE = ROOT / "fmus" / "native" / "kernels.c"
