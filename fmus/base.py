@@ -33,37 +33,40 @@ What this base adds to pythonfmu, once for every slave:
   they are read, so a direct-feedthrough output is right just after an input
   was set (what a Gauss-Seidel master needs);
 * full state save and restore, internal integrator state included, and its
-  JSON serialization (floats round-trip exactly);
+  serialization: a header line saying whose state it is, then JSON (floats round-trip exactly);
 * fast ``get_*``/``set_*``: every variable's values live in one flat buffer per
   type, the arrays of ``self.v`` being views of it, and a get or set indexes the
   buffer at positions worked out once per list of references (pythonfmu's own
   call one getter per scalar); a value reference of the wrong type or of no
-  variable is logged instead of raised;
+  variable is refused instead of raised;
 * the compiled kernels (fmus/kernels.py, fmus/native/kernels.c), where a slave
   binds them (:meth:`CmgSlave.bind_kernels`): then do_step and the evaluation of
   the outputs are one C call each, which repeats the hooks' Python operation for
   operation and declines, leaving the hooks to run, wherever they would do
   anything else (refuse a value, take a path not compiled);
-* input checks: a NaN or infinite input, or a parameter ``configure`` rejects,
-  is logged through the FMI logger (category logStatusError) naming the
-  variable and the value; the outputs become NaN and every later do_step
-  returns fmi2Discard.
+* the FMI 2.0 state machine (fmus/lifecycle.py): every entry point checks the instance's state,
+  and a call it does not allow is refused and changes nothing;
+* refusals: a non-finite value, a fixed parameter set after initialization, a bad value reference
+  and a serialized state that is not this FMU's are refused at the call that brings them, with
+  nothing changed; a tunable parameter set between steps is applied at once (``configure``), or
+  refused with the old value kept;
+* failures: a parameter ``configure`` rejects when initialization ends, or a state that becomes
+  non-finite, is logged naming the variable and the value, and the instance enters the error state
+  (its outputs NaN) or, during a step, step failed (its values those of the step's start).
 
 Status codes.  pythonfmu 0.7's C++ wrapper ignores what these methods return,
 except do_step's False, which gives fmi2Discard (with fmi2Terminated); a Python
 exception gives fmi2Fatal *and corrupts the instance* -- the wrapper releases
 the Python slave object while handling the exception and uses it again on the
-next call, which ends in heap corruption ("corrupted double-linked list" at
-process exit, seen here with fmpy).  It also passes no message to the host
-without loggingOn.  So no exception leaves these slaves: an error is logged at
-error level, remembered, and the outputs poisoned; the FMU's linux64 binary
-(fmus/native/fmi2_front.c, in front of pythonfmu's) turns a call during which
-the slave logged an error into fmi2Error and passes error messages to the host
-whatever loggingOn.  A refused parameter or input thus fails the first call that
-evaluates it -- fmi2ExitInitializationMode, or an fmi2GetXXX of an output
-before it -- and exitInitializationMode fails whenever the instance has failed
-before; a failing step stays fmi2Discard.  (Under pythonfmu's own binary, e.g.
-win64, only do_step's fmi2Discard tells, and the message needs loggingOn.)
+next call, which ends in heap corruption.  It also passes no message to the host
+without loggingOn.  So no exception leaves these slaves: a refusal is logged at
+error level in the category lifecycle.REFUSED, a failure at error level in
+logStatusError, and the FMU's linux64 binary (fmus/native/fmi2_front.c, in front
+of pythonfmu's) turns the first into fmi2Error with the state unchanged and the
+second into fmi2Error and the error state (fmi2Discard and step failed during
+fmi2DoStep), passing error messages to the host whatever loggingOn.  (Under
+pythonfmu's own binary, e.g. win64, only do_step's fmi2Discard tells, and the
+message needs loggingOn.)
 """
 from __future__ import annotations
 
@@ -194,8 +197,8 @@ def _number(x) -> str:
 def interface_table(interface) -> list[dict]:
     """The interface as rows (for documentation and README tables)."""
     return [dict(name=v.name + ("" if not v.shape else "[" + ",".join(str(s) for s in v.shape) + "]"),
-                 causality=v.causality + (", tunable" if v.tunable else ""), type=v.kind, unit=v.unit, start=v.start, range=v.interval,
-                 description=v.full_description)
+                 causality=v.causality + (", tunable" if v.tunable else ""), type=v.kind, unit=v.unit,
+                 start=v.start, range=v.interval, description=v.full_description)
             for v in interface]
 
 
