@@ -19,6 +19,9 @@ singularity and raises :class:`numpy.linalg.LinAlgError` at an exactly singular
 matrix, as ``numpy.linalg.solve`` does.  The extended Jacobian of law 3 (4 x 4 on the CMG pyramid) is
 solved by Gaussian elimination (:func:`solve_det`) and its condition number taken from
 :func:`singular_values` (one-sided Jacobi), written with explicit loops that the compiled kernels repeat.
+The eigen-decomposition of a symmetric 2 x 2 or 3 x 3 matrix (SDA's and DSEA's F F^T) is
+:func:`symmetric_eigen` (cyclic Jacobi rotations), also repeated by the compiled kernels, where numpy's
+LAPACK ``eigh`` would give last bits that differ between CPUs.
 """
 from __future__ import annotations
 
@@ -219,3 +222,53 @@ def singular_values(A: Matrix) -> Vector:
             acc = acc + x * x
         out.append(math.sqrt(acc))
     return sorted(out, reverse=True)
+
+
+def symmetric_eigen(A: Matrix) -> tuple[Vector, Matrix]:
+    """(d, V): the eigenvalues of a small symmetric matrix, largest first, and their unit eigenvectors,
+    V[j] the vector of d[j] (A V[j] = d[j] V[j]); by cyclic Jacobi rotations (two-sided, Golub and Van Loan,
+    Matrix Computations, 4th ed., section 8.5.3), which kernels.c repeats operation for operation.
+
+    Each sweep visits the pairs (p, q) in the order (0, 1), (0, 2), ..., (1, 2), ...; a pair counts as
+    diagonal once |a_pq| <= JACOBI_TOL sqrt(|a_pp a_qq|) (for a Gram matrix J J^T that is the rule of
+    :func:`singular_values` on the rows of J: a_pq = r_p . r_q), and is otherwise rotated so that a_pq = 0.
+    The sweeps stop at the first that rotates nothing, or after JACOBI_SWEEPS (a 3 x 3 takes 3 to 5).
+    Equal eigenvalues keep the order of the diagonal they end on (a stable sort), and the sign of each
+    vector is the one the rotations leave (nothing downstream depends on it: SDA and DSEA use u_j u_j^T
+    and (u_j . tau)^2).  Only the upper triangle of A is read.  The accuracy is LAPACK's (an eigenvalue
+    within a few eps |A| of the exact one, tests/physics/test_linalg.py), but the last bits are these
+    operations', the same on every machine."""
+    m = len(A)
+    a = [[float(A[min(i, j)][max(i, j)]) for j in range(m)] for i in range(m)]
+    V = [[float(i == j) for j in range(m)] for i in range(m)]       # V[k][j]: component k of vector j
+    for _ in range(JACOBI_SWEEPS):
+        rotated = False
+        for p in range(m - 1):
+            for q in range(p + 1, m):
+                apq = a[p][q]
+                if abs(apq) <= JACOBI_TOL * math.sqrt(abs(a[p][p] * a[q][q])):
+                    continue
+                rotated = True
+                zeta = (a[q][q] - a[p][p]) / (2.0 * apq)
+                if abs(zeta) > 1e150:       # zeta^2 would overflow: t = 1 / (2 zeta) to first order
+                    t = 0.5 / zeta
+                else:
+                    t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                s = c * t
+                a[p][p] = a[p][p] - t * apq
+                a[q][q] = a[q][q] + t * apq
+                a[p][q] = a[q][p] = 0.0
+                for r in range(m):
+                    if r != p and r != q:
+                        x, y = a[r][p], a[r][q]
+                        a[r][p] = a[p][r] = c * x - s * y
+                        a[r][q] = a[q][r] = s * x + c * y
+                for row in V:
+                    x, y = row[p], row[q]
+                    row[p] = c * x - s * y
+                    row[q] = s * x + c * y
+        if not rotated:
+            break
+    order = sorted(range(m), key=lambda j: -a[j][j])
+    return [a[j][j] for j in order], [[V[k][j] for k in range(m)] for j in order]
