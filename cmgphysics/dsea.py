@@ -56,15 +56,21 @@ withholds so much torque near every singularity that DSEA meets the steering ben
 of them, and 0.05 (the best of sweeps/dsea_tuning.toml) in 97.6 %, the best of every law measured
 (docs/steering_benchmark.md); the rate limit then bounds the primary rates.  Set 0.25 to reproduce
 the paper.
+
+Arithmetic.  Everything below is plain floats (lists), the eigen-decomposition of F F^T included
+(:func:`cmgphysics.linalg.symmetric_eigen`, cyclic Jacobi), in an order of operations that the FMUs'
+compiled kernels (fmus/native/kernels.c) repeat, so that the law gives the same doubles on every
+machine: numpy's LAPACK ``eigh`` and BLAS reductions choose their kernels by CPU.  Squares are x * x and
+the sums are written out as loops; the comments name where kernels.c must follow.
 """
 from __future__ import annotations
 
 import functools
 import math
 from dataclasses import dataclass
+from operator import mul
 
-import numpy as np
-
+from . import linalg
 from .kinematics import RotorArray
 from .singularity import sign_patterns
 
@@ -89,84 +95,131 @@ def damping(s_m: float, sv_min: float, eta: float) -> float:
     return sv_min ** 2 * math.exp(eta * (sv_min ** 2 - s_m ** 2))
 
 
-def filtered_inverse(F: np.ndarray, sv_min: float, eta: float):
-    """(F°, U, S): F° = F^T (F F^T + alpha u_m u_m^T)^-1 (eqs. 39-40), with the left singular vectors
-    U of F (columns) and its singular values S, largest first, from the eigenvalues of F F^T."""
-    ev, U = np.linalg.eigh(F @ F.T)
-    ev, U = np.maximum(ev[::-1], 0.0), U[:, ::-1]
-    S = np.sqrt(ev)
-    shifted = ev.copy()
-    shifted[-1] += damping(float(S[-1]), sv_min, eta)
-    inv = np.divide(1.0, shifted, out=np.zeros_like(shifted), where=shifted > 1e-300)
-    return F.T @ ((U * inv) @ U.T), U, S
+def filtered_inverse(F: list, sv_min: float, eta: float) -> tuple[list, list, list]:
+    """(F°, U, S): F° = F^T (F F^T + alpha u_m u_m^T)^-1 = F^T U diag(1/(s_j^2 [+ alpha])) U^T (eqs. 39-40)
+    as n rows of m, with the left singular vectors U of F (U[j] = u_j) and its singular values S, largest
+    first, from the eigen-decomposition of F F^T (plain floats; F a list of m rows).  An eigenvalue that
+    rounds below zero counts as zero, and a direction whose shifted value is at most 1e-300 is left out
+    of the inverse (a zero column of F: no rate can act along it)."""
+    d, U = linalg.symmetric_eigen(linalg.gram(F))
+    m = len(d)
+    ev = [max(x, 0.0) for x in d]
+    S = [math.sqrt(x) for x in ev]
+    shifted = list(ev)
+    shifted[-1] = shifted[-1] + damping(S[-1], sv_min, eta)
+    inv = [1.0 / x if x > 1e-300 else 0.0 for x in shifted]
+    P = [[0.0] * m for _ in range(m)]           # U diag(inv) U^T, summed over j in order
+    for r in range(m):
+        for c in range(m):
+            acc = 0.0
+            for j in range(m):
+                acc = acc + U[j][r] * inv[j] * U[j][c]
+            P[r][c] = acc
+    Fo = []                                     # F^T P, summed over the rows of F in order
+    for k in range(len(F[0])):
+        row = []
+        for c in range(m):
+            acc = 0.0
+            for r in range(m):
+                acc = acc + F[r][k] * P[r][c]
+            row.append(acc)
+        Fo.append(row)
+    return Fo, U, S
 
 
 def tracking_defect(U, S, tau_hat, sv_acp: float, eta: float) -> float:
     """1 - delta_track = sqrt(sum_j (1 - z_j)^2 (u_j . tauhat)^2), eqs. 24-26 (0 far from singular)."""
-    kappa = sv_acp ** 2 * np.exp(eta * (sv_acp ** 2 - S ** 2))
-    z = S ** 2 / (S ** 2 + kappa)
-    return float(np.sqrt(np.sum(((1.0 - z) * (U.T @ tau_hat)) ** 2)))
+    terms = []
+    for u, s in zip(U, S):
+        s2 = s * s
+        kappa = sv_acp ** 2 * math.exp(eta * (sv_acp ** 2 - s2))       # eq. 26
+        x = (1.0 - s2 / (s2 + kappa)) * sum(map(mul, u, tau_hat))        # (1 - z_j) (u_j . tauhat), eq. 25
+        terms.append(x * x)
+    return math.sqrt(sum(terms))
 
 
-#: the 2^k sign patterns of k anti-saturated gimbals (cached: the steering's per-step path); their
-#: order is Algorithm 1's (first all +1, the first gimbal the most significant, -1 for a set bit)
-_patterns = functools.lru_cache(maxsize=None)(sign_patterns)
+#: the 2^k sign patterns of k anti-saturated gimbals as tuples (cached: the steering's per-step path);
+#: their order is Algorithm 1's (first all +1, the first gimbal the most significant, -1 for a set bit)
+@functools.lru_cache(maxsize=None)
+def _patterns(k: int) -> tuple:
+    return tuple(map(tuple, sign_patterns(k).tolist()))
 
 
-def _escape_axes(array: RotorArray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(unit(tau x g_i) as columns, g_i . tau); for the planar analog (no axes) g = out of the plane."""
+def _escape_axis(array: RotorArray, tau: list, i: int) -> tuple[list, float]:
+    """(unit(tau x g_i), g_i . tau); for the planar analog (no axes) g = out of the plane.  Where tau is
+    along g_i the axis is taken as zero (RA|gs_i| of eq. 47 vanishes there too)."""
     if array.axes is None:              # planar arm: tau x z = (tau_y, -tau_x), g . tau = 0
-        d = np.array([tau[1], -tau[0]])
-        return np.repeat((d / math.hypot(*d))[:, None], array.n, axis=1), np.zeros(array.n)
-    g0, g1, g2 = array.axes
-    t0, t1, t2 = tau
-    c = np.array([t1 * g2 - t2 * g1, t2 * g0 - t0 * g2, t0 * g1 - t1 * g0])
-    return c / np.sqrt((c * c).sum(axis=0)), t0 * g0 + t1 * g1 + t2 * g2
+        c, g_tau = [tau[1], -tau[0]], 0.0
+    else:
+        g0, g1, g2 = array.axes[:, i].tolist()
+        t0, t1, t2 = tau
+        c, g_tau = [t1 * g2 - t2 * g1, t2 * g0 - t0 * g2, t0 * g1 - t1 * g0], t0 * g0 + t1 * g1 + t2 * g2
+    size = math.sqrt(sum(x * x for x in c))
+    return ([x / size for x in c] if size > 0.0 else [0.0] * len(c)), g_tau
+
+
+def _torque_norm(signs, ra: list) -> float:
+    """|sum_i signs_i ra_i| (eqs. 52-53), the sum over the gimbals in order."""
+    out = []
+    for c in range(len(ra[0])):
+        acc = 0.0
+        for th, r in zip(signs, ra):
+            acc = acc + th * r[c]
+        out.append(acc * acc)
+    return math.sqrt(sum(out))
 
 
 def secondary_rates(array: RotorArray, sigma, tau, U, S, h: float, memory: DseaMemory, p) -> tuple:
-    """(gs, new memory): DSEA's secondary gimbal rates (eqs. 45-53, Algorithms 1-2).
+    """(gs, new memory): DSEA's secondary gimbal rates (eqs. 45-53, Algorithms 1-2), gs a list.
 
     ``p``: the law parameters (:class:`cmgphysics.steering.SteeringParams`: dsea_sv_acp, sda_eta,
     dsea_d0, dsea_tau_min, dsea_tau_max, dsea_zeta).  A memory of another length (the set of
     working gimbals changed) counts as none.
     """
     n = array.n
-    tau = np.asarray(tau, dtype=float)
-    tn = math.sqrt(float(tau @ tau))
-    hhat = array.element_directions(sigma)
-    proj = tau @ hhat                                      # h_i . tau (unit h_i)
-    anti = np.flatnonzero(proj < -1e-12 * tn)              # eq. 51 (beyond rounding)
-    if tn < p.dsea_tau_min or anti.size == 0:
-        return np.zeros(n), DseaMemory()
+    tau = [float(x) for x in tau]
+    tn = math.sqrt(sum(map(mul, tau, tau)))
+    proj = []                                              # h_i . tau (unit h_i)
+    for (_, a, b), s in zip(array._elements, sigma):
+        c, sn = math.cos(s), math.sin(s)
+        proj.append(sum(map(mul, tau, [x * c + y * sn for x, y in zip(a, b)])))
+    anti = [i for i in range(n) if proj[i] < -1e-12 * tn]  # eq. 51 (beyond rounding)
+    if tn < p.dsea_tau_min or not anti:
+        return [0.0] * n, DseaMemory()
     try:
         scale = p.dsea_d0 * (tn / p.dsea_tau_max) ** p.dsea_zeta / (tn ** 3 + p.dsea_tau_min ** 3)
     except OverflowError:       # a float power beyond 1.8e308 raises instead of giving inf
         raise FloatingPointError(f"DSEA's escape term (eq. 46) overflows for a torque request of "
                                  f"{tn:.3g} N.m (|tau|^3 or (|tau|/tau_max)^zeta beyond 1.8e308)") from None
-    defect = tracking_defect(U, S, tau / tn, p.dsea_sv_acp, p.sda_eta) * tn
-    mag = scale * proj[anti] ** 2 * defect                 # eq. 46 (written without unit vectors)
-    axes, g_tau = _escape_axes(array, tau)
-    ra = (h * scale * tn * (tn ** 2 - g_tau[anti] ** 2)) * axes[:, anti]       # eq. 47 x the axis
-    k = anti.size
-    patterns = _patterns(k)
-    torques = patterns @ ra.T
-    costs = np.sqrt((torques * torques).sum(axis=1))       # eqs. 52-53
-    best = int(np.argmin(costs))                           # the first minimum, as Algorithm 1
-    theta = patterns[best]
+    defect = tracking_defect(U, S, [x / tn for x in tau], p.dsea_sv_acp, p.sda_eta) * tn
+    mag = [scale * (proj[i] * proj[i]) * defect for i in anti]     # eq. 46 (written without unit vectors)
+    ra = []                                                # RA|gs_i| unit(tau x g_i), eq. 47
+    for i in anti:
+        axis, g_tau = _escape_axis(array, tau, i)
+        k = h * scale * tn * (tn * tn - g_tau * g_tau)
+        ra.append([k * x for x in axis])
+    best, best_cost = 0, math.inf                          # the first minimum, as Algorithm 1
+    for index, signs in enumerate(_patterns(len(anti))):
+        cost = _torque_norm(signs, ra)                     # eqs. 52-53
+        if index == 0 or cost < best_cost:
+            best, best_cost = index, cost
+    theta = list(_patterns(len(anti))[best])
     known = len(memory.theta) == n
-    prev_theta = np.array(memory.theta) if known else np.zeros(n)
-    prev_gs = np.array(memory.gs) if known else np.zeros(n)
-    if np.array_equal(np.flatnonzero(prev_theta), anti) and \
-            abs(costs[best] - float(np.linalg.norm(prev_theta[anti] @ ra.T))) < p.dsea_tau_min:
-        theta = prev_theta[anti]                           # Algorithm 2: keep the previous signs
+    prev_theta = list(memory.theta) if known else [0.0] * n
+    prev_gs = list(memory.gs) if known else [0.0] * n
+    if [i for i in range(n) if prev_theta[i] != 0.0] == anti and \
+            abs(best_cost - _torque_norm([prev_theta[i] for i in anti], ra)) < p.dsea_tau_min:
+        theta = [prev_theta[i] for i in anti]              # Algorithm 2: keep the previous signs
     else:
-        trial = np.zeros(n)
-        trial[anti] = theta * mag
-        if not np.linalg.norm(trial - prev_gs) < np.linalg.norm(trial + prev_gs):
-            theta = -theta
-    gs = np.zeros(n)
-    gs[anti] = theta * mag
-    full = np.zeros(n)
-    full[anti] = theta
-    return gs, DseaMemory(tuple(full.tolist()), tuple(gs.tolist()))
+        trial = [0.0] * n
+        for th, x, i in zip(theta, mag, anti):
+            trial[i] = th * x
+        closer = sum((x - y) * (x - y) for x, y in zip(trial, prev_gs))   # |trial - prev_gs|^2
+        away = sum((x + y) * (x + y) for x, y in zip(trial, prev_gs))     # |trial + prev_gs|^2
+        if not closer < away:
+            theta = [-th for th in theta]
+    gs, full = [0.0] * n, [0.0] * n
+    for th, x, i in zip(theta, mag, anti):
+        gs[i] = th * x
+        full[i] = th
+    return gs, DseaMemory(tuple(full), tuple(gs))

@@ -468,24 +468,24 @@ def local_gradient(J, tau, state: SteeringState):
 def sda_inverse(J, tau, state: SteeringState):
     """Singular direction avoidance (Ford and Hall 2000; Valk et al. 2018, eqs. 39-40): only the
     smallest singular value of J / h is damped, so the torque error lies along u_m alone
-    (cmgphysics.dsea)."""
+    (cmgphysics.dsea; plain floats)."""
     F, h = normalized_jacobian(J, state.array)
-    Fo = dsea.filtered_inverse(np.array(F), state.params.sda_sv_min, state.params.sda_eta)[0]
-    return Fo @ np.asarray(tau) / h
+    Fo = dsea.filtered_inverse(F, state.params.sda_sv_min, state.params.sda_eta)[0]
+    return [x / h for x in linalg.matvec(Fo, tau)]
 
 
 def dsea_law(J, tau, state: SteeringState):
     """Directional singularity escape and avoidance (Valk, Berry and Vallery 2018, eq. 38):
     sigma_dot = F° tau / h + (I - F° F) gs, the SDA inverse plus secondary rates gs on the
-    anti-saturated gimbals whose signs keep a memory between updates (cmgphysics.dsea)."""
+    anti-saturated gimbals whose signs keep a memory between updates (cmgphysics.dsea; plain floats)."""
     F, h = normalized_jacobian(J, state.array)
-    F = np.array(F)
     p = state.params
     Fo, U, S = dsea.filtered_inverse(F, p.sda_sv_min, p.sda_eta)
-    gs, memory = dsea.secondary_rates(state.array, state.sigma, tau, U, S, h,
+    gs, memory = dsea.secondary_rates(state.array, state.sigma.tolist(), tau, U, S, h,
                                       dsea.DseaMemory.from_dict(state.memory), p)
     state.memory_next = memory.as_dict()
-    return Fo @ np.asarray(tau) / h + gs - Fo @ (F @ gs)
+    back = linalg.matvec(Fo, linalg.matvec(F, gs))      # F° F gs
+    return [x / h + g - y for x, g, y in zip(linalg.matvec(Fo, tau), gs, back)]
 
 
 @dataclass(frozen=True)
