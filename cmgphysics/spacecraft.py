@@ -143,7 +143,9 @@ def lyapunov(beta_err, omega, I, k: float = 1.0) -> float:
     b0, b1, b2, b3 = _floats(beta_err)
     w = _floats(omega)
     Iw = [sum(a * x for a, x in zip(row, w)) for row in _floats(I)]
-    return k * ((b0 - 1.0) ** 2 + b1 * b1 + b2 * b2 + b3 * b3) + 0.5 * sum(a * x for a, x in zip(w, Iw))
+    e0 = b0 - 1.0       # squared as e0 * e0: C compilers turn pow(x, 2.0) into x * x, which libm's pow
+    #                     (Python's **) misses by an ulp for about 1 x in 1000 (fmus/native/kernels.c repeats V)
+    return k * (e0 * e0 + b1 * b1 + b2 * b2 + b3 * b3) + 0.5 * sum(a * x for a, x in zip(w, Iw))
 
 
 def control_torque(beta_err, omega, k: float, K) -> np.ndarray:

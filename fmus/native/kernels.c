@@ -4,7 +4,9 @@
  * with the same libm functions (cos, sin, exp, pow, atan2, sqrt), so that compiled with
  * -ffp-contract=off (no fused multiply-add, orchestrator/build.py) it gives the same doubles, bit for
  * bit, as the Python form (tests/fmus/test_kernels.py runs both on the shipped scenarios).  Where the
- * Python sums with sum(), py_sum adds as the loading CPython's sum() does.  The Python kernels stay the one readable source of the physics;
+ * Python sums with sum(), py_sum adds as the loading CPython's sum() does.  A square is x * x on both
+ * sides: a C compiler makes pow(x, 2.0) x * x, which Python's x ** 2 (libm's pow) misses by an ulp for
+ * about one x in a thousand.  The Python kernels stay the one readable source of the physics;
  * the comments name them, and their docstrings the equations.
  *
  * Each slave has two entry points, given its context alone (one pointer: ctypes converts nothing
@@ -463,10 +465,10 @@ static void lyapunov_law(const double *target, const double *q, const double *w,
 static void lyapunov_and_angle(const double *inertia, double k, const double *qe, const double *w, double *V,
                                double *angle)
 {
-    double Iw[3];
+    double Iw[3], e0 = qe[0] - 1.0;
     for (int r = 0; r < 3; r++)
         Iw[r] = py_dot(inertia + 3 * r, 1, w, 1, 3);
-    *V = k * (pow(qe[0] - 1.0, 2.0) + qe[1] * qe[1] + qe[2] * qe[2] + qe[3] * qe[3]) + 0.5 * py_dot(w, 1, Iw, 1, 3);
+    *V = k * (e0 * e0 + qe[1] * qe[1] + qe[2] * qe[2] + qe[3] * qe[3]) + 0.5 * py_dot(w, 1, Iw, 1, 3);
     *angle = 2.0 * atan2(norm(qe + 1, 3), fabs(qe[0]));
 }
 
