@@ -60,8 +60,9 @@ the paper.
 Arithmetic.  Everything below is plain floats (lists), the eigen-decomposition of F F^T included
 (:func:`cmgphysics.linalg.symmetric_eigen`, cyclic Jacobi), in an order of operations that the FMUs'
 compiled kernels (fmus/native/kernels.c) repeat, so that the law gives the same doubles on every
-machine: numpy's LAPACK ``eigh`` and BLAS reductions choose their kernels by CPU.  Squares are x * x and
-the sums are written out as loops; the comments name where kernels.c must follow.
+machine: numpy's LAPACK ``eigh`` and BLAS reductions choose their kernels by CPU.  Squares are x * x
+(never x ** 2, libm's pow, which a C compiler replaces by x * x) and the sums are written out as loops or
+sum(), in kernels.c's order.
 """
 from __future__ import annotations
 
@@ -90,24 +91,31 @@ class DseaMemory:
         return cls(tuple(d["theta"]), tuple(d["gs"])) if d else cls()
 
 
+#: a shifted eigenvalue of F F^T at most this leaves its direction out of the filtered inverse (a zero
+#: column space: no rate acts along it)
+INVERSE_FLOOR = 1e-300
+#: gimbal i is anti-saturated (eq. 51) where h_i . tau < -ANTI_SATURATION_REL |tau| (beyond rounding)
+ANTI_SATURATION_REL = 1e-12
+
+
 def damping(s_m: float, sv_min: float, eta: float) -> float:
     """alpha = sv_min^2 exp(eta (sv_min^2 - s_m^2)), Valk et al. eq. 40 (their sigma_min)."""
-    return sv_min ** 2 * math.exp(eta * (sv_min ** 2 - s_m ** 2))
+    return sv_min * sv_min * math.exp(eta * (sv_min * sv_min - s_m * s_m))
 
 
 def filtered_inverse(F: list, sv_min: float, eta: float) -> tuple[list, list, list]:
     """(F°, U, S): F° = F^T (F F^T + alpha u_m u_m^T)^-1 = F^T U diag(1/(s_j^2 [+ alpha])) U^T (eqs. 39-40)
     as n rows of m, with the left singular vectors U of F (U[j] = u_j) and its singular values S, largest
     first, from the eigen-decomposition of F F^T (plain floats; F a list of m rows).  An eigenvalue that
-    rounds below zero counts as zero, and a direction whose shifted value is at most 1e-300 is left out
-    of the inverse (a zero column of F: no rate can act along it)."""
+    rounds below zero counts as zero, and a direction whose shifted value is at most INVERSE_FLOOR is left
+    out of the inverse."""
     d, U = linalg.symmetric_eigen(linalg.gram(F))
     m = len(d)
     ev = [max(x, 0.0) for x in d]
     S = [math.sqrt(x) for x in ev]
     shifted = list(ev)
     shifted[-1] = shifted[-1] + damping(S[-1], sv_min, eta)
-    inv = [1.0 / x if x > 1e-300 else 0.0 for x in shifted]
+    inv = [1.0 / x if x > INVERSE_FLOOR else 0.0 for x in shifted]
     P = [[0.0] * m for _ in range(m)]           # U diag(inv) U^T, summed over j in order
     for r in range(m):
         for c in range(m):
@@ -132,7 +140,7 @@ def tracking_defect(U, S, tau_hat, sv_acp: float, eta: float) -> float:
     terms = []
     for u, s in zip(U, S):
         s2 = s * s
-        kappa = sv_acp ** 2 * math.exp(eta * (sv_acp ** 2 - s2))       # eq. 26
+        kappa = sv_acp * sv_acp * math.exp(eta * (sv_acp * sv_acp - s2))     # eq. 26
         x = (1.0 - s2 / (s2 + kappa)) * sum(map(mul, u, tau_hat))        # (1 - z_j) (u_j . tauhat), eq. 25
         terms.append(x * x)
     return math.sqrt(sum(terms))
@@ -183,7 +191,7 @@ def secondary_rates(array: RotorArray, sigma, tau, U, S, h: float, memory: DseaM
     for (_, a, b), s in zip(array._elements, sigma):
         c, sn = math.cos(s), math.sin(s)
         proj.append(sum(map(mul, tau, [x * c + y * sn for x, y in zip(a, b)])))
-    anti = [i for i in range(n) if proj[i] < -1e-12 * tn]  # eq. 51 (beyond rounding)
+    anti = [i for i in range(n) if proj[i] < -ANTI_SATURATION_REL * tn]      # eq. 51
     if tn < p.dsea_tau_min or not anti:
         return [0.0] * n, DseaMemory()
     try:

@@ -54,18 +54,19 @@ class SpacecraftCtx(ctypes.Structure):
 
 
 #: the steering parameters the compiled laws read (cmgphysics.steering.SteeringParams)
-LAW_PARAMETERS = ("rate_norm_max", "C", "p", "alpha0", "mu", "gsr_eps0", "gsr_omega", "gradient_gain", "ej_gain")
+LAW_PARAMETERS = ("rate_norm_max", "C", "p", "alpha0", "mu", "gsr_eps0", "gsr_omega", "gradient_gain", "ej_gain",
+                  "sda_sv_min", "sda_eta", "dsea_sv_acp", "dsea_d0", "dsea_tau_min", "dsea_tau_max", "dsea_zeta")
 
 
 class Law(ctypes.Structure):
     _fields_ = [("law", ctypes.c_long), *((name, ctypes.c_double) for name in LAW_PARAMETERS), ("gsr_phase", _D),
-                ("odsr_weights", _D)]
+                ("odsr_weights", _D), ("gimbal_axes", _D)]
 
 
 class SteerCtx(ctypes.Structure):
     _fields_ = [*_TIME, ("n", ctypes.c_long), ("w", _D), ("a", _D), ("b", _D), ("law", Law),
                 ("torque_cmd", _D), ("angle", _D), ("failed", _B),
-                ("rate_cmd", _D), ("m", _D), ("det_je", _D), ("torque_out", _D)]
+                ("rate_cmd", _D), ("m", _D), ("det_je", _D), ("torque_out", _D), ("memory", _D)]
 
 
 class RefCtx(ctypes.Structure):
@@ -78,9 +79,10 @@ class RefCtx(ctypes.Structure):
 
 
 #: the laws kernels.c compiles, by their codes in cmgphysics.steering.LAWS (pseudoinverse, sr_inverse,
-#: gsr_inverse, extended_jacobian, scaled_null_motion, local_gradient, odsr), which kernels.c's LAW_ names repeat (a test holds the three to
-#: one another; the Spacecraft's FMU does not import the steering laws to read them); the others run in Python
-COMPILED_LAWS = frozenset({0, 1, 2, 3, 4, 5, 7})
+#: gsr_inverse, extended_jacobian, scaled_null_motion, local_gradient, sda, odsr, dsea: every law), which
+#: kernels.c's LAW_ names repeat (a test holds the three to one another; the Spacecraft's FMU does not import
+#: the steering laws to read them)
+COMPILED_LAWS = frozenset({0, 1, 2, 3, 4, 5, 6, 7, 8})
 ODSR = 7
 
 #: the kernels of each context: <slave>_outputs(ctx) and <slave>_step(ctx) (kernels.c)
@@ -165,15 +167,53 @@ def array_fields(array) -> tuple[dict, list]:
     return dict(n=array.n, w=pointer(w), a=pointer(a), b=pointer(b)), [w, a, b]
 
 
-def law_struct(code: int, params, n: int) -> tuple[Law, list]:
-    """The Law of a compiled law's code and its cmgphysics.steering.SteeringParams for n gimbals, and the
-    arrays made for it; ValueError where o-DSR's weights are not n (as steering.odsr_inverse says)."""
+def law_struct(code: int, params, array) -> tuple[Law, list]:
+    """The Law of a compiled law's code and its cmgphysics.steering.SteeringParams for a
+    cmgphysics.kinematics.RotorArray, and the arrays made for it; ValueError where o-DSR's weights are not
+    one per gimbal (as steering.odsr_inverse says)."""
+    n = array.n
     phase = floats(params.gsr_phase)
     weights = floats(params.odsr_weights or (1.0,) * n) if code == ODSR else np.ones(n)
     if weights.size != n:
         raise ValueError(f"odsr_weights has {weights.size} values for {n} gimbals")
+    axes = None if array.axes is None else floats(array.axes.T)      # the planar analog has none: DSEA declines
     return Law(law=code, gsr_phase=pointer(phase), odsr_weights=pointer(weights),
-               **{name: float(getattr(params, name)) for name in LAW_PARAMETERS}), [phase, weights]
+               gimbal_axes=None if axes is None else pointer(axes),
+               **{name: float(getattr(params, name)) for name in LAW_PARAMETERS}), [phase, weights, axes]
+
+
+def memory_size(n: int) -> int:
+    """The doubles of one DSEA memory (cmgphysics.dsea.DseaMemory) of n gimbals as kernels.c holds it:
+    its length (the gimbals it is for, 0: none), then theta and gs, n places each."""
+    return 1 + 2 * n
+
+
+def memory_buffer(n: int) -> np.ndarray:
+    """SteerCtx.memory of n gimbals: the committed memory, then the one the last evaluation made (none)."""
+    return np.zeros(2 * memory_size(n))
+
+
+def read_memory(buffer: np.ndarray, slot: int) -> dict | None:
+    """The memory in slot 0 (committed) or 1 (made by the last evaluation) of a :func:`memory_buffer`, as
+    cmgphysics.steering.steer takes and gives it (None: none)."""
+    n = (buffer.size // 2 - 1) // 2
+    base = slot * memory_size(n)
+    k = int(buffer[base])
+    if k == 0:
+        return None
+    return {"theta": buffer[base + 1:base + 1 + k].tolist(), "gs": buffer[base + 1 + n:base + 1 + n + k].tolist()}
+
+
+def write_memory(buffer: np.ndarray, slot: int, memory: dict | None):
+    """Inverse of :func:`read_memory`; a memory of k < n gimbals (some failed) takes the first k places."""
+    n = (buffer.size // 2 - 1) // 2
+    base = slot * memory_size(n)
+    buffer[base:base + memory_size(n)] = 0.0
+    theta, gs = (memory["theta"], memory["gs"]) if memory else ((), ())
+    k = len(theta)
+    buffer[base] = k
+    buffer[base + 1:base + 1 + k] = theta
+    buffer[base + 1 + n:base + 1 + n + k] = gs
 
 
 class ReferenceKernels:
@@ -194,7 +234,7 @@ class ReferenceKernels:
         out = {name: np.zeros((rows, size)) for name, size in sizes.items()}
         state = floats(y).copy()
         fields, keep = array_fields(array)
-        law, keep_law = law_struct(code, params, n)
+        law, keep_law = law_struct(code, params, array)
         given = {name: floats(v) for name, v in arrays.items()}
         field_of = {"sigma_dot": "rate", "torque_cmd": "tau", "torque_out": "hdot"}     # kernels.c's names
         ctx = RefCtx(nsteps=nsteps, every=every, dt=dt, law=law, k=float(k), y=pointer(state), **fields,

@@ -13,11 +13,15 @@
  * else), which begins with the call's time t and step dt: <slave>_outputs, its compute_outputs at t,
  * and <slave>_step, the whole of its do_step from t (advance, the check that the state stayed finite,
  * then the outputs at t + dt).  Each returns OK once it has written its results, or DECLINED having
- * written nothing (except t): the slave's base (fmus/base.py) then runs the Python hooks, which raise
- * the error with its message (a non-finite input or state, a singular matrix, an overflow) or take a
- * path not compiled here (failed gimbals, a commanded target, the laws that use numpy's LAPACK: 6 and 8,
- * and 3 on more than four gimbals or where its J_e needs the least-squares solution).  So a compiled step
- * never differs from a Python one in what it reports.  The constants the Python names (linalg.JACOBI_TOL,
+ * written nothing (except t, and the SteeringLaw's DSEA memory advanced as its Python step advances it
+ * again): the slave's base (fmus/base.py) then runs the Python hooks, which raise the error with its
+ * message (a non-finite input or state, a singular matrix, an overflow) or take a path not compiled here:
+ * failed gimbals, a commanded target, and the paths that still use numpy's LAPACK, which the default
+ * configuration does not reach: law 3 on more than four gimbals (an SVD basis of the null space) or where
+ * its J_e needs the least-squares solution (lstsq), and the pseudoinverse solution where J J^T is exactly
+ * singular (lstsq: laws 0, 3 on three gimbals, 4 and 5; law 5's projector then takes pinv).  So a compiled
+ * step never differs from a Python one in what it reports.  (One LAPACK result is an input here: the
+ * Spacecraft's I^-1, numpy's inv once per configuration, exact for a diagonal I such as the default.)  The constants the Python names (linalg.JACOBI_TOL,
  * steering.JE_COND_MAX, ...) are #defines here, which tests/fmus/test_kernels.py holds to them.
  */
 #include <math.h>
@@ -280,6 +284,70 @@ static int singular_value_range(const double *A, long m, long n, double *big, do
             *big = acc;
         if (j == 0 || acc < *small)
             *small = acc;
+    }
+    return OK;
+}
+
+/* linalg.symmetric_eigen of an m x m symmetric matrix (m <= 3), row-major (its upper triangle read): the
+ * eigenvalues d, largest first, and the unit vectors U (U[3 j + k]: component k of the vector of d[j]) by
+ * cyclic Jacobi rotations; DECLINED where an eigenvalue is not finite (the Python's sort of a NaN) */
+static int symmetric_eigen(const double *A, long m, double *d, double *U)
+{
+    double a[3][3], V[3][3];
+    long order[3];
+    for (long i = 0; i < m; i++)
+        for (long j = 0; j < m; j++) {
+            a[i][j] = i <= j ? A[i * m + j] : A[j * m + i];
+            V[i][j] = (double)(i == j);
+        }
+    for (int sweep = 0; sweep < JACOBI_SWEEPS; sweep++) {
+        int rotated = 0;
+        for (long p = 0; p < m - 1; p++)
+            for (long q = p + 1; q < m; q++) {
+                double apq = a[p][q], zeta, t, cs, sn;
+                if (fabs(apq) <= JACOBI_TOL * sqrt(fabs(a[p][p] * a[q][q])))
+                    continue;
+                rotated = 1;
+                zeta = (a[q][q] - a[p][p]) / (2.0 * apq);
+                if (fabs(zeta) > 1e150)
+                    t = 0.5 / zeta;
+                else
+                    t = copysign(1.0, zeta) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
+                cs = 1.0 / sqrt(1.0 + t * t);
+                sn = cs * t;
+                a[p][p] = a[p][p] - t * apq;
+                a[q][q] = a[q][q] + t * apq;
+                a[p][q] = a[q][p] = 0.0;
+                for (long r = 0; r < m; r++)
+                    if (r != p && r != q) {
+                        double x = a[r][p], y = a[r][q];
+                        a[r][p] = a[p][r] = cs * x - sn * y;
+                        a[r][q] = a[q][r] = sn * x + cs * y;
+                    }
+                for (long k = 0; k < m; k++) {
+                    double x = V[k][p], y = V[k][q];
+                    V[k][p] = cs * x - sn * y;
+                    V[k][q] = sn * x + cs * y;
+                }
+            }
+        if (!rotated)
+            break;
+    }
+    for (long j = 0; j < m; j++) {
+        if (!isfinite(a[j][j]))
+            return DECLINED;
+        order[j] = j;
+    }
+    for (long i = 1; i < m; i++)        /* a stable sort, largest first: Python's sorted by -d */
+        for (long j = i; j > 0 && -a[order[j]][order[j]] < -a[order[j - 1]][order[j - 1]]; j--) {
+            long tmp = order[j];
+            order[j] = order[j - 1];
+            order[j - 1] = tmp;
+        }
+    for (long j = 0; j < m; j++) {
+        d[j] = a[order[j]][order[j]];
+        for (long k = 0; k < m; k++)
+            U[3 * j + k] = V[k][order[j]];
     }
     return OK;
 }
@@ -668,15 +736,23 @@ int spacecraft_step(SpacecraftCtx *c)
 #define LAW_EXTENDED_JACOBIAN 3
 #define LAW_SCALED_NULL_MOTION 4
 #define LAW_LOCAL_GRADIENT 5
+#define LAW_SDA 6
 #define LAW_ODSR 7
+#define LAW_DSEA 8
 
 /* a law and its parameters (cmgphysics.steering.SteeringParams, those the compiled laws read) */
 typedef struct {
     long law;
     double rate_norm_max, C, p, alpha0, mu, gsr_eps0, gsr_omega, gradient_gain, ej_gain;
+    double sda_sv_min, sda_eta, dsea_sv_acp, dsea_d0, dsea_tau_min, dsea_tau_max, dsea_zeta;
     const double *gsr_phase;            /* 3 */
     const double *odsr_weights;         /* n: W_i of the o-DSR inverse */
+    const double *gimbal_axes;          /* 3 n, unit by unit (RotorArray.axes; NULL: none) */
 } Law;
+
+/* a DSEA memory (dsea.DseaMemory) of n gimbals: its length (the gimbals it is for; 0: none), then theta (n)
+ * and gs (n), 1 + 2 n doubles (fmus/kernels.py's memory_size); MEMORY_SIZE holds any */
+#define MEMORY_SIZE (1 + 2 * MAX_GIMBALS)
 
 typedef struct {
     double t, dt;
@@ -686,6 +762,7 @@ typedef struct {
     const double *torque_cmd, *angle;   /* inputs */
     const unsigned char *failed;
     double *rate_cmd, *m, *det_je, *torque_out;     /* outputs */
+    double *memory;     /* DSEA's memory: the committed one, then the one the last evaluation made (1 + 2 n each) */
 } SteerCtx;
 
 /* steering.pseudoinverse_solution given J J^T; DECLINED where it falls back to numpy's lstsq */
@@ -765,16 +842,24 @@ static int scaled_null_motion(const Law *c, const double *J, long n, const doubl
 
 /* SteeringLaw.compute_outputs with no failed gimbal and a compiled law: steering.steer (the law, its
  * limit_rate, det_je and m), then the command's torque J rate */
+/* steering.normalized_jacobian: A = J / h (3 x n), h the mean wheel momentum (kinematics.reference_momentum)
+ * of the wheels w, returned */
+static double normalized_jacobian(const double *J, long n, const double *w, double *A)
+{
+    double h = py_sum(w, n) / n;
+    for (long i = 0; i < 3 * n; i++)
+        A[i] = J[i] / h;
+    return h;
+}
+
 /* steering.odsr_inverse (Wie 2005; Valk et al. 2018, eqs. 60-63): (1/h) W A^T (A W A^T + lam E(t))^-1 tau
- * with A = J / h, h the mean wheel momentum (kinematics.reference_momentum) of the wheels w, W the
- * weights on the diagonal and lam = alpha0 exp(-mu det(A A^T)) off it */
+ * with A = J / h (normalized_jacobian), W the weights on the diagonal and lam = alpha0 exp(-mu det(A A^T))
+ * off it */
 static int odsr_inverse(const Law *c, const double *J, long n, const double *w, const double *tau, double t,
                         double *out)
 {
     double A[3 * MAX_GIMBALS], AW[3 * MAX_GIMBALS], p[MAX_GIMBALS], G[9], M[9], E[9], S[9], y[3], h, lam;
-    h = py_sum(w, n) / n;
-    for (long i = 0; i < 3 * n; i++)
-        A[i] = J[i] / h;
+    h = normalized_jacobian(J, n, w, A);
     gram(A, n, G);
     lam = c->alpha0 * exp(-c->mu * det3(G));
     if (!isfinite(lam))
@@ -870,10 +955,247 @@ static int extended_jacobian(const Law *c, long n, const double *w, const double
     return OK;
 }
 
+/* dsea.damping, eq. 40, and the kappa_j of eq. 26: sv^2 exp(eta (sv^2 - s2)); DECLINED where a part is
+ * not finite (math.exp's OverflowError, or a value the Python would have to carry as inf) */
+static int squared_exp(double sv, double eta, double s2, double *out)
+{
+    double sv2 = sv * sv, e = exp(eta * (sv2 - s2));
+    if (!isfinite(sv2) || !isfinite(e))
+        return DECLINED;
+    *out = sv2 * e;
+    return OK;
+}
+
+#define INVERSE_FLOOR 1e-300          /* dsea.INVERSE_FLOOR */
+#define ANTI_SATURATION_REL 1e-12     /* dsea.ANTI_SATURATION_REL */
+
+/* dsea.filtered_inverse of F (3 x n, row-major), eqs. 39-40: F° (n x 3, row-major), U (U[3 j + k]) and S */
+static int filtered_inverse(const Law *c, const double *F, long n, double *Fo, double *U, double *S)
+{
+    double M[9], d[3], ev[3], shifted[3], inv[3], P[9], alpha, s2;
+    gram(F, n, M);
+    if (symmetric_eigen(M, 3, d, U) != OK)
+        return DECLINED;
+    for (int j = 0; j < 3; j++) {
+        ev[j] = 0.0 > d[j] ? 0.0 : d[j];        /* max(x, 0.0) */
+        S[j] = sqrt(ev[j]);
+        shifted[j] = ev[j];
+    }
+    s2 = S[2] * S[2];
+    if (!isfinite(s2) || squared_exp(c->sda_sv_min, c->sda_eta, s2, &alpha) != OK)
+        return DECLINED;
+    shifted[2] = shifted[2] + alpha;
+    for (int j = 0; j < 3; j++)
+        inv[j] = shifted[j] > INVERSE_FLOOR ? 1.0 / shifted[j] : 0.0;
+    for (int r = 0; r < 3; r++)
+        for (int k = 0; k < 3; k++) {
+            double acc = 0.0;
+            for (int j = 0; j < 3; j++)
+                acc = acc + U[3 * j + r] * inv[j] * U[3 * j + k];
+            P[3 * r + k] = acc;
+        }
+    for (long k = 0; k < n; k++)
+        for (int col = 0; col < 3; col++) {
+            double acc = 0.0;
+            for (int r = 0; r < 3; r++)
+                acc = acc + F[r * n + k] * P[3 * r + col];
+            Fo[3 * k + col] = acc;
+        }
+    return OK;
+}
+
+/* normalized_jacobian, then dsea.filtered_inverse of F = J / h: the part SDA and DSEA share */
+static int normalized_filtered_inverse(const Law *c, const double *J, long n, const double *w, double *F,
+                                       double *h, double *Fo, double *U, double *S)
+{
+    if (n < 3 || n > MAX_GIMBALS)
+        return DECLINED;            /* steer_outputs and the reference loops have refused it already */
+    *h = normalized_jacobian(J, n, w, F);
+    return filtered_inverse(c, F, n, Fo, U, S);
+}
+
+/* steering.sda_inverse (Ford and Hall 2000; Valk et al. 2018, eqs. 39-40): F° tau / h */
+static int sda_inverse(const Law *c, const double *J, long n, const double *w, const double *tau, double *out)
+{
+    double F[3 * MAX_GIMBALS], Fo[3 * MAX_GIMBALS], U[9], S[3], h;
+    if (normalized_filtered_inverse(c, J, n, w, F, &h, Fo, U, S) != OK)
+        return DECLINED;
+    for (long k = 0; k < n; k++)
+        out[k] = py_dot(Fo + 3 * k, 1, tau, 1, 3) / h;
+    return OK;
+}
+
+/* dsea.tracking_defect, eqs. 24-26: sqrt(sum_j ((1 - z_j) (u_j . tauhat))^2) */
+static int tracking_defect(const Law *c, const double *U, const double *S, const double *tau_hat, double *out)
+{
+    double terms[3];
+    for (int j = 0; j < 3; j++) {
+        double s2 = S[j] * S[j], kappa, x;
+        if (squared_exp(c->dsea_sv_acp, c->sda_eta, s2, &kappa) != OK)
+            return DECLINED;
+        x = (1.0 - s2 / (s2 + kappa)) * py_dot(U + 3 * j, 1, tau_hat, 1, 3);
+        terms[j] = x * x;
+    }
+    *out = sqrt(py_sum(terms, 3));
+    return OK;
+}
+
+/* dsea._torque_norm: |sum_i signs_i ra_i| over k gimbals (eqs. 52-53); ra 3 per gimbal */
+static double torque_norm(const double *signs, const double *ra, long k)
+{
+    double out[3];
+    for (int col = 0; col < 3; col++) {
+        double acc = 0.0;
+        for (long i = 0; i < k; i++)
+            acc = acc + signs[i] * ra[3 * i + col];
+        out[col] = acc * acc;
+    }
+    return sqrt(py_sum(out, 3));
+}
+
+/* sign pattern `index` of k gimbals (dsea._patterns, singularity.sign_patterns' order): -1 where the bit of
+ * the gimbal is set, the first gimbal the most significant */
+static void sign_pattern(long index, long k, double *signs)
+{
+    for (long i = 0; i < k; i++)
+        signs[i] = (index >> (k - 1 - i)) & 1 ? -1.0 : 1.0;
+}
+
+/* dsea.secondary_rates (eqs. 45-53, Algorithms 1-2): gs (n) and the new memory (MEMORY_SIZE) from the old */
+static int secondary_rates(const Law *c, long n, const double *a, const double *b, const double *sigma,
+                           const double *tau, const double *U, const double *S, double h, const double *memory,
+                           double *gs, double *memory_out)
+{
+    double sq[3], tn, proj[MAX_GIMBALS], scale, p1, p2, p3, tau_hat[3], defect, mag[MAX_GIMBALS];
+    double ra[3 * MAX_GIMBALS], signs[MAX_GIMBALS], theta[MAX_GIMBALS], best_cost = INFINITY;
+    const double *g = c->gimbal_axes;
+    long anti[MAX_GIMBALS], k = 0, best = 0, patterns;
+    int known, kept;
+    if (g == NULL)
+        return DECLINED;            /* the planar analog */
+    for (int r = 0; r < 3; r++)
+        sq[r] = tau[r] * tau[r];
+    tn = sqrt(py_sum(sq, 3));
+    for (long i = 0; i < n; i++) {
+        double cs = cos(sigma[i]), sn = sin(sigma[i]), hh[3];
+        for (int r = 0; r < 3; r++)
+            hh[r] = a[3 * i + r] * cs + b[3 * i + r] * sn;
+        proj[i] = py_dot(tau, 1, hh, 1, 3);
+        if (proj[i] < -ANTI_SATURATION_REL * tn)
+            anti[k++] = i;          /* eq. 51 */
+    }
+    for (long i = 0; i < n; i++)
+        gs[i] = 0.0;
+    for (long i = 0; i < MEMORY_SIZE; i++)
+        memory_out[i] = 0.0;        /* none */
+    if (tn < c->dsea_tau_min || k == 0)
+        return OK;
+    p1 = pow(tn / c->dsea_tau_max, c->dsea_zeta);
+    p2 = pow(tn, 3.0);
+    p3 = pow(c->dsea_tau_min, 3.0);
+    if (!isfinite(p1) || !isfinite(p2) || !isfinite(p3))
+        return DECLINED;            /* OverflowError: the Python's FloatingPointError */
+    scale = c->dsea_d0 * p1 / (p2 + p3);
+    for (int r = 0; r < 3; r++)
+        tau_hat[r] = tau[r] / tn;
+    if (tracking_defect(c, U, S, tau_hat, &defect) != OK)
+        return DECLINED;
+    defect = defect * tn;
+    for (long j = 0; j < k; j++) {
+        long i = anti[j];
+        const double *gi = g + 3 * i;
+        double cr[3], g_tau, size, coef, csq[3];
+        mag[j] = scale * (proj[i] * proj[i]) * defect;          /* eq. 46 */
+        cr[0] = tau[1] * gi[2] - tau[2] * gi[1];                 /* tau x g_i */
+        cr[1] = tau[2] * gi[0] - tau[0] * gi[2];
+        cr[2] = tau[0] * gi[1] - tau[1] * gi[0];
+        g_tau = tau[0] * gi[0] + tau[1] * gi[1] + tau[2] * gi[2];
+        for (int r = 0; r < 3; r++)
+            csq[r] = cr[r] * cr[r];
+        size = sqrt(py_sum(csq, 3));
+        coef = h * scale * tn * (tn * tn - g_tau * g_tau);      /* eq. 47 */
+        for (int r = 0; r < 3; r++)
+            ra[3 * j + r] = coef * (size > 0.0 ? cr[r] / size : 0.0);
+    }
+    patterns = 1L << k;
+    for (long index = 0; index < patterns; index++) {
+        double cost;
+        sign_pattern(index, k, signs);
+        cost = torque_norm(signs, ra, k);
+        if (index == 0 || cost < best_cost) {
+            best = index;
+            best_cost = cost;
+        }
+    }
+    sign_pattern(best, k, theta);
+    known = memory[0] == (double)n;     /* a memory of another length counts as none */
+    kept = known;                   /* the previous signs are on exactly the anti-saturated gimbals */
+    if (kept) {
+        long j = 0;
+        for (long i = 0; i < n && kept; i++)
+            if (memory[1 + i] != 0.0) {
+                if (j >= k || anti[j] != i)
+                    kept = 0;
+                j++;
+            }
+        if (j != k)
+            kept = 0;
+    }
+    if (kept) {
+        double prev[MAX_GIMBALS];
+        for (long j = 0; j < k; j++)
+            prev[j] = memory[1 + anti[j]];
+        kept = fabs(best_cost - torque_norm(prev, ra, k)) < c->dsea_tau_min;
+        if (kept)
+            for (long j = 0; j < k; j++)
+                theta[j] = prev[j];         /* Algorithm 2: keep the previous signs */
+    }
+    if (!kept) {
+        double trial[MAX_GIMBALS], closer[MAX_GIMBALS], away[MAX_GIMBALS];
+        for (long i = 0; i < n; i++)
+            trial[i] = 0.0;
+        for (long j = 0; j < k; j++)
+            trial[anti[j]] = theta[j] * mag[j];
+        for (long i = 0; i < n; i++) {
+            double y = known ? memory[1 + n + i] : 0.0;
+            closer[i] = (trial[i] - y) * (trial[i] - y);
+            away[i] = (trial[i] + y) * (trial[i] + y);
+        }
+        if (!(py_sum(closer, n) < py_sum(away, n)))
+            for (long j = 0; j < k; j++)
+                theta[j] = -theta[j];
+    }
+    memory_out[0] = (double)n;
+    for (long j = 0; j < k; j++) {
+        gs[anti[j]] = theta[j] * mag[j];
+        memory_out[1 + anti[j]] = theta[j];
+        memory_out[1 + n + anti[j]] = gs[anti[j]];
+    }
+    return OK;
+}
+
+/* steering.dsea_law (Valk, Berry and Vallery 2018, eq. 38): F° tau / h + gs - F° F gs, and the new memory */
+static int dsea_law(const Law *c, const double *J, long n, const double *w, const double *a, const double *b,
+                    const double *sigma, const double *tau, const double *memory, double *out, double *memory_out)
+{
+    double F[3 * MAX_GIMBALS], Fo[3 * MAX_GIMBALS], U[9], S[3], gs[MAX_GIMBALS], Fg[3], h;
+    if (normalized_filtered_inverse(c, J, n, w, F, &h, Fo, U, S) != OK)
+        return DECLINED;
+    if (secondary_rates(c, n, a, b, sigma, tau, U, S, h, memory, gs, memory_out) != OK)
+        return DECLINED;
+    for (int r = 0; r < 3; r++)
+        Fg[r] = py_dot(F + r * n, 1, gs, 1, n);
+    for (long k = 0; k < n; k++)
+        out[k] = py_dot(Fo + 3 * k, 1, tau, 1, 3) / h + gs[k] - py_dot(Fo + 3 * k, 1, Fg, 1, 3);
+    return OK;
+}
+
 /* steering.steer with J = J(sigma) given (and h, J from momentum_jacobian): the law at time t, its
- * limit_rate, det_je and m; rate (n) is the limited rate */
+ * limit_rate, det_je and m; rate (n) is the limited rate.  DSEA reads its memory from `memory` and writes
+ * the new one to `memory_out` (MEMORY_SIZE each; the other laws touch neither) */
 static int steer(const Law *c, long n, const double *w, const double *a, const double *b, const double *sigma,
-                 const double *J, const double *tau, double t, double *rate, double *m, double *det_je)
+                 const double *J, const double *tau, double t, const double *memory, double *memory_out,
+                 double *rate, double *m, double *det_je)
 {
     double M[9], E[9], rn, d = NAN;
     int status;
@@ -899,8 +1221,14 @@ static int steer(const Law *c, long n, const double *w, const double *a, const d
     case LAW_LOCAL_GRADIENT:
         status = local_gradient(c, n, w, a, b, sigma, J, M, tau, rate);
         break;
+    case LAW_SDA:
+        status = sda_inverse(c, J, n, w, tau, rate);
+        break;
     case LAW_ODSR:
         status = odsr_inverse(c, J, n, w, tau, t, rate);
+        break;
+    case LAW_DSEA:
+        status = dsea_law(c, J, n, w, a, b, sigma, tau, memory, rate, memory_out);
         break;
     default:
         return DECLINED;
@@ -933,19 +1261,24 @@ static int steer(const Law *c, long n, const double *w, const double *a, const d
     return OK;
 }
 
-/* SteeringLaw.compute_outputs with no failed gimbal and a compiled law */
+/* SteeringLaw.compute_outputs with no failed gimbal and a compiled law: the outputs, and DSEA's memory
+ * made from the committed one (SteeringLaw._pending), written only with them */
 int steer_outputs(SteerCtx *c)
 {
     long n = c->n;
-    double h[3], J[3 * MAX_GIMBALS], rate[MAX_GIMBALS], torque[3], m, det_je;
+    double h[3], J[3 * MAX_GIMBALS], rate[MAX_GIMBALS], torque[3], m, det_je, made[MEMORY_SIZE];
     if (n > MAX_GIMBALS || n < 3 || !finite(c->torque_cmd, 3) || !finite(c->angle, n))
         return DECLINED;
     for (long i = 0; i < n; i++)
         if (c->failed[i])
             return DECLINED;
     momentum_jacobian(n, c->w, c->a, c->b, c->angle, h, J);
-    if (steer(&c->law, n, c->w, c->a, c->b, c->angle, J, c->torque_cmd, c->t, rate, &m, &det_je) != OK)
+    if (steer(&c->law, n, c->w, c->a, c->b, c->angle, J, c->torque_cmd, c->t, c->memory, made, rate, &m,
+              &det_je) != OK)
         return DECLINED;
+    if (c->law.law == LAW_DSEA)
+        for (long i = 0; i < 1 + 2 * n; i++)
+            c->memory[1 + 2 * n + i] = made[i];
     matvec(J, n, rate, torque);
     for (long i = 0; i < n; i++)
         c->rate_cmd[i] = rate[i];
@@ -956,10 +1289,14 @@ int steer_outputs(SteerCtx *c)
     return OK;
 }
 
-/* CmgSlave.do_step of the SteeringLaw from t to t + dt: a compiled law is stateless, so the step is the
- * outputs at t + dt */
+/* CmgSlave.do_step of the SteeringLaw from t to t + dt: SteeringLaw.advance (DSEA's memory made by the
+ * last evaluation becomes the committed one; where the outputs then decline, the Python step does the same
+ * again), then the outputs at t + dt */
 int steer_step(SteerCtx *c)
 {
+    if (c->law.law == LAW_DSEA && c->n <= MAX_GIMBALS)
+        for (long i = 0; i < 1 + 2 * c->n; i++)
+            c->memory[i] = c->memory[1 + 2 * c->n + i];
     c->t = c->t + c->dt;
     return steer_outputs(c);
 }
@@ -983,23 +1320,25 @@ typedef struct {
     double *q, *omega, *V, *att_error;                           /* closed loop */
 } RefCtx;
 
-/* the steered rate of gimbal angles s for the request tau at t, with h, J and their delivered hdot */
-static int reference_rate(const RefCtx *c, const double *s, const double *tau, double t, double *rate,
-                          double *m, double *det_je, double *h, double *J, double *hdot)
+/* the steered rate of gimbal angles s for the request tau at t, with h, J and their delivered hdot; a
+ * stateful law (DSEA) steers with `memory` and writes the memory it makes to memory_out */
+static int reference_rate(const RefCtx *c, const double *s, const double *tau, double t, const double *memory,
+                          double *memory_out, double *rate, double *m, double *det_je, double *h, double *J,
+                          double *hdot)
 {
     momentum_jacobian(c->n, c->w, c->a, c->b, s, h, J);
-    if (steer(&c->law, c->n, c->w, c->a, c->b, s, J, tau, t, rate, m, det_je) != OK)
+    if (steer(&c->law, c->n, c->w, c->a, c->b, s, J, tau, t, memory, memory_out, rate, m, det_je) != OK)
         return DECLINED;
     matvec(J, c->n, rate, hdot);
     return OK;
 }
 
-/* one row of the records; the part both loops share */
-static int reference_record(RefCtx *c, double t, const double *s, const double *tau)
+/* one row of the records, steered with the step's memory; the part both loops share */
+static int reference_record(RefCtx *c, double t, const double *s, const double *tau, const double *memory)
 {
     long n = c->n, r = c->rows;
-    double rate[MAX_GIMBALS], h[3], J[3 * MAX_GIMBALS], hdot[3], m, det_je;
-    if (reference_rate(c, s, tau, t, rate, &m, &det_je, h, J, hdot) != OK)
+    double rate[MAX_GIMBALS], h[3], J[3 * MAX_GIMBALS], hdot[3], m, det_je, made[MEMORY_SIZE];
+    if (reference_rate(c, s, tau, t, memory, made, rate, &m, &det_je, h, J, hdot) != OK)
         return DECLINED;
     c->t[r] = t;
     for (long i = 0; i < n; i++) {
@@ -1017,36 +1356,57 @@ static int reference_record(RefCtx *c, double t, const double *s, const double *
     return OK;
 }
 
-/* simulate.simulate_open_loop of a stateless compiled law */
+/* the stateful law's memory in the reference loops, advanced once per step as the FMU does: `now` steers
+ * the whole step, `after` is the one the step's first evaluation (at its start) makes */
+typedef struct {
+    double now[MEMORY_SIZE], after[MEMORY_SIZE], scratch[MEMORY_SIZE];
+} Memories;
+
+static void memories_start(Memories *mem)
+{
+    for (long i = 0; i < MEMORY_SIZE; i++)
+        mem->now[i] = 0.0;          /* none */
+}
+
+static void memories_advance(Memories *mem)
+{
+    for (long i = 0; i < MEMORY_SIZE; i++)
+        mem->now[i] = mem->after[i];
+}
+
+/* simulate.simulate_open_loop of a compiled law */
 int reference_open_loop(RefCtx *c)
 {
     long n = c->n;
     double s[MAX_GIMBALS], u[MAX_GIMBALS], k1[MAX_GIMBALS], k2[MAX_GIMBALS], k3[MAX_GIMBALS], k4[MAX_GIMBALS];
     double m, d, h[3], J[3 * MAX_GIMBALS], hdot[3], dt = c->dt;
+    Memories mem;
     if (n > MAX_GIMBALS || n < 3)
         return DECLINED;
     c->rows = 0;
+    memories_start(&mem);
     for (long i = 0; i < n; i++)
         s[i] = c->y[i];
     for (long k = 0; k < c->nsteps; k++) {
         double t = k * dt;
         const double *tau = c->torque + 9 * k;
-        if (k % c->every == 0 && reference_record(c, t, s, tau) != OK)
+        if (k % c->every == 0 && reference_record(c, t, s, tau, mem.now) != OK)
             return DECLINED;
-        if (reference_rate(c, s, tau, t, k1, &m, &d, h, J, hdot) != OK)
+        if (reference_rate(c, s, tau, t, mem.now, mem.after, k1, &m, &d, h, J, hdot) != OK)
             return DECLINED;
         rk4_stage(u, s, 0.5 * dt, k1, n);
-        if (reference_rate(c, u, tau + 3, t + 0.5 * dt, k2, &m, &d, h, J, hdot) != OK)
+        if (reference_rate(c, u, tau + 3, t + 0.5 * dt, mem.now, mem.scratch, k2, &m, &d, h, J, hdot) != OK)
             return DECLINED;
         rk4_stage(u, s, 0.5 * dt, k2, n);
-        if (reference_rate(c, u, tau + 3, t + 0.5 * dt, k3, &m, &d, h, J, hdot) != OK)
+        if (reference_rate(c, u, tau + 3, t + 0.5 * dt, mem.now, mem.scratch, k3, &m, &d, h, J, hdot) != OK)
             return DECLINED;
         rk4_stage(u, s, dt, k3, n);
-        if (reference_rate(c, u, tau + 6, t + dt, k4, &m, &d, h, J, hdot) != OK)
+        if (reference_rate(c, u, tau + 6, t + dt, mem.now, mem.scratch, k4, &m, &d, h, J, hdot) != OK)
             return DECLINED;
         rk4_combine(s, n, dt, k1, k2, k3, k4);
+        memories_advance(&mem);
     }
-    if (reference_record(c, c->nsteps * dt, s, c->torque + 9 * c->nsteps) != OK)
+    if (reference_record(c, c->nsteps * dt, s, c->torque + 9 * c->nsteps, mem.now) != OK)
         return DECLINED;
     for (long i = 0; i < n; i++)
         c->y[i] = s[i];
@@ -1061,13 +1421,14 @@ static void closed_loop_request(const RefCtx *c, const double *y, double *qe, do
 
 /* simulate_closed_loop's f: (sigma_dot, beta_dot, omega_dot), spacecraft.rigid_body_rhs without an
  * external torque */
-static int closed_loop_rhs(const RefCtx *c, double t, const double *y, double *out)
+static int closed_loop_rhs(const RefCtx *c, double t, const double *y, const double *memory, double *memory_out,
+                           double *out)
 {
     long n = c->n;
     const double *beta = y + n, *w = y + n + 4;
     double qe[4], tau[3], m, d, h[3], J[3 * MAX_GIMBALS], hdot[3], Hb[3], cross[3], rhs[3];
     closed_loop_request(c, y, qe, tau);
-    if (reference_rate(c, y, tau, t, out, &m, &d, h, J, hdot) != OK)
+    if (reference_rate(c, y, tau, t, memory, memory_out, out, &m, &d, h, J, hdot) != OK)
         return DECLINED;
     beta_dot(beta[0], beta[1], beta[2], beta[3], w[0], w[1], w[2], out + n);
     for (int r = 0; r < 3; r++)         /* spacecraft.omega_dot */
@@ -1083,13 +1444,13 @@ static int closed_loop_rhs(const RefCtx *c, double t, const double *y, double *o
 }
 
 /* simulate_closed_loop's record: the row of reference_record, and q, omega, V, att_error */
-static int closed_loop_record(RefCtx *c, double t, const double *y)
+static int closed_loop_record(RefCtx *c, double t, const double *y, const double *memory)
 {
     long n = c->n, r = c->rows;
     const double *beta = y + n, *w = y + n + 4;
     double qe[4], tau[3];
     closed_loop_request(c, y, qe, tau);
-    if (reference_record(c, t, y, tau) != OK)
+    if (reference_record(c, t, y, tau, memory) != OK)
         return DECLINED;
     for (int i = 0; i < 4; i++)
         c->q[r * 4 + i] = beta[i];
@@ -1099,38 +1460,41 @@ static int closed_loop_record(RefCtx *c, double t, const double *y)
     return OK;
 }
 
-/* simulate.simulate_closed_loop of a stateless compiled law, a fixed target and no external torque */
+/* simulate.simulate_closed_loop of a compiled law, a fixed target and no external torque */
 int reference_closed_loop(RefCtx *c)
 {
     long n = c->n, size = c->n + 7;
     double y[MAX_GIMBALS + 7], u[MAX_GIMBALS + 7], k1[MAX_GIMBALS + 7], k2[MAX_GIMBALS + 7];
     double k3[MAX_GIMBALS + 7], k4[MAX_GIMBALS + 7], dt = c->dt;
+    Memories mem;
     if (n > MAX_GIMBALS || n < 3 || c->inertia == NULL)
         return DECLINED;
     c->rows = 0;
+    memories_start(&mem);
     for (long i = 0; i < size; i++)
         y[i] = c->y[i];
     for (long k = 0; k < c->nsteps; k++) {
         double t = k * dt, *b = y + n, norm4;
-        if (k % c->every == 0 && closed_loop_record(c, t, y) != OK)
+        if (k % c->every == 0 && closed_loop_record(c, t, y, mem.now) != OK)
             return DECLINED;
-        if (closed_loop_rhs(c, t, y, k1) != OK)
+        if (closed_loop_rhs(c, t, y, mem.now, mem.after, k1) != OK)
             return DECLINED;
         rk4_stage(u, y, 0.5 * dt, k1, size);
-        if (closed_loop_rhs(c, t + 0.5 * dt, u, k2) != OK)
+        if (closed_loop_rhs(c, t + 0.5 * dt, u, mem.now, mem.scratch, k2) != OK)
             return DECLINED;
         rk4_stage(u, y, 0.5 * dt, k2, size);
-        if (closed_loop_rhs(c, t + 0.5 * dt, u, k3) != OK)
+        if (closed_loop_rhs(c, t + 0.5 * dt, u, mem.now, mem.scratch, k3) != OK)
             return DECLINED;
         rk4_stage(u, y, dt, k3, size);
-        if (closed_loop_rhs(c, t + dt, u, k4) != OK)
+        if (closed_loop_rhs(c, t + dt, u, mem.now, mem.scratch, k4) != OK)
             return DECLINED;
         rk4_combine(y, size, dt, k1, k2, k3, k4);
         norm4 = sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2] + b[3] * b[3]);
         for (int i = 0; i < 4; i++)
             b[i] = b[i] / norm4;
+        memories_advance(&mem);
     }
-    if (closed_loop_record(c, c->nsteps * dt, y) != OK)
+    if (closed_loop_record(c, c->nsteps * dt, y, mem.now) != OK)
         return DECLINED;
     for (long i = 0; i < size; i++)
         c->y[i] = y[i];

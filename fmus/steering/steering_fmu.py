@@ -89,10 +89,20 @@ def _description(geometry) -> str:
 
 class SteeringLaw(CmgSlave):
     GEOMETRY = DEFAULT_GEOMETRY
-    _memory = _pending = None      #: a stateful law's memory: committed, and made by the last evaluation
     description = _description(DEFAULT_GEOMETRY)
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=0.01)
     INTERFACE = interface(DEFAULT_GEOMETRY)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        # a stateful law's memory, committed and made by the last evaluation, held where the compiled
+        # kernels read and write it too (fmus.kernels.memory_buffer); _memory and _pending read it as dicts
+        self._memories = kernels.memory_buffer(self.GEOMETRY.n)
+
+    _memory = property(lambda self: kernels.read_memory(self._memories, 0),
+                       lambda self, memory: kernels.write_memory(self._memories, 0, memory))
+    _pending = property(lambda self: kernels.read_memory(self._memories, 1),
+                        lambda self, memory: kernels.write_memory(self._memories, 1, memory))
 
     def configure(self):
         code = int(self.v["law"])
@@ -120,11 +130,12 @@ class SteeringLaw(CmgSlave):
         if code not in kernels.COMPILED_LAWS:
             return None
         fields, keep = kernels.array_fields(self.array)
-        law, made = kernels.law_struct(code, self.params, self.array.n)
+        law, made = kernels.law_struct(code, self.params, self.array)
         v, p = self.v, kernels.pointer
         return kernels.SteerCtx(law=law, torque_cmd=p(v["torque_cmd"]), angle=p(v["gimbal_angle"]),
                                 failed=p(v["failed"]), rate_cmd=p(v["gimbal_rate_cmd"]), m=p(v["m"]),
-                                det_je=p(v["det_Je"]), torque_out=p(v["torque_out"]), **fields), keep + made
+                                det_je=p(v["det_Je"]), torque_out=p(v["torque_out"]), memory=p(self._memories),
+                                **fields), keep + made
 
     def compute_outputs(self):
         failed = self.v["failed"]

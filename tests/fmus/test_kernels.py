@@ -59,7 +59,16 @@ OTHER_LAWS = {"odsr_valk2018": ("valk2018_x_torque", [("steering.law", 7),
               "extended_jacobian_sim2": ("sim2_switching_torque", [("steering.law", 3)]),
               "extended_jacobian_rest_to_rest": ("rest_to_rest", [("steering.law", 3)]),
               "local_gradient_sim1": ("sim1_constant_torque", [("steering.law", 5)]),
-              "local_gradient_roof6": ("roof6_slew", [("steering.law", 5)])}
+              "local_gradient_roof6": ("roof6_slew", [("steering.law", 5)]),
+              "sda_rest_to_rest": ("rest_to_rest", [("steering.law", 6)]),
+              "sda_roof6": ("roof6_slew", [("steering.law", 6)]),
+              "sda_sim2": ("sim2_switching_torque", [("steering.law", 6)]),
+              # DSEA (the default law) where the shipped scenarios name another: open loop through the
+              # singularity of simulation II, and a gimbal failing mid-slew (the Python steps from then
+              # on, with the memory the compiled steps left)
+              "dsea_sim2": ("sim2_switching_torque", [("steering.law", 8)]),
+              "dsea_cmg_failure": ("cmg_failure", [("steering.law", 8)]),
+              "dsea_rest_to_rest": ("rest_to_rest", [("steering.law", 8)])}
 
 
 @pytest.mark.parametrize("case", sorted(OTHER_LAWS))
@@ -102,7 +111,7 @@ def _slaves(model: str, instance: str) -> list:
 @pytest.mark.parametrize("kernels", ["compiled", "python"])
 def test_the_fmus_bind_the_kernels_they_ship(kernels, fmu_paths, monkeypatch):
     """Each FMU carries the compiled kernels beside its bundled fmus/kernels.py; an instance binds them
-    (for every law in COMPILED_LAWS, not for DSEA), and none with CMGSIM_KERNELS=python."""
+    (for every law: COMPILED_LAWS is the registry), and none with CMGSIM_KERNELS=python."""
     _choose(monkeypatch, kernels)
     from orchestrator.reference import compiled_reference
     for model in MODELS:
@@ -110,7 +119,9 @@ def test_the_fmus_bind_the_kernels_they_ship(kernels, fmu_paths, monkeypatch):
             assert sum(n.endswith(f"/{LIBRARY_NAME}") for n in z.namelist()) == 1, model
     # the monolithic reference loads the CmgArray FMU's kernels for its loops
     assert (compiled_reference(fmu_paths["CmgArray"]) is not None) == (kernels == "compiled")
-    laws = {"SteeringLaw": sorted(COMPILED_LAWS) + [8]}
+    from cmgphysics.steering import LAWS
+    assert COMPILED_LAWS == set(LAWS)
+    laws = {"SteeringLaw": sorted(LAWS)}
     for model in MODELS:
         for law in laws.get(model, [None]):
             slave, held = Slave(fmu_paths[model], {} if law is None else {"law": law}), []
@@ -156,7 +167,7 @@ def test_the_compiled_laws_codes_are_the_registrys():
                re.findall(r"^#define LAW_(\w+) (\d+)$", KERNELS_SOURCE.read_text(encoding="utf-8"), re.M)}
     registry = {"PSEUDOINVERSE": "pseudoinverse", "SR": "sr_inverse", "GSR": "gsr_inverse",
                 "EXTENDED_JACOBIAN": "extended_jacobian", "SCALED_NULL_MOTION": "scaled_null_motion",
-                "LOCAL_GRADIENT": "local_gradient", "ODSR": "odsr"}
+                "LOCAL_GRADIENT": "local_gradient", "SDA": "sda", "ODSR": "odsr", "DSEA": "dsea"}
     assert {name: LAW_NAMES[registry[name]] for name in defined} == defined
     assert set(defined.values()) == COMPILED_LAWS and ODSR == LAW_NAMES["odsr"]
 
@@ -165,9 +176,66 @@ def test_the_compiled_laws_constants_are_the_pythons():
     """kernels.c repeats some constants of the Python kernels as #defines; they must be the same numbers."""
     import re
 
-    from cmgphysics import linalg, steering
+    from cmgphysics import dsea, linalg, steering
     from orchestrator.build import KERNELS_SOURCE
     defined = dict(re.findall(r"^#define (\w+) (\S+)", KERNELS_SOURCE.read_text(encoding="utf-8"), re.M))
     python = {"JACOBI_TOL": linalg.JACOBI_TOL, "JACOBI_SWEEPS": linalg.JACOBI_SWEEPS,
-              "OPTIMALITY_STEP": steering.OPTIMALITY_STEP, "JE_COND_MAX": steering.JE_COND_MAX}
+              "OPTIMALITY_STEP": steering.OPTIMALITY_STEP, "JE_COND_MAX": steering.JE_COND_MAX,
+              "INVERSE_FLOOR": dsea.INVERSE_FLOOR, "ANTI_SATURATION_REL": dsea.ANTI_SATURATION_REL}
     assert {name: float(defined[name]) for name in python} == python
+
+
+def _steering_run(monkeypatch, choice: str, law: int, key: str, seed: int, steps: int = 400):
+    """(every output and memory after every step, the instance bound compiled kernels) of a SteeringLaw of
+    geometry key stepped in-process (no FMI) with ``CMGSIM_KERNELS`` = choice: random requests and gimbal
+    angles (some near the zero-momentum start and its singular neighbours), a gimbal failed for a while
+    (the Python steps then, with the memory the compiled ones left), and a saved FMU state restored and the
+    same steps re-run, through JSON as the FMU keeps it."""
+    import numpy as np
+
+    from fmus.steering.steering_fmu import slave_for
+    monkeypatch.setenv(SWITCH, choice)
+    slave = slave_for(key)(instance_name=f"inproc-{choice}-{law}-{key}")
+    vr = {v.name: k for k, v in slave.vars.items()}
+    n = slave.GEOMETRY.n
+    names = [f"gimbal_rate_cmd[{i}]" for i in range(1, n + 1)] + ["m", "det_Je"] + \
+        [f"torque_out[{i}]" for i in range(1, 4)]
+    outs = [vr[x] for x in names]
+    ins = [vr[f"torque_cmd[{i}]"] for i in range(1, 4)] + [vr[f"gimbal_angle[{i}]"] for i in range(1, n + 1)]
+    slave.set_integer([vr["law"]], [law])
+    slave.setup_experiment(0.0)
+    slave.exit_initialization_mode()
+    rng = np.random.default_rng(seed)
+    sigma, rows, dt, saved = np.zeros(n), [], 0.01, None
+    for k in range(steps):
+        if k == steps // 2:
+            saved = slave._fmu_state_to_bytes(slave._get_fmu_state())
+        if k == steps // 2 + 40:
+            slave._set_fmu_state(slave._fmu_state_from_bytes(saved))
+            sigma = np.array(slave.v["gimbal_angle"])
+        tau = rng.normal(size=3) * (1e-5 if k % 97 == 5 else 1.0)           # sometimes below dsea_tau_min
+        failed = 40 <= k < 60
+        slave.set_boolean([vr["failed[2]"]], [failed])
+        slave.set_real(ins, tau.tolist() + sigma.tolist())
+        rate = slave.get_real(outs)[:n]
+        slave.do_step(k * dt, dt)
+        rows.append(slave.get_real(outs) + [slave._memory, slave._pending])
+        sigma = sigma + dt * np.asarray(rate) + (rng.normal(size=n) * 0.05 if k % 50 == 0 else 0.0)
+    return rows, slave._kernel_step is not None
+
+
+@pytest.mark.parametrize("key", ["pyramid4", "roof6", "pyramid6"])
+@pytest.mark.parametrize("law", [6, 8])
+def test_compiled_and_python_sda_and_dsea_agree_in_process(law, key, fmu_paths, tmp_path, monkeypatch):
+    """SDA and DSEA, compiled and in Python, step for step in one process: the same outputs to the bit and
+    the same memory (DSEA's signs and secondary rates, committed and pending), across a decline to the
+    Python kernels (a failed gimbal) and a restored FMU state."""
+    library = tmp_path / LIBRARY_NAME
+    with zipfile.ZipFile(fmu_paths["SteeringLaw"]) as z:
+        library.write_bytes(z.read(next(x for x in z.namelist() if x.endswith("/" + LIBRARY_NAME))))
+    compiled, bound = _steering_run(monkeypatch, str(library), law, key, seed=law)
+    python, unbound = _steering_run(monkeypatch, "python", law, key, seed=law)
+    assert bound and not unbound
+    assert repr(compiled) == repr(python)           # repr: exact, and NaN (det_Je of six gimbals) equal to NaN
+    if law == 8:        # the memory was used: secondary rates on some steps, and some signs kept
+        assert any(row[-2] is not None for row in compiled) and any(row[-1] is None for row in compiled)
