@@ -2,9 +2,9 @@
 
 `cmgsim run` compares every run with the scenario's monolithic reference (orchestrator.reference,
 cmgphysics.simulate: the steering law inside an RK4 of the whole system, 5 ms closed loop, 1 ms open
-loop), and `cmgsim reference` writes it.  This times reference_run on three shipped scenarios with
-CMGSIM_KERNELS unset (the compiled loops, from the CmgArray FMU) and =python, checks that both give
-the same trajectory to the bit, and prints the calibration loop of cosim_overhead.py.
+loop), and `cmgsim reference` writes it.  This times reference_run on four shipped scenarios (laws 4,
+0, 0 and DSEA) with CMGSIM_KERNELS unset (the compiled loops, from the CmgArray FMU) and =python, checks
+that both give the same trajectory to the bit, and prints the calibration loop of cosim_overhead.py.
 Run: .venv/bin/python bench/reference.py
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ from orchestrator.reference import given_parameters, reference_run  # noqa: E402
 from orchestrator.scenario import prepare_scenario  # noqa: E402
 from orchestrator.wiring import Wiring  # noqa: E402
 
-SCENARIOS = ("rest_to_rest", "sim1_constant_torque", "sim2_switching_torque")
+SCENARIOS = ("rest_to_rest", "sim1_constant_torque", "sim2_switching_torque", "closed_loop_singular_slew")
 REPEATS = 3
 
 
