@@ -182,6 +182,19 @@ JACOBI_TOL = 1e-15
 JACOBI_SWEEPS = 30
 
 
+def jacobi_rotation(alpha: float, beta: float, gamma: float) -> tuple[float, float, float]:
+    """(t, c, s): the plane rotation [[c, s], [-s, c]] that makes [[alpha, gamma], [gamma, beta]] diagonal
+    (gamma != 0), t = s / c the smaller root of t^2 + 2 zeta t - 1 = 0, zeta = (beta - alpha) / (2 gamma)
+    (Golub and Van Loan, sym.schur2); the step of both Jacobi methods below."""
+    zeta = (beta - alpha) / (2.0 * gamma)
+    if abs(zeta) > 1e150:       # zeta^2 would overflow: t = 1 / (2 zeta) to first order
+        t = 0.5 / zeta
+    else:
+        t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+    c = 1.0 / math.sqrt(1.0 + t * t)
+    return t, c, c * t
+
+
 def singular_values(A: Matrix) -> Vector:
     """The singular values of a small matrix, largest first: one-sided Jacobi (Hestenes 1958) on the
     columns, which, unlike the eigenvalues of A^T A, keeps the small ones accurate relative to the largest
@@ -202,13 +215,7 @@ def singular_values(A: Matrix) -> Vector:
                 if abs(gamma) <= JACOBI_TOL * math.sqrt(alpha * beta):
                     continue
                 rotated = True
-                zeta = (beta - alpha) / (2.0 * gamma)
-                if abs(zeta) > 1e150:       # zeta^2 would overflow: t = 1 / (2 zeta) to first order
-                    t = 0.5 / zeta
-                else:
-                    t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-                c = 1.0 / math.sqrt(1.0 + t * t)
-                s = c * t
+                c, s = jacobi_rotation(alpha, beta, gamma)[1:]
                 for k in range(m):
                     x, y = u[k], v[k]
                     u[k] = c * x - s * y
@@ -249,13 +256,7 @@ def symmetric_eigen(A: Matrix) -> tuple[Vector, Matrix]:
                 if abs(apq) <= JACOBI_TOL * math.sqrt(abs(a[p][p] * a[q][q])):
                     continue
                 rotated = True
-                zeta = (a[q][q] - a[p][p]) / (2.0 * apq)
-                if abs(zeta) > 1e150:       # zeta^2 would overflow: t = 1 / (2 zeta) to first order
-                    t = 0.5 / zeta
-                else:
-                    t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-                c = 1.0 / math.sqrt(1.0 + t * t)
-                s = c * t
+                t, c, s = jacobi_rotation(a[p][p], a[q][q], apq)
                 a[p][p] = a[p][p] - t * apq
                 a[q][q] = a[q][q] + t * apq
                 a[p][q] = a[q][p] = 0.0

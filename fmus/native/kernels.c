@@ -234,6 +234,18 @@ static int solve_det(const double *A, long n, const double *b, double *det_out, 
     return OK;
 }
 
+/* linalg.jacobi_rotation: t, c and s of the rotation that makes [[alpha, gamma], [gamma, beta]] diagonal */
+static void jacobi_rotation(double alpha, double beta, double gamma, double *t, double *cs, double *sn)
+{
+    double zeta = (beta - alpha) / (2.0 * gamma);
+    if (fabs(zeta) > 1e150)
+        *t = 0.5 / zeta;
+    else
+        *t = copysign(1.0, zeta) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
+    *cs = 1.0 / sqrt(1.0 + *t * *t);
+    *sn = *cs * *t;
+}
+
 /* linalg.singular_values of an m x n matrix (m, n <= 4), row-major, by one-sided Jacobi: the largest
  * (big) and the smallest (small); DECLINED where one is not finite */
 #define JACOBI_TOL 1e-15      /* linalg.JACOBI_TOL */
@@ -248,7 +260,7 @@ static int singular_value_range(const double *A, long m, long n, double *big, do
         int rotated = 0;
         for (long i = 0; i < n - 1; i++)
             for (long j = i + 1; j < n; j++) {
-                double *u = cols[i], *v = cols[j], alpha = 0.0, beta = 0.0, gamma = 0.0, zeta, t, cs, sn;
+                double *u = cols[i], *v = cols[j], alpha = 0.0, beta = 0.0, gamma = 0.0, t, cs, sn;
                 for (long k = 0; k < m; k++) {
                     alpha = alpha + u[k] * u[k];
                     beta = beta + v[k] * v[k];
@@ -257,13 +269,7 @@ static int singular_value_range(const double *A, long m, long n, double *big, do
                 if (fabs(gamma) <= JACOBI_TOL * sqrt(alpha * beta))
                     continue;
                 rotated = 1;
-                zeta = (beta - alpha) / (2.0 * gamma);
-                if (fabs(zeta) > 1e150)
-                    t = 0.5 / zeta;
-                else
-                    t = copysign(1.0, zeta) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
-                cs = 1.0 / sqrt(1.0 + t * t);
-                sn = cs * t;
+                jacobi_rotation(alpha, beta, gamma, &t, &cs, &sn);
                 for (long k = 0; k < m; k++) {
                     double x = u[k], y = v[k];
                     u[k] = cs * x - sn * y;
@@ -304,17 +310,11 @@ static int symmetric_eigen(const double *A, long m, double *d, double *U)
         int rotated = 0;
         for (long p = 0; p < m - 1; p++)
             for (long q = p + 1; q < m; q++) {
-                double apq = a[p][q], zeta, t, cs, sn;
+                double apq = a[p][q], t, cs, sn;
                 if (fabs(apq) <= JACOBI_TOL * sqrt(fabs(a[p][p] * a[q][q])))
                     continue;
                 rotated = 1;
-                zeta = (a[q][q] - a[p][p]) / (2.0 * apq);
-                if (fabs(zeta) > 1e150)
-                    t = 0.5 / zeta;
-                else
-                    t = copysign(1.0, zeta) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
-                cs = 1.0 / sqrt(1.0 + t * t);
-                sn = cs * t;
+                jacobi_rotation(a[p][p], a[q][q], apq, &t, &cs, &sn);
                 a[p][p] = a[p][p] - t * apq;
                 a[q][q] = a[q][q] + t * apq;
                 a[p][q] = a[q][p] = 0.0;
