@@ -160,12 +160,13 @@ def pseudoinverse_solution(J, tau, M=None) -> list:
     """
     try:
         return linalg.tmatvec(J, linalg.solve(linalg.gram(J) if M is None else M, tau))
-    except np.linalg.LinAlgError:
+    except np.linalg.LinAlgError:       # J J^T exactly singular: numpy's LAPACK (its last bits vary by CPU)
         return np.linalg.lstsq(np.array(J), np.array(tau), rcond=None)[0].tolist()
 
 
 def null_projector(J: np.ndarray) -> np.ndarray:
-    """I - J+ J (projection onto the null space of J)."""
+    """I - J+ J (projection onto the null space of J); numpy's LAPACK (inv, pinv), whose last bits vary by
+    CPU: law 5 takes it only where J J^T is exactly singular."""
     n = J.shape[1]
     try:
         Jp = J.T @ np.linalg.inv(J @ J.T)
@@ -371,7 +372,7 @@ def extended_jacobian(J, tau, state: SteeringState):
     state.je_singular = transversality < JE_TRANSVERSALITY_MIN and \
         mval / math.prod(array.w.tolist()[:m]) > M_SINGULAR_REL
     sv = linalg.singular_values(Je)
-    if x is None or not sv[-1] * JE_COND_MAX >= sv[0]:      # cond(J_e) > JE_COND_MAX (or NaN)
+    if x is None or not sv[-1] * JE_COND_MAX >= sv[0]:      # cond(J_e) > JE_COND_MAX (or NaN): LAPACK
         return np.linalg.lstsq(np.array(Je), np.array(rhs), rcond=None)[0].tolist()
     return x
 
@@ -400,7 +401,8 @@ def null_space_extension(array: RotorArray, sigma, J: np.ndarray, step: float = 
 
 def _extended_jacobian_any(J: np.ndarray, tau, state: SteeringState):
     """Law 3 for n - m > 1 (:func:`null_space_extension`); the transversality is the smallest singular
-    value of R N over the largest of R (for one row it is |det J_e| / (m |dG/dsigma|), as below)."""
+    value of R N over the largest of R (for one row it is |det J_e| / (m |dG/dsigma|), as below).  In
+    numpy's LAPACK throughout (SVD, det, solve), whose last bits vary by CPU; not compiled."""
     array, params = state.array, state.params
     R, G, N = null_space_extension(array, state.sigma, J)
     Je = np.vstack([J, R])
