@@ -57,13 +57,28 @@ def by_id(folder: Path) -> dict[int, dict]:
     return {int(r["run_id"]): r for r in rows}
 
 
-def same_rows(a: dict, b: dict):
-    """Every column equal as written (full repr precision), except the wall time."""
+#: the columns of runs.csv that the scoring computes through numpy's BLAS or LAPACK (cmgphysics.scoring,
+#: orchestrator.outcome: m from det(J J^T), the momentum and envelope dot products and matrix-vector
+#: products, radial_extent's norm), whose last bits depend on the kernels OpenBLAS picks
+LINALG_COLUMNS = ("min_m", "min_m_rel", "h_at_first_singular", "hu_at_first_singular", "envelope_at_first_singular",
+                  "envelope_reached", "max_h_frac")
+#: their relative tolerance where the rows come from another OpenBLAS set-up: a few ulps of a dot product
+#: or an LU step, amplified at most by the conditioning of a 3 x 3 det near a singularity (m_rel >= 0.01 here)
+LINALG_RTOL = 1e-9
+
+
+def same_rows(a: dict, b: dict, linalg_rtol: float | None = None):
+    """Every column equal as written (full repr precision), except the wall time; with ``linalg_rtol``
+    the LINALG_COLUMNS within it instead."""
     assert sorted(a) == sorted(b)
+    loose = LINALG_COLUMNS if linalg_rtol is not None else ()
     for k in a:
-        ra = {c: v for c, v in a[k].items() if c != "wall_time_s"}
-        rb = {c: v for c, v in b[k].items() if c != "wall_time_s"}
+        ra = {c: v for c, v in a[k].items() if c != "wall_time_s" and c not in loose}
+        rb = {c: v for c, v in b[k].items() if c != "wall_time_s" and c not in loose}
         assert ra == rb, k
+        for c in loose:
+            x, y = a[k][c], b[k][c]
+            assert (x == y) if "" in (x, y) else math.isclose(float(x), float(y), rel_tol=linalg_rtol), (k, c, x, y)
 
 
 @pytest.fixture(scope="module")
@@ -573,7 +588,10 @@ def test_workers_that_cannot_see_the_clients_disk_give_the_rows_of_the_process_p
     assert len(origins) == 2 and all(Path(o).is_relative_to(venv) for o in origins.values()), origins
     res = run_sweep(small, tmp_path, scheduler=client, fmu_dir=fmu_dir)
     assert res.ran == 8 and res.failed == 0 and res.complete
-    same_rows(by_id(tmp_path), one_worker)
+    # the workers' OpenBLAS, in their own mount namespace, picks other kernels than the client's (there
+    # np.dot([0.1, 0.2, 0.3], [0.3, 0.2, 0.7]) is 0.27999999999999997, here 0.28): the scoring's
+    # numpy linear algebra to a tolerance, every other column (the co-simulation's) exactly
+    same_rows(by_id(tmp_path), one_worker, LINALG_RTOL)
     assert not any(p.name.startswith("cmgsim-run-") for p in tmp_path.rglob("*"))     # no scratch on the client
     # the files reached each worker once: one transfer at most (none for the worker that holds them)
     transfers = client.run(eval, "[w.state.transfer_incoming_count_total for w in __import__('distributed').Worker."
