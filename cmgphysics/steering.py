@@ -160,12 +160,13 @@ def pseudoinverse_solution(J, tau, M=None) -> list:
     """
     try:
         return linalg.tmatvec(J, linalg.solve(linalg.gram(J) if M is None else M, tau))
-    except np.linalg.LinAlgError:
+    except np.linalg.LinAlgError:       # J J^T exactly singular: numpy's LAPACK (its last bits vary by CPU)
         return np.linalg.lstsq(np.array(J), np.array(tau), rcond=None)[0].tolist()
 
 
 def null_projector(J: np.ndarray) -> np.ndarray:
-    """I - J+ J (projection onto the null space of J)."""
+    """I - J+ J (projection onto the null space of J); numpy's LAPACK (inv, pinv), whose last bits vary by
+    CPU: law 5 takes it only where J J^T is exactly singular."""
     n = J.shape[1]
     try:
         Jp = J.T @ np.linalg.inv(J @ J.T)
@@ -371,7 +372,7 @@ def extended_jacobian(J, tau, state: SteeringState):
     state.je_singular = transversality < JE_TRANSVERSALITY_MIN and \
         mval / math.prod(array.w.tolist()[:m]) > M_SINGULAR_REL
     sv = linalg.singular_values(Je)
-    if x is None or not sv[-1] * JE_COND_MAX >= sv[0]:      # cond(J_e) > JE_COND_MAX (or NaN)
+    if x is None or not sv[-1] * JE_COND_MAX >= sv[0]:      # cond(J_e) > JE_COND_MAX (or NaN): LAPACK
         return np.linalg.lstsq(np.array(Je), np.array(rhs), rcond=None)[0].tolist()
     return x
 
@@ -400,7 +401,8 @@ def null_space_extension(array: RotorArray, sigma, J: np.ndarray, step: float = 
 
 def _extended_jacobian_any(J: np.ndarray, tau, state: SteeringState):
     """Law 3 for n - m > 1 (:func:`null_space_extension`); the transversality is the smallest singular
-    value of R N over the largest of R (for one row it is |det J_e| / (m |dG/dsigma|), as below)."""
+    value of R N over the largest of R (for one row it is |det J_e| / (m |dG/dsigma|), as below).  In
+    numpy's LAPACK throughout (SVD, det, solve), whose last bits vary by CPU; not compiled."""
     array, params = state.array, state.params
     R, G, N = null_space_extension(array, state.sigma, J)
     Je = np.vstack([J, R])
@@ -468,24 +470,24 @@ def local_gradient(J, tau, state: SteeringState):
 def sda_inverse(J, tau, state: SteeringState):
     """Singular direction avoidance (Ford and Hall 2000; Valk et al. 2018, eqs. 39-40): only the
     smallest singular value of J / h is damped, so the torque error lies along u_m alone
-    (cmgphysics.dsea)."""
+    (cmgphysics.dsea; plain floats)."""
     F, h = normalized_jacobian(J, state.array)
-    Fo = dsea.filtered_inverse(np.array(F), state.params.sda_sv_min, state.params.sda_eta)[0]
-    return Fo @ np.asarray(tau) / h
+    Fo = dsea.filtered_inverse(F, state.params.sda_sv_min, state.params.sda_eta)[0]
+    return [x / h for x in linalg.matvec(Fo, tau)]
 
 
 def dsea_law(J, tau, state: SteeringState):
     """Directional singularity escape and avoidance (Valk, Berry and Vallery 2018, eq. 38):
     sigma_dot = F° tau / h + (I - F° F) gs, the SDA inverse plus secondary rates gs on the
-    anti-saturated gimbals whose signs keep a memory between updates (cmgphysics.dsea)."""
+    anti-saturated gimbals whose signs keep a memory between updates (cmgphysics.dsea; plain floats)."""
     F, h = normalized_jacobian(J, state.array)
-    F = np.array(F)
     p = state.params
     Fo, U, S = dsea.filtered_inverse(F, p.sda_sv_min, p.sda_eta)
-    gs, memory = dsea.secondary_rates(state.array, state.sigma, tau, U, S, h,
+    gs, memory = dsea.secondary_rates(state.array, state.sigma.tolist(), tau, U, S, h,
                                       dsea.DseaMemory.from_dict(state.memory), p)
     state.memory_next = memory.as_dict()
-    return Fo @ np.asarray(tau) / h + gs - Fo @ (F @ gs)
+    back = linalg.matvec(Fo, linalg.matvec(F, gs))      # F° F gs
+    return [x / h + g - y for x, g, y in zip(linalg.matvec(Fo, tau), gs, back)]
 
 
 @dataclass(frozen=True)
