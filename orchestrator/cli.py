@@ -2,7 +2,7 @@
 
 Heavy imports happen inside the branch that needs them so that --help is instant.
 User mistakes end in a one-line message and exit status 2 (1 for a failed
-simulation); --debug shows the traceback instead.
+simulation, STOPPED for one stopped by a signal); --debug shows the traceback instead.
 """
 from __future__ import annotations
 
@@ -97,7 +97,7 @@ def cmd_reference(args) -> int:
                                  args.stop, args.dt, figures=_figure_format(args).as_dict())
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
-    print(format_summary(res.summary, res.out_dir))
+    print(format_summary(res.summary, res.out_dir, res.replaced))
     return 0
 
 
@@ -186,9 +186,14 @@ class Bar:
             self.shown = False
 
 
+#: the exit status of a command stopped by Ctrl-C or SIGTERM (run, resume, sweep, any other), as a shell's
+#: for SIGINT; 2 is a user's mistake, 1 a failed simulation or an internal error
+STOPPED = 130
+
+
 def _simulate(fn, *args, **kwargs) -> int:
     """Run a simulation call with a progress bar and the process's SIGTERM and SIGINT, and map its
-    outcomes to exit statuses (2 bad input, 1 failed or stopped).
+    outcomes to exit statuses (2 bad input, 1 failed, STOPPED stopped).
 
     A signal while the run steps stops it between two steps (after a checkpoint if it has them); once
     it reports "finishing", a signal interrupts the monolithic reference or the figure, and the run
@@ -215,12 +220,14 @@ def _simulate(fn, *args, **kwargs) -> int:
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
     except SimulationError as exc:
-        print(f"cmgsim: simulation failed: {exc}", file=sys.stderr)
+        folder = getattr(exc, "folder", None)
+        print(f"cmgsim: simulation failed: {exc}"
+              + (f"\n  what it computed is in {folder}/" if folder else ""), file=sys.stderr)
         return 1
     except Interrupted as exc:
         print(f"cmgsim: {exc}", file=sys.stderr)
-        return 1
-    print(format_summary(res.summary, res.out_dir))
+        return STOPPED
+    print(format_summary(res.summary, res.out_dir, res.replaced))
     return 0
 
 
@@ -325,7 +332,7 @@ def cmd_sweep(args) -> int:
         why = f" ({exc})" if str(exc) else ""
         print(f"cmgsim: interrupted{why}; the finished runs are in {out}/runs.csv: continue with --resume",
               file=sys.stderr)
-        return 130
+        return STOPPED
     print(f"{args.sweep}: {res.count_text}; ran {res.ran} in {res.wall_time_s:.1f} s on {res.workers}"
           + (f", {res.skipped} already in runs.csv" if res.skipped else "")
           + f"; {res.failed} failed; {res.skipped + res.ran}/{res.total} done")
@@ -392,7 +399,7 @@ def cmd_plan(args) -> int:
     return 0
 
 
-def format_summary(s: dict, out_dir) -> str:
+def format_summary(s: dict, out_dir, replaced: bool = False) -> str:
     from cmgphysics.thresholds import SINGULAR_M_REL, TORQUE_LOST
 
     def num(x, fmt=".4g", unit=""):
@@ -428,7 +435,8 @@ def format_summary(s: dict, out_dir) -> str:
             lines.append(txt)
         else:
             lines.append(f"  no monolithic reference: {ref['why']}")
-    lines.append(f"  wrote {out_dir}/result.csv, summary.json" + "".join(f", {p}" for p in s.get("figures", [])))
+    lines.append(f"  wrote {out_dir}/result.csv, summary.json" + "".join(f", {p}" for p in s.get("figures", []))
+                 + (f"; they replace the earlier run's in {out_dir}" if replaced else ""))
     return "\n".join(lines)
 
 
@@ -472,7 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
                    help="set a parameter, or an unconnected input to a constant (repeatable; vectors as 1,2,3, "
                         "an element as inst.var[2]=1)")
-    r.add_argument("--out", help="output folder (default out/<scenario name>)")
+    r.add_argument("--out", help="output folder (default out/ and the figure's name: the scenario, the law, "
+                                 "every other --set); the run writes in OUT/unfinished/ and replaces the "
+                                 "earlier run in OUT only once its steps are done")
     r.add_argument("--output-interval", type=float, metavar="T",
                    help="seconds between the rows of result.csv, a whole multiple of the step (default: the "
                         "scenario's [output] interval, else every step); the first and last rows are always written")
@@ -489,7 +499,7 @@ def build_parser() -> argparse.ArgumentParser:
     _figure_options(r)
     r.set_defaults(func=cmd_run)
     rs = sub.add_parser("resume", help="continue a checkpointed run to its stop time")
-    rs.add_argument("dir", help="the run's output folder (holds checkpoint.json and result.csv)")
+    rs.add_argument("dir", help="the stopped run's output folder (its steps so far are in DIR/unfinished/)")
     rs.set_defaults(func=cmd_resume)
 
     e = sub.add_parser("export-ssp", help="write a scenario as an SSP 1.0 package")
@@ -563,7 +573,7 @@ def build_parser() -> argparse.ArgumentParser:
     ref.add_argument("scenario", help="scenario TOML file, or sim1 / sim2 for the thesis's open-loop cases")
     ref.add_argument("--set", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
                      help="override a parameter (repeatable; vectors as 1,2,3), e.g. steering.law=0")
-    ref.add_argument("--out", help="output folder (default out/<scenario name>_reference)")
+    ref.add_argument("--out", help="output folder (default: the run's default folder with _reference)")
     ref.add_argument("--step", type=float, help="communication step, s: the rows' spacing (default: the scenario's)")
     ref.add_argument("--stop", type=float, help="stop time, s (default: the scenario's)")
     ref.add_argument("--dt", type=float, help="RK4 step, s, dividing the communication step "
@@ -607,7 +617,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             raise
         print("cmgsim: interrupted", file=sys.stderr)
-        return 130
+        return STOPPED
     except Exception as exc:     # not the user's mistake: a bug in cmgsim, shown as one
         if args.debug:
             raise

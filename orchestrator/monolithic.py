@@ -9,7 +9,6 @@ reference can be compared file against file (`cmgsim compare`).
 """
 from __future__ import annotations
 
-import os
 import re
 import time
 from pathlib import Path
@@ -20,7 +19,7 @@ from .build import ensure_fmus
 from .master import communication_points
 from .plots import FigureFormat, scenario_figures
 from .reference import given_parameters, reference_run, reference_step, roles
-from .run import RunResult, clear_run_files, summarize, write_summary
+from .run import RunResult, default_out_dir, publish, start_folder, summarize, write_summary
 from .scenario import ScenarioError, prepare_scenario
 from .wiring import Wiring, builtin_models
 
@@ -82,17 +81,18 @@ def reference_rows(wiring: Wiring, traj) -> tuple[list[str], np.ndarray]:
 
 def reference_scenario(path, overrides=(), out_dir=None, fmu_dir="build/fmus", step=None, stop_time=None,
                        dt: float | None = None, figures=True, rebuild: bool = True) -> RunResult:
-    """The monolithic reference of a scenario file, written to out_dir (default out/<scenario>_reference):
+    """The monolithic reference of a scenario file, written to out_dir (default: the run's default folder
+    with _reference, orchestrator.run.default_out_dir):
     result.csv, summary.json and the figure, as `cmgsim run` writes them.
 
     ``overrides``, ``step``, ``stop_time``, ``fmu_dir``, ``rebuild``: as for orchestrator.run.run_scenario;
     ``dt``: the RK4 step, dividing the communication step (default: orchestrator.reference.reference_step);
     ``figures``: False, True or a FigureFormat as a dict.  ScenarioError for a mistake in the scenario
     or the overrides, or a scenario that has no monolithic reference (naming why).  Like a run, it
-    replaces what the last run wrote in out_dir and leaves other files there.
+    writes in out_dir/unfinished/ and then replaces what the last run wrote in out_dir, leaving other
+    files there.
     """
     scen = prepare_scenario(path, step, None, stop_time)
-    out = Path(out_dir) if out_dir is not None else Path("out") / f"{Path(path).stem}_reference"
     fmu_dir = ensure_fmus(Path(fmu_dir), builtin_models(scen, overrides)) if rebuild else Path(fmu_dir)
     wiring = Wiring(scen, fmu_dir, list(overrides))
     try:
@@ -102,6 +102,8 @@ def reference_scenario(path, overrides=(), out_dir=None, fmu_dir="build/fmus", s
         at = next((f"--set {key}" for key, _ in overrides if re.match(rf"{re.escape(key)}(\[[0-9,]+\])? = ", str(exc))),
                   scen.path)
         raise ScenarioError(f"{at}: {exc}") from None
+    out = (Path(out_dir) if out_dir is not None
+           else default_out_dir(path, wiring.applied, wiring.models, overrides, "_reference"))
     t_wall = time.perf_counter()
     traj, why = reference_run(wiring, dt)
     if traj is None:
@@ -114,23 +116,17 @@ def reference_scenario(path, overrides=(), out_dir=None, fmu_dir="build/fmus", s
     cols, data = reference_rows(wiring, traj)
     summary, score = summarize(wiring, cols, data, time.perf_counter() - t_wall)
     summary.update(master="monolithic", reference_dt=dt, failed=None)
-    clear_run_files(out)
-    _write(out / "result.csv", ",".join(cols) + "\n" + "".join(",".join(map(repr, row)) + "\n"
-                                                                for row in data.tolist()))
-    write_summary(out, summary)
-    result = RunResult(summary, cols, data, out, score)
+    work = start_folder(out)
+    (work / "result.csv").write_text(",".join(cols) + "\n" + "".join(",".join(map(repr, row)) + "\n"
+                                                                      for row in data.tolist()))
+    result = RunResult(summary, cols, data, work, score)
     if figures:
-        summary["figures"] = [str(p) for p in scenario_figures(
+        summary["figures"] = [str(out / p.name) for p in scenario_figures(
             result, Path(path).stem, list(overrides), FigureFormat.of(figures),
             how=f"monolithic reference, RK4 at {dt:g} s, recorded every {scen.step:g} s")]
-        write_summary(out, summary)
+    write_summary(work, summary)
+    result.out_dir, result.replaced = out, publish(work, out)
     return result
-
-
-def _write(path: Path, text: str):
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def compare_results(dir_a, dir_b) -> list[tuple[str, float, float]]:

@@ -220,7 +220,9 @@ def reference_run(sim, dt: float | None = None) -> tuple[Trajectory | None, str]
                                     dt, sigma0, steering.params, record_every=every, compiled=compiled, **drive)
     else:
         st = r["steering"]
-        sigs = [sim.signals[(st, f"torque_cmd[{i}]")] for i in (1, 2, 3)]
+        sigs = [sim.signals.get((st, f"torque_cmd[{i}]")) for i in (1, 2, 3)]
+        if None in sigs:
+            return None, f"{st}.torque_cmd comes from another FMU, which the monolithic model does not have"
         t0 = sim.scen.start_time
 
         class Torque:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,7 @@ class RunResult:
     data: np.ndarray
     out_dir: Path
     score: object = None        #: cmgphysics.scoring.Score of the run (None without a CmgArray and SteeringLaw)
+    replaced: bool = False      #: whether out_dir held an earlier finished run, which this one replaced
 
 
 def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_dir="build/fmus",
@@ -62,14 +64,19 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     a KeyboardInterrupt after "finishing" (Ctrl-C, or a signal handler of the caller's raising it) still
     writes the summary of the whole run, without what was not done, and raises Interrupted.
 
+    The run writes in out_dir/unfinished/ (UNFINISHED) and moves its files into out_dir once its steps
+    are all done, replacing the earlier run's there (RunResult.replaced says whether there was one); a
+    run that fails or is stopped before that leaves out_dir as it was and what it computed in
+    out_dir/unfinished/ (the ``folder`` of the exception).  ``out_dir`` defaults to out/ and the name of
+    the run's figure (:func:`default_out_dir`), so runs with other settings sit side by side.
+
     Raises ScenarioError for a mistake in the scenario or the overrides (before
     anything is simulated), SimulationError if an FMU fails mid-run and
-    Interrupted when stopped (result.csv then holds what was computed so far).
+    Interrupted when stopped.
     """
     if checkpoint_every is not None and not checkpoint_every > 0:
         raise ScenarioError(f"--checkpoint-every {checkpoint_every!r} must be positive (simulated seconds)")
     scen = prepare_scenario(path, step, master, stop_time, inputs, output_interval, variables, fmus)
-    out = Path(out_dir) if out_dir is not None else Path("out") / Path(path).stem
     fmu_dir = ensure_fmus(Path(fmu_dir), builtin_models(scen, overrides)) if rebuild else Path(fmu_dir)
     sim = CoSimulation(scen, fmu_dir, list(overrides))
     plan = {"scenario": str(Path(path).resolve()), "overrides": list(overrides), "step": scen.step,
@@ -77,7 +84,14 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
             "fmu_dir": str(Path(fmu_dir).resolve()), "fmus": dict(fmus or {}), "checkpoint_every": checkpoint_every,
             "figures": figures, "compare_reference": compare_reference,
             "output_interval": output_interval, "variables": variables, "rows_in_file": rows_in_file}
-    return _execute(sim, out, plan, progress, stop, resume=None)
+    return _execute(sim, None if out_dir is None else Path(out_dir), plan, progress, stop, resume=None)
+
+
+def default_out_dir(path, parameters: dict, models: dict, overrides=(), suffix: str = "") -> Path:
+    """out/ and the name of the run's figure (orchestrator.plots.figure_stem: the scenario, the law, every
+    other --set), then ``suffix``."""
+    from .plots import figure_stem
+    return Path("out") / (figure_stem(Path(path).stem, parameters, models, overrides) + suffix)
 
 
 def resume_run(out_dir, progress=None, stop=None) -> RunResult:
@@ -87,9 +101,14 @@ def resume_run(out_dir, progress=None, stop=None) -> RunResult:
     uninterrupted run's bit for bit.  ``progress`` and ``stop``: as for run_scenario.
     """
     out = Path(out_dir)
-    ck_path = out / CHECKPOINT
+    if out.name == UNFINISHED:
+        out = out.parent
+    work = out / UNFINISHED
+    ck_path = work / CHECKPOINT
     if not ck_path.is_file():
-        raise ScenarioError(f"{out}: no {CHECKPOINT} (was the run started with --checkpoint-every?)")
+        finished = " holds a finished run and" if (out / "summary.json").is_file() else ""
+        raise ScenarioError(f"{out}{finished} has no stopped run to resume (no {UNFINISHED}/{CHECKPOINT}: "
+                            f"only a run started with --checkpoint-every can be resumed)")
     try:
         ck = json.loads(ck_path.read_text())
         plan = ck["plan"]
@@ -98,19 +117,25 @@ def resume_run(out_dir, progress=None, stop=None) -> RunResult:
     scen = prepare_scenario(plan["scenario"], plan["step"], plan["master"], plan["stop_time"], plan["inputs"],
                             plan.get("output_interval"), plan.get("variables"), plan.get("fmus"))
     sim = CoSimulation(scen, Path(plan["fmu_dir"]), [tuple(o) for o in plan["overrides"]])
-    if not (out / "result.csv").is_file():
-        raise ScenarioError(f"{out}: result.csv is missing; the checkpoint cannot be resumed")
-    if ck.get("format", 1) >= 2 and not (out / CHECKPOINT_ROWS).is_file():
-        raise ScenarioError(f"{out}: {CHECKPOINT_ROWS} (every row of the run) is missing; the checkpoint "
+    if not (work / "result.csv").is_file():
+        raise ScenarioError(f"{work}: result.csv is missing; the checkpoint cannot be resumed")
+    if ck.get("format", 1) >= 2 and not (work / CHECKPOINT_ROWS).is_file():
+        raise ScenarioError(f"{work}: {CHECKPOINT_ROWS} (every row of the run) is missing; the checkpoint "
                             f"cannot be resumed")
     return _execute(sim, out, plan, progress, stop, resume=ck)
 
 
 class Interrupted(RuntimeError):
     """The run was stopped (its ``stop`` callback, or a KeyboardInterrupt after the steps); a
-    checkpoint was written if the run had them."""
+    checkpoint was written if the run had them.  ``folder``: where what it computed is."""
+
+    def __init__(self, message: str, folder: Path | None = None):
+        super().__init__(message)
+        self.folder = folder
 
 
+#: the subfolder of a run's output folder it writes in until its steps are done
+UNFINISHED = "unfinished"
 CHECKPOINT = "checkpoint.json"
 #: a checkpointed run's every row of every column, float64 in the order of Recorder.columns: what the
 #: summary and figures of a resumed run read of the steps before its checkpoint (result.csv may hold less)
@@ -121,13 +146,26 @@ def _line(values) -> bytes:
     return (",".join(values) + "\n").encode()
 
 
-def _start_folder(out: Path, columns: list[str]):
-    """A new run's result.csv (its header) in out, once its set-up has succeeded, after
-    clear_run_files."""
+def start_folder(out: Path) -> Path:
+    """The folder a new run in out writes in until it is done (out/UNFINISHED), made empty: an earlier
+    unfinished run's files there go."""
+    work = out / UNFINISHED
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    return work
+
+
+def publish(work: Path, out: Path) -> bool:
+    """Move a run's files from work into out, replacing those of the run out held (clear_run_files),
+    summary.json last; a checkpoint is dropped (the run is done).  Whether out held a finished run."""
+    replaced = (out / "summary.json").is_file()
     clear_run_files(out)
-    tmp = out / "result.csv.tmp"
-    tmp.write_bytes(_line(columns))
-    os.replace(tmp, out / "result.csv")
+    for name in (CHECKPOINT, CHECKPOINT + ".tmp", CHECKPOINT_ROWS):
+        (work / name).unlink(missing_ok=True)
+    for p in sorted(work.iterdir(), key=lambda p: p.name == "summary.json"):
+        os.replace(p, out / p.name)
+    work.rmdir()
+    return replaced
 
 
 def clear_run_files(out: Path):
@@ -196,7 +234,8 @@ def _write_checkpoint(out: Path, plan: dict, sim: CoSimulation, k: int, csv_byte
     os.replace(tmp, out / CHECKPOINT)
 
 
-def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: dict | None) -> RunResult:
+def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, resume: dict | None) -> RunResult:
+    """The run of ``plan`` in ``out`` (None: default_out_dir, once the set-up says which law runs)."""
     scen = sim.scen
     points = communication_points(scen.start_time, scen.stop_time, scen.step)
     every = plan.get("checkpoint_every")
@@ -212,11 +251,14 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: d
     try:
         sim.setup()       # a refused or failed set-up touches nothing in out
         set_up = True
+        if out is None:
+            out = default_out_dir(plan["scenario"], sim.applied, sim.models, plan["overrides"])
+        work = out / UNFINISHED
         if resume is None:
-            _start_folder(out, rec.header)
+            start_folder(out).joinpath("result.csv").write_bytes(_line(rec.header))
         last = len(points) - 1
-        with open(out / "result.csv", "r+b", buffering=0) as fh, \
-                _binary_rows(out, every, resume, len(rec.columns)) as (binary, before):
+        with open(work / "result.csv", "r+b", buffering=0) as fh, \
+                _binary_rows(work, every, resume, len(rec.columns)) as (binary, before):
             rows = _Rows(fh, numbers, binary)
             try:
                 if resume is None:
@@ -229,15 +271,14 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: d
                     fh.truncate(resume["csv_bytes"])
                     fh.seek(0, os.SEEK_END)
                     # the rows before the checkpoint
-                    numbers.extend(_read_rows(out / "result.csv") if before is None else before)
+                    numbers.extend(_read_rows(work / "result.csv") if before is None else before)
                 next_ck = (points[k0] + every) if every else None
                 for k in range(k0 + 1, len(points)):
                     why = stop()
                     if why:
                         if every:
-                            _write_checkpoint(out, plan, sim, k - 1, rows.tell(), time.perf_counter() - t_wall)
-                        raise Interrupted(f"interrupted by {why} at t = {points[k - 1]:g} s"
-                                          + (f"; continue with `cmgsim resume {out}`" if every else ""))
+                            _write_checkpoint(work, plan, sim, k - 1, rows.tell(), time.perf_counter() - t_wall)
+                        raise Interrupted(_stopped_text(why, points[k - 1], out, every), work)
                     try:
                         sim.step(points[k] - points[k - 1])
                     except SimulationError:
@@ -248,7 +289,7 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: d
                     rows.add(rec.row(rec.writes(k, last)))
                     progress("steps", k, len(points) - 1)
                     if every and points[k] >= next_ck - 1e-9 * scen.step:
-                        _write_checkpoint(out, plan, sim, k, rows.tell(), time.perf_counter() - t_wall)
+                        _write_checkpoint(work, plan, sim, k, rows.tell(), time.perf_counter() - t_wall)
                         next_ck += every
             finally:
                 rows.flush()       # what was computed so far, also when an FMU failed or the run was stopped
@@ -262,7 +303,8 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: d
     data = np.array(numbers) if numbers else np.empty((0, len(rec.columns)))
     summary, score = summarize(sim, rec.columns, data, wall)
     summary["failed"] = str(failure) if failure else None
-    result = RunResult(summary, rec.columns, data, out, score)
+    # the figures are drawn in work and named where they will be
+    result = RunResult(summary, rec.columns, data, work, score)
     missing = "the comparison with the monolithic reference and the figure"
     # a KeyboardInterrupt from here on: the summary of the whole run, without what was not done yet
     progress("finishing", 0, 1)
@@ -272,20 +314,32 @@ def _execute(sim: CoSimulation, out: Path, plan: dict, progress, stop, resume: d
             summary["reference"] = {"available": False, "why": "interrupted before it was computed"}
             summary["reference"] = _reference_summary(sim, rec.columns, data)
         missing = "the figure"
-        write_summary(out, summary)
         if plan.get("figures", True) and len(data) > 1:
             from .plots import FigureFormat, scenario_figures
-            summary["figures"] = [str(p) for p in scenario_figures(result, Path(plan["scenario"]).stem, plan["overrides"],
-                                                                   FigureFormat.of(plan["figures"]))]
-            write_summary(out, summary)
+            summary["figures"] = [str((work if failure else out) / p.name) for p in scenario_figures(
+                result, Path(plan["scenario"]).stem, plan["overrides"], FigureFormat.of(plan["figures"]))]
     except KeyboardInterrupt:
         summary.pop("figures", None)
-        write_summary(out, summary)
+        write_summary(work, summary)
+        publish(work, out)
         raise Interrupted(f"interrupted after the run: {out}/result.csv and summary.json hold all of it, "
-                          f"without {missing}") from None
+                          f"without {missing}", out) from None
+    write_summary(work, summary)
     if failure is not None:
+        failure.folder = work
         raise failure
+    result.out_dir, result.replaced = out, publish(work, out)
     return result
+
+
+def _stopped_text(why: str, t: float, out: Path, every) -> str:
+    """What a run stopped at time t says: where its steps are, what became of out, how to go on."""
+    text = f"interrupted by {why} at t = {t:g} s; the steps so far are in {out / UNFINISHED}/"
+    if (out / "summary.json").is_file():
+        text += f" ({out} still holds the last finished run)"
+    if every:
+        return text + f"; continue with `cmgsim resume {out}`"
+    return text + "; a run started with --checkpoint-every T can be resumed from where it stopped"
 
 
 @contextlib.contextmanager

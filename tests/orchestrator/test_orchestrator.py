@@ -312,17 +312,23 @@ def test_an_fmu_failing_mid_run_names_itself_the_time_and_its_message(tmp_path, 
     text = GOOD.replace("[fmus]\n", f'[fmus]\nsrc = "{fmu}"\n').replace(
         'connections = [\n', 'connections = [\n    "src.tau -> steering.torque_cmd",\n').replace(
         '"steering.torque_cmd" = [1.0, 0.0, 0.0]\n', '')
-    r = cmgsim("run", write(tmp_path, text), "--fmus", fmu_dir, "--out", tmp_path / "out")
+    finished = cmgsim("run", write(tmp_path, text), "--fmus", fmu_dir, "--out", tmp_path / "out", "--stop", "0.25")
+    assert finished.returncode == 0, finished.stderr
+    before = {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()}
+    r = cmgsim("run", tmp_path / "bad.toml", "--fmus", fmu_dir, "--out", tmp_path / "out")
     assert r.returncode == 1, r.stderr
     assert "FMU src (Faulty) failed in doStep at t = 0.5 s" in r.stderr and "sensor lost at t = 0.5" in r.stderr
+    assert f"what it computed is in {tmp_path / 'out' / 'unfinished'}/" in r.stderr
     assert "Traceback" not in r.stderr
-    data = np.loadtxt(tmp_path / "out" / "result.csv", delimiter=",", skiprows=1)
+    data = np.loadtxt(tmp_path / "out" / "unfinished" / "result.csv", delimiter=",", skiprows=1)
     assert data[-1, 0] == pytest.approx(0.5) and data.shape[0] == 101    # what was computed so far
+    # and the finished run before it is as it was
+    assert {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir() if p.is_file()} == before
     # a thinned result.csv ends with the last point computed too, between two output intervals
     r = cmgsim("run", tmp_path / "bad.toml", "--fmus", fmu_dir, "--out", tmp_path / "thinned",
                "--output-interval", "0.03")
     assert r.returncode == 1 and "failed in doStep at t = 0.5 s" in r.stderr, r.stderr
-    thinned = np.loadtxt(tmp_path / "thinned" / "result.csv", delimiter=",", skiprows=1)
+    thinned = np.loadtxt(tmp_path / "thinned" / "unfinished" / "result.csv", delimiter=",", skiprows=1)
     assert np.array_equal(thinned, data[[*range(0, 100, 6), 100]], equal_nan=True)     # 0, 0.03, ..., 0.48, then 0.5
 
 

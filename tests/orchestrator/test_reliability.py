@@ -135,13 +135,14 @@ def uninterrupted(fmu_dir, tmp_path_factory):
 @pytest.mark.parametrize("output", OUTPUT)
 def test_sigterm_leaves_a_checkpoint_and_resume_is_bit_identical(fmu_dir, tmp_path, uninterrupted, output):
     proc = start(*RUN, *OUTPUT[output], "--fmus", fmu_dir, "--out", tmp_path, "--checkpoint-every", "0.75")
-    wait_for(tmp_path / "checkpoint.json", proc)
+    wait_for(tmp_path / "unfinished" / "checkpoint.json", proc)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=300)
-    assert proc.returncode == 1 and "interrupted by signal 15" in err and "cmgsim resume" in err
-    rows = parses(tmp_path / "result.csv")
+    assert proc.returncode == 130 and "interrupted by signal 15" in err and f"cmgsim resume {tmp_path}" in err
+    rows = parses(tmp_path / "unfinished" / "result.csv")
     assert 0 < rows[-1, 0] < 20.0                          # stopped part-way
-    before = (tmp_path / "result.csv").read_bytes()
+    assert not (tmp_path / "result.csv").exists()          # nothing finished: nothing in the folder itself
+    before = (tmp_path / "unfinished" / "result.csv").read_bytes()
     r = cmgsim("resume", tmp_path)
     assert r.returncode == 0, r.stderr
     after = (tmp_path / "result.csv").read_bytes()
@@ -156,11 +157,11 @@ def test_sigterm_leaves_a_checkpoint_and_resume_is_bit_identical(fmu_dir, tmp_pa
 def test_a_killed_run_leaves_a_parseable_result_and_resumes_from_its_last_checkpoint(fmu_dir, tmp_path,
                                                                                       uninterrupted, output):
     proc = start(*RUN, *OUTPUT[output], "--fmus", fmu_dir, "--out", tmp_path, "--checkpoint-every", "0.75")
-    wait_for(tmp_path / "checkpoint.json", proc)
+    wait_for(tmp_path / "unfinished" / "checkpoint.json", proc)
     _time.sleep(1.0)
     proc.kill()                                             # SIGKILL: no handler runs
     proc.communicate()
-    rows = parses(tmp_path / "result.csv")
+    rows = parses(tmp_path / "unfinished" / "result.csv")
     assert len(rows) >= 2
     r = cmgsim("resume", tmp_path)
     assert r.returncode == 0, r.stderr
@@ -168,17 +169,48 @@ def test_a_killed_run_leaves_a_parseable_result_and_resumes_from_its_last_checkp
     assert summary_of(tmp_path) == summary_of(uninterrupted("every step"))
 
 
+def stop_after(steps):
+    """A stop callback that stops a run before its step ``steps + 1``."""
+    calls = iter(range(10**9))
+    return lambda: "a test's stop" if next(calls) >= steps else None
+
+
+def files(folder):
+    return {p.name: p.read_bytes() if p.is_file() else None for p in folder.iterdir()}
+
+
 def test_a_checkpoint_without_its_rows_is_a_clear_error(fmu_dir, tmp_path):
-    r = cmgsim("run", SCEN / "sim1_constant_torque.toml", "--stop", "0.5", "--checkpoint-every", "0.1",
-               "--output-interval", "0.05", "--fmus", fmu_dir, "--out", tmp_path)
-    assert r.returncode == 0, r.stderr
-    (tmp_path / "checkpoint_rows.f64").unlink()
+    from orchestrator.run import Interrupted
+    with pytest.raises(Interrupted, match="continue with `cmgsim resume"):
+        run_scenario(SCEN / "sim1_constant_torque.toml", [], tmp_path, fmu_dir=fmu_dir, stop_time=0.5,
+                     checkpoint_every=0.1, output_interval=0.05, stop=stop_after(40))
+    (tmp_path / "unfinished" / "checkpoint_rows.f64").unlink()
     r = cmgsim("resume", tmp_path)
     assert r.returncode == 2 and "checkpoint_rows.f64 (every row of the run) is missing" in r.stderr, r.stderr
 
 
-def files(folder):
-    return {p.name: p.read_bytes() for p in folder.iterdir()}
+def test_a_finished_run_drops_its_checkpoint_and_resume_says_there_is_nothing_to_resume(fmu_dir, tmp_path):
+    r = cmgsim("run", SCEN / "sim1_constant_torque.toml", "--stop", "0.5", "--checkpoint-every", "0.1",
+               "--fmus", fmu_dir, "--out", tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert set(files(tmp_path)) == {"result.csv", "summary.json", "sim1_constant_torque_scaled_null_motion.png"}
+    r = cmgsim("resume", tmp_path)
+    assert r.returncode == 2 and f"{tmp_path} holds a finished run and has no stopped run to resume" in r.stderr
+
+
+def test_a_stopped_run_leaves_the_last_finished_run_as_it_was(fmu_dir, tmp_path):
+    from orchestrator.run import Interrupted
+    args = (SCEN / "sim1_constant_torque.toml", [], tmp_path)
+    run_scenario(*args, fmu_dir=fmu_dir, stop_time=0.5, compare_reference=False)
+    before = files(tmp_path)
+    with pytest.raises(Interrupted) as info:
+        run_scenario(*args, fmu_dir=fmu_dir, stop_time=0.5, stop=stop_after(30))
+    assert str(info.value) == (f"interrupted by a test's stop at t = 0.15 s; the steps so far are in "
+                               f"{tmp_path}/unfinished/ ({tmp_path} still holds the last finished run); a run "
+                               f"started with --checkpoint-every T can be resumed from where it stopped")
+    assert info.value.folder == tmp_path / "unfinished"
+    assert len(parses(tmp_path / "unfinished" / "result.csv")) == 31
+    assert {k: v for k, v in files(tmp_path).items() if k != "unfinished"} == before
 
 
 def test_a_run_refused_at_set_up_touches_nothing_in_its_folder(fmu_dir, tmp_path):
@@ -204,6 +236,32 @@ def test_a_new_run_replaces_every_file_of_the_last_one(fmu_dir, tmp_path):
     assert len(parses(tmp_path / "result.csv")) == len(res.data) == 51
 
 
+def test_runs_with_other_settings_sit_side_by_side_in_folders_named_as_their_figures(fmu_dir, tmp_path,
+                                                                                     monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for overrides in ([], [("steering.law", 0)], [("steering.law", 0), ("cmg.gimbal_rate_max", 0.5)]):
+        run_scenario(SCEN / "sim1_constant_torque.toml", overrides, fmu_dir=fmu_dir, stop_time=0.5,
+                     compare_reference=False)
+    names = {"sim1_constant_torque_scaled_null_motion", "sim1_constant_torque_pseudoinverse",
+             "sim1_constant_torque_pseudoinverse_cmg.gimbal_rate_max=0.5"}
+    assert {p.name for p in (tmp_path / "out").iterdir()} == names
+    for name in names:
+        assert set(files(tmp_path / "out" / name)) == {"result.csv", "summary.json", f"{name}.png"}
+
+
+def test_the_console_says_when_a_run_replaces_an_earlier_one(fmu_dir, tmp_path, capsys):
+    from orchestrator import cli
+    args = ["run", str(SCEN / "sim1_constant_torque.toml"), "--stop", "0.5", "--fmus", str(fmu_dir),
+            "--out", str(tmp_path), "--format", "svg"]
+    said = []
+    for _ in range(2):
+        assert cli.main(args) == 0
+        said.append(capsys.readouterr().out.splitlines()[-1])
+    assert said[0] == (f"  wrote {tmp_path}/result.csv, summary.json, "
+                       f"{tmp_path}/sim1_constant_torque_scaled_null_motion.svg")
+    assert said[1] == said[0] + f"; they replace the earlier run's in {tmp_path}"
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_during_the_reference_leaves_the_whole_run_and_its_summary(fmu_dir, tmp_path, monkeypatch,
                                                                             capsys, signum):
@@ -221,7 +279,7 @@ def test_a_signal_during_the_reference_leaves_the_whole_run_and_its_summary(fmu_
     finally:
         assert signal.signal(signum, before) == signal.SIG_IGN        # and puts it back
     err = capsys.readouterr().err
-    assert status == 1 and err == (f"cmgsim: interrupted after the run: {tmp_path}/result.csv and summary.json "
+    assert status == 130 and err == (f"cmgsim: interrupted after the run: {tmp_path}/result.csv and summary.json "
                                    f"hold all of it, without the comparison with the monolithic reference and "
                                    f"the figure\n")
     s = json.loads((tmp_path / "summary.json").read_text())
@@ -232,7 +290,8 @@ def test_a_signal_during_the_reference_leaves_the_whole_run_and_its_summary(fmu_
 
 def test_resume_without_a_checkpoint_is_a_clear_error(tmp_path):
     r = cmgsim("resume", tmp_path)
-    assert r.returncode == 2 and "no checkpoint.json" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "has no stopped run to resume (no unfinished/checkpoint.json" in r.stderr
+    assert "Traceback" not in r.stderr
 
 
 # ------------------------------------------------------------------ bad input, everywhere a user gives it
