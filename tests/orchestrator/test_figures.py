@@ -175,12 +175,17 @@ def test_reference_refuses_a_scenario_it_cannot_model_and_compare_rows_at_other_
 
 
 def test_a_run_writes_its_figure_in_the_format_it_was_given_and_its_checkpoint_keeps_it(fmu_dir, tmp_path):
-    r = cmgsim("run", SCEN / "sim1_constant_torque.toml", "--stop", "0.2", "--fmus", fmu_dir, "--out", tmp_path,
-               "--format", "pdf", "--dpi", "120", "--checkpoint-every", "0.1")
+    from orchestrator.run import Interrupted
+    steps = iter(range(100))
+    with pytest.raises(Interrupted):        # stopped after 30 steps, with a checkpoint
+        run_scenario(SCEN / "sim1_constant_torque.toml", [], tmp_path, fmu_dir=fmu_dir, stop_time=0.2,
+                     figures={"format": "pdf", "dpi": 120}, checkpoint_every=0.1,
+                     stop=lambda: "a test" if next(steps) >= 30 else None)
+    plan = json.loads((tmp_path / "unfinished" / "checkpoint.json").read_text())["plan"]
+    r = cmgsim("resume", tmp_path)
     assert r.returncode == 0, r.stderr
     s = json.loads((tmp_path / "summary.json").read_text())
     figure = tmp_path / "sim1_constant_torque_scaled_null_motion.pdf"
     assert s["figures"] == [str(figure)] and figure.read_bytes().startswith(b"%PDF")
     assert not list(tmp_path.glob("*.png"))
-    plan = json.loads((tmp_path / "checkpoint.json").read_text())["plan"]
     assert plan["figures"] == {"format": "pdf", "dpi": 120}
