@@ -211,10 +211,13 @@ def _simulate(fn, *args, **kwargs) -> int:
         else:
             bar.close()
             signals.raising = True
+    def warn(text):
+        bar.close()
+        print(f"cmgsim: WARNING: {text}", file=sys.stderr)
     try:
         with Signals() as signals:
             try:
-                res = fn(*args, progress=progress, stop=signals.stop, **kwargs)
+                res = fn(*args, progress=progress, stop=signals.stop, warn=warn, **kwargs)
             finally:
                 bar.close()
     except ScenarioError as exc:
@@ -435,6 +438,7 @@ def format_summary(s: dict, out_dir, replaced: bool = False) -> str:
             lines.append(txt)
         else:
             lines.append(f"  no monolithic reference: {ref['why']}")
+    lines += [f"  WARNING: {w}" for w in s.get("warnings", [])]
     lines.append(f"  wrote {out_dir}/result.csv, summary.json" + "".join(f", {p}" for p in s.get("figures", []))
                  + (f"; they replace the earlier run's in {out_dir}" if replaced else ""))
     return "\n".join(lines)

@@ -37,7 +37,7 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
                  inputs: dict | None = None, checkpoint_every: float | None = None,
                  rebuild: bool = True, stop=None, output_interval: float | None = None,
                  variables: list[str] | None = None, fmus: dict[str, str] | None = None,
-                 rows_in_file: bool = True) -> RunResult:
+                 rows_in_file: bool = True, warn=None) -> RunResult:
     """Co-simulate a scenario file; see `cmgsim run --help`.
 
     ``overrides``: (instance.variable, value) settings on top of the scenario's: a parameter's value,
@@ -59,6 +59,9 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     ``progress(stage, done, total)``: ``("steps", k, n)`` after step k of the n steps (a resumed run
     starts counting at its checkpoint), then ``("finishing", 0, 1)`` once the steps are over (all done,
     or an FMU failed): the summary, the monolithic reference and the figure follow;
+    ``warn(text)``: once the FMUs are set up, before the first step, for each thing the run does
+    though it is likely a mistake (orchestrator.wiring.Wiring.warnings, also in summary.json's
+    "warnings"), such as a steering law that models another array than it steers;
     ``stop()``: polled before every step; a reason (such as "signal 15") stops the run there, after a
     checkpoint if the run has them, with Interrupted;
     a KeyboardInterrupt after "finishing" (Ctrl-C, or a signal handler of the caller's raising it) still
@@ -84,7 +87,7 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
             "fmu_dir": str(Path(fmu_dir).resolve()), "fmus": dict(fmus or {}), "checkpoint_every": checkpoint_every,
             "figures": figures, "compare_reference": compare_reference,
             "output_interval": output_interval, "variables": variables, "rows_in_file": rows_in_file}
-    return _execute(sim, None if out_dir is None else Path(out_dir), plan, progress, stop, resume=None)
+    return _execute(sim, None if out_dir is None else Path(out_dir), plan, progress, stop, warn, resume=None)
 
 
 def default_out_dir(path, parameters: dict, models: dict, overrides=(), suffix: str = "") -> Path:
@@ -94,11 +97,11 @@ def default_out_dir(path, parameters: dict, models: dict, overrides=(), suffix: 
     return Path("out") / (figure_stem(Path(path).stem, parameters, models, overrides) + suffix)
 
 
-def resume_run(out_dir, progress=None, stop=None) -> RunResult:
+def resume_run(out_dir, progress=None, stop=None, warn=None) -> RunResult:
     """Continue an interrupted `cmgsim run --checkpoint-every` from its last checkpoint.
 
     result.csv is cut back to the rows of the checkpoint and appended to; the rows equal an
-    uninterrupted run's bit for bit.  ``progress`` and ``stop``: as for run_scenario.
+    uninterrupted run's bit for bit.  ``progress``, ``stop`` and ``warn``: as for run_scenario.
     """
     out = Path(out_dir)
     if out.name == UNFINISHED:
@@ -122,7 +125,7 @@ def resume_run(out_dir, progress=None, stop=None) -> RunResult:
     if ck.get("format", 1) >= 2 and not (work / CHECKPOINT_ROWS).is_file():
         raise ScenarioError(f"{work}: {CHECKPOINT_ROWS} (every row of the run) is missing; the checkpoint "
                             f"cannot be resumed")
-    return _execute(sim, out, plan, progress, stop, resume=ck)
+    return _execute(sim, out, plan, progress, stop, warn, resume=ck)
 
 
 class Interrupted(RuntimeError):
@@ -234,7 +237,7 @@ def _write_checkpoint(out: Path, plan: dict, sim: CoSimulation, k: int, csv_byte
     os.replace(tmp, out / CHECKPOINT)
 
 
-def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, resume: dict | None) -> RunResult:
+def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, warn, resume: dict | None) -> RunResult:
     """The run of ``plan`` in ``out`` (None: default_out_dir, once the set-up says which law runs)."""
     scen = sim.scen
     points = communication_points(scen.start_time, scen.stop_time, scen.step)
@@ -254,6 +257,8 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, re
         if out is None:
             out = default_out_dir(plan["scenario"], sim.applied, sim.models, plan["overrides"])
         work = out / UNFINISHED
+        for text in sim.warnings:
+            (warn or (lambda text: None))(text)
         if resume is None:
             start_folder(out).joinpath("result.csv").write_bytes(_line(rec.header))
         last = len(points) - 1
@@ -303,6 +308,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, re
     data = np.array(numbers) if numbers else np.empty((0, len(rec.columns)))
     summary, score = summarize(sim, rec.columns, data, wall)
     summary["failed"] = str(failure) if failure else None
+    summary["warnings"] = list(sim.warnings)
     # the figures are drawn in work and named where they will be
     result = RunResult(summary, rec.columns, data, work, score)
     missing = "the comparison with the monolithic reference and the figure"

@@ -200,6 +200,8 @@ class Wiring:
                 set_inputs[key] = value
             else:
                 self._add_parameter(key, value, None, origin=f"--set {key}")
+        #: what the run should say at its start, though it runs: a deliberate mismatch of the array and its model
+        self.warnings: list[str] = []
         self._check_array_agreement()
         self.signals = {}
         self._resolve_inputs(set_inputs)
@@ -335,12 +337,14 @@ class Wiring:
     def _check_array_agreement(self):
         """The array and the steering law's model of it must agree on the geometry, unless each was given
         its own value on purpose: a value left at an FMU's default, or given to one of them only while
-        [array] gave the other, is a mistake, named here."""
+        [array] gave the other, is a mistake, named here.  A deliberate mismatch is one of
+        ``self.warnings``, with both values."""
         models = self.array_models()
         for base in ARRAY_PARAMETERS:
             names = [i.expand(base) for i in models]
             if len(models) < 2 or len({len(n) for n in names}) > 1 or not all(names):
                 continue          # different sizes: the connections refuse the pairing
+            differ = False
             for k in range(len(names[0])):
                 seen = []
                 for inst, ns in zip(models, names):
@@ -355,6 +359,14 @@ class Wiring:
                         f"the array and its model disagree: {listed}; give the geometry once, in [array] or "
                         f"with --set {ARRAY}.{base}=..., or each instance its own value for a deliberate "
                         f"mismatch", f"{base}")
+                differ = differ or len({v for _, _, v, _, _ in seen}) > 1
+            if differ:
+                given = [[float(self.params[(inst.name, n)]) for n in ns] for inst, ns in zip(models, names)]
+                values = "; ".join(f"{inst.name}.{base} = {v if len(v) > 1 else v[0]!r} "
+                                   f"({self.origin[(inst.name, ns[0])]})" for inst, ns, v in zip(models, names, given))
+                self.warnings.append(f"the steering law models another array than the one it steers: {values}; "
+                                     f"its torque will not be the one requested (give the geometry once, in "
+                                     f"[array] or with --set {ARRAY}.{base}=..., for one array)")
 
     def _names_inputs(self, key: str) -> bool:
         """Whether instance.variable ``key`` names inputs (a scalar, an element or a whole vector)."""

@@ -239,10 +239,13 @@ def test_singularity_commands_take_any_registered_array(tmp_path):
     assert r.returncode == 0 and (tmp_path / "roof6.png").stat().st_size > 10_000, r.stderr
 
 
-NO_MODEL = GOOD.replace('"steering.h_wheel" = [1.0, 1.0, 1.0, 1.0]\n', "")
+ARRAY_TABLE = "[array]\nh_wheel = [1.0, 1.0, 1.0, 1.0]\n\n"
+assert ARRAY_TABLE in GOOD
+#: sim1 with the wheels given to the CmgArray only, to each instance on its own, or with a skew in [array]
+NO_MODEL = GOOD.replace(ARRAY_TABLE, "").replace("[parameters]\n", '[parameters]\n"cmg.h_wheel" = [1.0, 1.0, 1.0, 1.0]\n')
 ONE_SIDED = NO_MODEL.replace('"cmg.h_wheel" = [1.0, 1.0, 1.0, 1.0]', '"cmg.h_wheel" = [1.3, 1.3, 1.3, 1.3]')
-SHARED = NO_MODEL.replace('"cmg.h_wheel" = [1.0, 1.0, 1.0, 1.0]\n', "").replace(
-    "[parameters]", "[array]\nh_wheel = [1.2, 1.2, 1.2, 1.2]\nskew_angle = 0.9\n\n[parameters]")
+EACH_OWN = NO_MODEL.replace("[parameters]\n", '[parameters]\n"steering.h_wheel" = [1.0, 1.0, 1.0, 1.0]\n')
+SHARED = GOOD.replace(ARRAY_TABLE, "[array]\nh_wheel = [1.2, 1.2, 1.2, 1.2]\nskew_angle = 0.9\n\n")
 
 
 def _wired(tmp_path, fmu_dir, text, overrides=()):
@@ -258,9 +261,30 @@ def test_the_array_table_gives_the_geometry_to_the_array_and_to_the_steering_law
         assert w.params[(inst, "skew_angle")] == 0.9
     w = _wired(tmp_path, fmu_dir, SHARED, [("array.h_wheel", [2.0, 2.0, 2.0, 2.0])])     # --set array.h_wheel
     assert {w.params[(i, "h_wheel[3]")] for i in ("cmg", "steering")} == {2.0}
+    assert w.warnings == []
     # a deliberate mismatch: each instance given its own value
-    w = _wired(tmp_path, fmu_dir, GOOD, [("cmg.h_wheel", [1.1, 1.1, 1.1, 1.1])])
+    w = _wired(tmp_path, fmu_dir, EACH_OWN, [("cmg.h_wheel", [1.1, 1.1, 1.1, 1.1])])
     assert (w.params[("cmg", "h_wheel[1]")], w.params[("steering", "h_wheel[1]")]) == (1.1, 1.0)
+    assert w.warnings == ["the steering law models another array than the one it steers: "
+                          "steering.h_wheel = [1.0, 1.0, 1.0, 1.0] (parameter steering.h_wheel); "
+                          "cmg.h_wheel = [1.1, 1.1, 1.1, 1.1] (--set cmg.h_wheel); its torque will not be the one "
+                          "requested (give the geometry once, in [array] or with --set array.h_wheel=..., for one array)"]
+
+
+def test_a_run_whose_steering_law_models_another_array_warns_at_its_start_and_in_its_summary(tmp_path, fmu_dir):
+    r = cmgsim("run", write(tmp_path, EACH_OWN), "--set", "cmg.h_wheel=2,2,2,2", "--stop", "0.1", "--fmus", fmu_dir,
+               "--out", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    warning = ("the steering law models another array than the one it steers: steering.h_wheel = [1.0, 1.0, 1.0, 1.0] "
+               "(parameter steering.h_wheel); cmg.h_wheel = [2.0, 2.0, 2.0, 2.0] (--set cmg.h_wheel)")
+    assert r.stderr.startswith(f"cmgsim: WARNING: {warning}")                      # at its start
+    assert f"\n  WARNING: {warning}" in r.stdout                                    # and with the summary
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert len(s["warnings"]) == 1 and s["warnings"][0].startswith(warning)
+    # the shipped scenarios give the wheels in [array]: a change to one side only is refused
+    r = cmgsim("run", SCEN / "rest_to_rest.toml", "--set", "cmg.h_wheel=2,2,2,2", "--fmus", fmu_dir,
+               "--out", tmp_path / "refused")
+    assert r.returncode == 2 and "the array and its model disagree" in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("text,overrides,expect", [

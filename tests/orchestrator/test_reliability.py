@@ -340,8 +340,8 @@ CASES = [
     ("unknown law, closed loop", R2R, None, ("--set", "steering.law=9"),
      ["scenario.toml: FMU steering (SteeringLaw) rejected its set-up: steering (SteeringLaw), evaluating outputs at "
       "t = 0: law = 9: unknown steering law 9"]),
-    ("negative wheel momentum, open loop", SIM1, None, ("--set", "cmg.h_wheel=-1,-1,-1,-1"), [CMG_REFUSED]),
-    ("negative wheel momentum, closed loop", R2R, None, ("--set", "cmg.h_wheel=-1,-1,-1,-1"), [CMG_REFUSED]),
+    ("negative wheel momentum, open loop", SIM1, None, ("--set", "array.h_wheel=-1,-1,-1,-1"), [CMG_REFUSED]),
+    ("negative wheel momentum, closed loop", R2R, None, ("--set", "array.h_wheel=-1,-1,-1,-1"), [CMG_REFUSED]),
     ("infinite stop", SIM1, None, ("--stop", "inf"), ["error: --stop inf must be finite"]),
     ("too many steps", SIM1, None, ("--stop", "1e12"), ["error: --stop 1000000000000.0 makes the run", "at most"]),
     ("step longer than the run", SIM1, None, ("--step", "10"),

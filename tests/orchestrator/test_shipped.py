@@ -28,3 +28,12 @@ def test_shipped_sweep_is_accepted(path, fmu_dir):
     from orchestrator.sweep_file import read_sweep
     sw = read_sweep(path, fmu_dir, rebuild=False)
     assert sw.total >= 1 and sw.scenario.is_file()
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+def test_shipped_scenario_gives_the_array_once_in_its_array_table(path):
+    """Never h_wheel or skew_angle to one instance: a --set of one side only would then pass unnoticed."""
+    from orchestrator.scenario import ARRAY_PARAMETERS, ELEMENT, load_scenario
+    scen = load_scenario(path)
+    given = [key for key in scen.parameters if ELEMENT.match(key).group(2) in ARRAY_PARAMETERS]
+    assert not given, f"{path.name} gives {', '.join(given)} in [parameters]; give it in [array]"
