@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -250,7 +251,6 @@ def cmd_run(args) -> int:
 
 def _patterns(text: str) -> list[str]:
     """--variables 'spacecraft.*,cmg.gimbal_angle': the patterns, split at commas outside brackets."""
-    import re
     return [p.strip() for p in re.split(r",(?![^\[]*\])", text) if p.strip()]
 
 
@@ -403,12 +403,16 @@ def cmd_plan(args) -> int:
 
 
 def format_summary(s: dict, out_dir, replaced: bool = False) -> str:
+    from cmgphysics.scoring import MAX_REACH_DIRECTIONS
     from cmgphysics.thresholds import SINGULAR_M_REL, TORQUE_LOST
 
     def num(x, fmt=".4g", unit=""):
         return "-" if x is None else f"{x:{fmt}}{unit}"
+    reached = s.get("envelope_reached")
+    reached = (f"{reached:.3f} of the envelope" if reached is not None else
+               f"not scored (the request takes more than {MAX_REACH_DIRECTIONS} directions)")
     lines = [f"{s['scenario']}: {s['steps']} steps of {s['step']} s ({s['master']}) in {s['wall_time_s']:.2f} s wall",
-             f"  min m_rel = m / h_ref^3 {num(s['min_m_rel'])} at t = {num(s['min_m_rel_time'], '.3f', ' s')}; "
+             f"  min m_rel {num(s['min_m_rel'])} (m / h_ref^3) at t = {num(s['min_m_rel_time'], '.3f', ' s')}; "
              f"first m_rel < {SINGULAR_M_REL}: "
              + ("never" if s["first_singular_time"] is None else
                 f"t = {s['first_singular_time']:.3f} s with |h| = {s['first_singular_h']:.4f} N.m.s")]
@@ -417,8 +421,8 @@ def format_summary(s: dict, out_dir, replaced: bool = False) -> str:
                      f"{e['min_m_rel']:.3g}), " + ("escaped" if e["escaped"] else "to the end"))
     if s.get("torque_err_rms") is not None:
         lines.append(f"  torque error before saturation: RMS {s['torque_err_rms']:.3g}, peak {s['torque_err_peak']:.3g}, "
-                     f"> {TORQUE_LOST:.0%} for {s['time_err_gt_10pct']:.3f} s; envelope reached along the request "
-                     f"{num(s.get('envelope_reached'), '.3f')}")
+                     f"> {TORQUE_LOST:.0%} for {s['time_err_gt_10pct']:.3f} s; envelope reached along the request: "
+                     f"{reached}")
     for f in s.get("failures", []):
         lines.append(f"  gimbal {f['gimbal']} failed at t = {f['time']:g} s")
     if s.get("saturation_time") is not None:
@@ -607,9 +611,22 @@ def _save_traceback() -> str:
     return path
 
 
+def _joined_lists(argv: list[str]) -> list[str]:
+    """argv with each comma-separated list that starts with a minus sign joined to its option
+    (`--sigma0 -45,45,-45,45` as `--sigma0=-45,45,-45,45`): argparse takes a value that starts with -
+    for an option unless it is a single negative number."""
+    out = []
+    for arg in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and re.match(r"-[0-9.]", arg) and "," in arg:
+            out[-1] = f"{out[-1]}={arg}"
+        else:
+            out.append(arg)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_joined_lists(sys.argv[1:] if argv is None else list(argv)))
     try:
         return args.func(args)
     except UserError as exc:

@@ -12,3 +12,18 @@ class UserError(ValueError):
 
 class UsageError(UserError):
     """A mistake on the command line (exit status 2)."""
+
+
+def normal_name(text: str) -> str:
+    """A name as the user may type it, as cmgsim spells its names: lower case, words joined by _
+    ("Scaled null-motion" is scaled_null_motion)."""
+    import re
+    return re.sub(r"[\s-]+", "_", text.strip().lower())
+
+
+def did_you_mean(word: str, choices) -> str:
+    """'; did you mean 'x'?' for the choice nearest a misspelt ``word``, or '' if none is near."""
+    import difflib
+    choices = [str(c) for c in choices]
+    near = difflib.get_close_matches(normal_name(word), [normal_name(c) for c in choices], n=1, cutoff=0.6)
+    return f"; did you mean {choices[[normal_name(c) for c in choices].index(near[0])]!r}?" if near else ""

@@ -38,6 +38,15 @@ def _configured(slave_cls, params: dict, instance: str, where: str):
         raise PlanError(f"{where}: {exc}") from None
 
 
+def _array_parameters(array: dict, instances, n: int) -> dict:
+    """[array] (or --set array.x) as the parameters of each instance that models the array; the wheels'
+    total_momentum as n equal wheels."""
+    from .scenario import ARRAY_PARAMETERS, TOTAL_MOMENTUM
+    given = {(ARRAY_PARAMETERS[0] if k == TOTAL_MOMENTUM else k): ([v / n] * n if k == TOTAL_MOMENTUM else v)
+             for k, v in array.items()}
+    return {f"{inst}.{k}": v for inst in instances for k, v in given.items()}
+
+
 def problem(args):
     """What `cmgsim plan` plans for, from its options (``args``: the parsed command line, or anything
     with its attributes scenario, torque, law, sigma0, deg, set and step): (array, law, params, torque
@@ -51,7 +60,7 @@ def problem(args):
     from fmus.steering.steering_fmu import SteeringLaw
 
     from .reference import roles
-    from .scenario import input_signal, load_scenario, parse_set
+    from .scenario import ARRAY, MAX_STEP, input_signal, load_scenario, parse_set
     from .wiring import named_value
 
     if args.scenario:
@@ -68,7 +77,7 @@ def problem(args):
                 scen.fmus[i] not in (CmgArray.__name__, SteeringLaw.__name__) for i in (cmg, st)):
             raise PlanError(f"{where}: plan is for the {CmgArray.GEOMETRY.name} of the built-in CmgArray and "
                             f"SteeringLaw; the scenario picks another array ([array] geometry or [fmus])")
-        params = dict(scen.parameters)
+        params = _array_parameters(scen.array, (cmg, st), CmgArray.GEOMETRY.n) | scen.parameters
         step = scen.step
         connected = {dst.split("[")[0] for _, dst, _ in scen.connections}
         for inst in (cmg, st):
@@ -79,7 +88,9 @@ def problem(args):
         scen, where, cmg, st, params, step, connected = None, "command line", "cmg", "steering", {}, 0.01, set()
     for text in args.set:
         name, value = parse_set(text)
-        params[name] = value
+        inst, var = name.split(".", 1)
+        params.update(_array_parameters({var: value}, (cmg, st), CmgArray.GEOMETRY.n) if inst == ARRAY
+                      else {name: value})
     if args.law is not None:
         params[f"{st}.law"] = args.law
     if args.sigma0 is not None:
@@ -91,8 +102,8 @@ def problem(args):
         params[f"{cmg}.gimbal_angle0"] = s0
     if args.step is not None:
         step = args.step
-    if not (step > 0 and math.isfinite(step)) or step > 1.0:
-        raise PlanError(f"--step {step!r} must be positive and at most 1 s")
+    if not (step > 0 and math.isfinite(step)) or step > MAX_STEP:
+        raise PlanError(f"--step {step!r} must be positive and at most {MAX_STEP:g} s")
     flat = _flatten(params)
     models = {cmg: CmgArray.__name__, st: SteeringLaw.__name__}
     for key, value in flat.items():         # a law by name: its code, as in a co-simulation

@@ -308,7 +308,6 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
     data = np.array(numbers) if numbers else np.empty((0, len(rec.columns)))
     summary, score = summarize(sim, rec.columns, data, wall)
     summary["failed"] = str(failure) if failure else None
-    summary["warnings"] = list(sim.warnings)
     # the figures are drawn in work and named where they will be
     result = RunResult(summary, rec.columns, data, work, score)
     missing = "the comparison with the monolithic reference and the figure"
@@ -432,6 +431,7 @@ def summarize(sim: CoSimulation, cols: list[str], data: np.ndarray, wall: float)
             s["why_not_completed"] = why
     s["fmus"] = sim.models
     s["parameters"] = sim.applied
+    s["warnings"] = list(sim.warnings)
     return s, scored
 
 

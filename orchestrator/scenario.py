@@ -55,7 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import UserError
+from .errors import UserError, did_you_mean
 
 MASTERS = ("gauss-seidel", "jacobi")
 #: the [output] variables of a scenario that does not choose: every input and output
@@ -185,6 +185,10 @@ def read_toml(path: Path, error_cls: type[Exception], kind: str) -> tuple[str, d
     Raises error_cls("<path>: no such <kind> file") or error_cls("<path>: not valid TOML: <where and
     why>", tomllib's message naming the line and column).  Scenarios and sweep files both read this way.
     """
+    if path.is_dir():
+        files = sorted(f.name for f in path.glob("*.toml"))
+        raise error_cls(f"{path} is a folder; give one {kind} file" + (
+            f" in it, e.g. {path / files[0]} ({len(files)} there: {', '.join(files)})" if files else ""))
     if not path.is_file():
         raise error_cls(f"{path}: no such {kind} file")
     text = path.read_text(encoding="utf-8")
@@ -192,6 +196,10 @@ def read_toml(path: Path, error_cls: type[Exception], kind: str) -> tuple[str, d
         return text, tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error_cls(f"{path}: not valid TOML: {exc}") from None
+
+
+#: the keys of a scenario's [experiment] table
+EXPERIMENT_KEYS = ("start_time", "stop_time", "step", "master")
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -205,15 +213,17 @@ def load_scenario(path: str | Path) -> Scenario:
             raise scen.error("record is not a scenario key; choose the columns of result.csv with [output] "
                              "variables = [...]", key)
         if key not in known:
-            raise scen.error(f"unknown key {key!r}; expected one of {', '.join(sorted(known))}", key)
+            raise scen.error(f"unknown key {key!r}{did_you_mean(key, known)}; expected one of "
+                             f"{', '.join(sorted(known))}", key)
     scen.description = str(data.get("description", ""))
 
     exp = data.get("experiment")
     if not isinstance(exp, dict):
         raise scen.error("missing [experiment] table (start_time, stop_time, step, master)")
     for key in exp:
-        if key not in ("start_time", "stop_time", "step", "master"):
-            raise scen.error(f"unknown key {key!r} in [experiment]", key)
+        if key not in EXPERIMENT_KEYS:
+            raise scen.error(f"unknown key {key!r} in [experiment]{did_you_mean(key, EXPERIMENT_KEYS)}; expected "
+                             f"one of {', '.join(EXPERIMENT_KEYS)}", key)
     scen.start_time = _number(exp.get("start_time", 0.0), "start_time", scen)
     if "stop_time" not in exp:
         raise scen.error("[experiment] needs stop_time", "[experiment]")
@@ -363,6 +373,9 @@ def check_output_interval(scen: Scenario):
 
 #: at most this many communication steps in one run: every row of the result is kept in memory
 MAX_STEPS = 2_000_000
+#: the longest communication step, s: the steering law commands the gimbal rates once a step (the
+#: shipped scenarios step at 5-10 ms)
+MAX_STEP = 1.0
 
 
 def check_experiment(scen: Scenario):
@@ -390,6 +403,9 @@ def check_experiment(scen: Scenario):
     why = steps_problem(scen.start_time, scen.stop_time, scen.step)
     if why:     # blamed on what the command line changed, else on the file's step
         raise fail("step" if "step" in scen.given or "stop_time" not in scen.given else "stop_time", why)
+    if scen.step > MAX_STEP:
+        raise fail("step", f"s is longer than a steering law's step can be (at most {MAX_STEP:g} s): the step is "
+                           f"in seconds, 10 ms is 0.01")
     check_output_interval(scen)
 
 
@@ -409,7 +425,7 @@ def steps_problem(start: float, stop: float, step: float) -> str | None:
 
 def parse_set(text: str) -> tuple[str, object]:
     """'instance.var=value', 'instance.var=1,2,3' or 'instance.var=name' (a parameter that takes names,
-    such as steering.law=dsea) from the command line."""
+    such as steering.law=dsea; any text that is no number is a name) from the command line."""
     if "=" not in text:
         raise ScenarioError(f"--set {text!r}: expected instance.variable=value")
     name, value = (x.strip() for x in text.split("=", 1))
@@ -417,11 +433,10 @@ def parse_set(text: str) -> tuple[str, object]:
         raise ScenarioError(f"--set {text!r}: {name!r} is not of the form instance.variable")
     try:
         parts = [float(x) for x in value.split(",")]
-    except ValueError:
-        if value.isidentifier():      # a name, e.g. steering.law=dsea: the wiring resolves it
-            return name, value
-        raise ScenarioError(f"--set {text!r}: {value!r} is not a number, a comma-separated list or a "
-                            f"name") from None
+    except ValueError:      # a name, e.g. steering.law=dsea: the wiring resolves it, or says what it takes
+        if not value.strip("'\" "):
+            raise ScenarioError(f"--set {text!r}: no value after =") from None
+        return name, value.strip("'\"")
     parts = [int(x) if x.is_integer() and "." not in value and "e" not in value.lower() else x for x in parts]
     return name, parts[0] if len(parts) == 1 else parts
 

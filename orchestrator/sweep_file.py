@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .columns import LEADING_COLUMNS, OUTCOME_COLUMNS, SLEW_COLUMNS
-from .errors import UserError
+from .errors import UserError, did_you_mean
 
 DISTRIBUTIONS = {
     "uniform": ("low", "high"),
@@ -130,7 +130,7 @@ def read_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
     sw = Sweep(path, text, "", Path(), 1, 0, {}, {}, {}, [])
     for key in data:
         if key not in TOP_KEYS:
-            raise sw.error(f"unknown key {key!r}; expected one of {', '.join(TOP_KEYS)}", key)
+            raise sw.error(f"unknown key {key!r}{did_you_mean(key, TOP_KEYS)}; expected one of {', '.join(TOP_KEYS)}", key)
     sw.description = str(data.get("description", ""))
 
     if "scenario" not in data or not isinstance(data["scenario"], str):
@@ -152,7 +152,8 @@ def read_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
         raise sw.error("[experiment] must be a table (stop_time, step, master)", "experiment")
     for key, v in exp.items():
         if key not in EXPERIMENT_KEYS:
-            raise sw.error(f"unknown key {key!r} in [experiment]; expected {', '.join(EXPERIMENT_KEYS)}", key)
+            raise sw.error(f"unknown key {key!r} in [experiment]{did_you_mean(key, EXPERIMENT_KEYS)}; expected "
+                           f"{', '.join(EXPERIMENT_KEYS)}", key)
         if key == "master":
             if v not in MASTERS:
                 raise sw.error(f"master = {v!r}; choose {' or '.join(MASTERS)}", key)

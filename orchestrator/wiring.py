@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import did_you_mean, normal_name
 from .scenario import (ARRAY, ARRAY_PARAMETERS, ELEMENT, GEOMETRY, TOTAL_MOMENTUM, InputSignal, Scenario,
                        ScenarioError, check_experiment, input_signal)
 
@@ -134,7 +135,8 @@ NAMED = {("SteeringLaw", "law"): _law_names}
 
 def named_value(model: str, variable: str, value):
     """``value`` of parameter ``variable`` (a scalar name) of ``model``, a name turned into its code
-    (NAMED: steering.law = "dsea" is 8); any other value as it is.  ValueError naming the choices
+    (NAMED: steering.law = "dsea" is 8, so are "DSEA" and errors.normal_name's other spellings); any
+    other value as it is.  ValueError naming the choices
     for a name the parameter does not take.  Every place that takes a law, by code or by name,
     resolves it here."""
     from .reference import base_model
@@ -142,10 +144,25 @@ def named_value(model: str, variable: str, value):
     if not isinstance(value, str) or (model, variable) not in NAMED:
         return value
     choices = NAMED[(model, variable)]()
-    if value not in choices:
-        raise ValueError(f"{variable} = {value!r} is none of its choices: "
-                         + ", ".join(f"{c} {name}" for name, c in choices.items()))
-    return choices[value]
+    name = normal_name(value)       # DSEA, "scaled null motion": forgiven
+    if name not in choices:
+        raise ValueError(f"{variable} = {value!r} is none of its choices{did_you_mean(value, choices)} "
+                         f"(choose one of: " + ", ".join(f"{c} {name}" for name, c in choices.items()) + ")")
+    return choices[name]
+
+
+def _looks_like_degrees(var, x: float) -> str:
+    """For an angle (unit rad) outside the range its model description declares that would be inside
+    it in degrees: what to say ("rad is outside ...; it looks like degrees ..."); else ""."""
+    low, high = (None if b is None else float(b) for b in (var.min, var.max))
+    if var.unit != "rad" or (low is None and high is None):
+        return ""
+    inside = lambda v: (low is None or v >= low) and (high is None or v <= high)  # noqa: E731
+    if inside(x) or not inside(np.radians(x)):
+        return ""
+    span = f"[{'-inf' if low is None else f'{low:.6g}'}, {'inf' if high is None else f'{high:.6g}'}]"
+    return (f"rad is outside its range {span} rad; it looks like degrees: {x:g} deg is "
+            f"{np.radians(x):.10g} rad")
 
 
 class Wiring:
@@ -273,6 +290,9 @@ class Wiring:
                 raise self.scen.error(f"{where}: {n} is an Integer, got {x!r}", needle)
             if not np.isfinite(float(x)):
                 raise self.scen.error(f"{where}: {n} = {x!r} must be finite", needle)
+            degrees = _looks_like_degrees(inst.variables[n], float(x))
+            if degrees:
+                raise self.scen.error(f"{where}: {n} = {x!r} {degrees}", needle)
             self.params[(inst.name, n)] = x
             self.origin[(inst.name, n)] = where
             self._shared.discard((inst.name, n))

@@ -36,8 +36,8 @@ def labels(ax) -> list[str]:
 def test_an_open_loop_figure_says_what_each_line_is_and_draws_what_the_gimbals_did(fmu_dir, tmp_path, drawn):
     res = run_scenario(SCEN / "sim1_constant_torque.toml", [], tmp_path, fmu_dir=fmu_dir, compare_reference=False)
     (fig, path), = drawn
-    assert path == tmp_path / "sim1_constant_torque_scaled_null_motion.png"
-    assert res.summary["figures"] == [str(path)]
+    assert path == tmp_path / "unfinished" / "sim1_constant_torque_scaled_null_motion.png"    # drawn there,
+    assert res.summary["figures"] == [str(tmp_path / path.name)]                            # and moved
     title = " ".join(fig._suptitle.get_text().split())     # the title wraps to the figure width
     assert "sim1_constant_torque" in title and "law 4 scaled_null_motion (C = 1.25, p = 1.5)" in title
     assert "co-simulation, gauss-seidel, step 0.005 s" in title

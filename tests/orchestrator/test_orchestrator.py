@@ -182,7 +182,7 @@ def test_a_sweep_file_takes_the_law_by_name_or_code_alike(tmp_path, fmu_dir):
     drawn = specs('runs = 20\n[vary]\n"steering.law" = {distribution = "choice", values = ["dsea", "pseudoinverse"]}\n')
     assert {s["law"] for s in drawn} == {LAW_NAMES["dsea"], 0}
     with pytest.raises(SweepError, match=r"sweep.toml:3: \[vary\] 'steering.law': law = 'dsee' is none of its "
-                                         r"choices: 0 pseudoinverse"):
+                                         r"choices; did you mean 'dsea'[?] \(choose one of: 0 pseudoinverse"):
         specs('[vary]\n"steering.law" = {grid = ["dsee", 0]}\n')
     with pytest.raises(SweepError, match=r"sweep.toml:3: \[parameters\] 'steering.law': law = 'dsee' is none"):
         specs('[parameters]\n"steering.law" = "dsee"\n')
@@ -198,7 +198,7 @@ def test_plan_takes_the_law_by_name_or_code_alike(tmp_path):
     assert problem(args)[1].code == problem(Namespace(**{**vars(args), "law": 8}))[1].code == 8
     named = write(tmp_path, GOOD.replace('"steering.law" = 4 ', '"steering.law" = "odsr" '), "named.toml")
     assert problem(build_parser().parse_args(["plan", str(named)]))[1].name == "odsr"
-    with pytest.raises(PlanError, match="--law: law = 'dsee' is none of its choices: 0 pseudoinverse"):
+    with pytest.raises(PlanError, match="--law: law = 'dsee' is none of its choices; did you mean 'dsea'[?] [(]choose one of: 0 pseudoinverse"):
         problem(build_parser().parse_args(["plan", "--torque", "1", "0", "0", "--law", "dsee"]))
 
 
@@ -221,7 +221,8 @@ def test_an_unknown_law_name_is_refused_with_the_choices(tmp_path, fmu_dir):
     r = cmgsim("run", SCEN / "sim1_constant_torque.toml", "--set", "steering.law=pseudo_inverse",
                "--fmus", fmu_dir, "--out", tmp_path)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert "--set steering.law: law = 'pseudo_inverse' is none of its choices: 0 pseudoinverse, 1 sr_inverse" in r.stderr
+    assert ("--set steering.law: law = 'pseudo_inverse' is none of its choices; did you mean 'pseudoinverse'? "
+            "(choose one of: 0 pseudoinverse, 1 sr_inverse") in r.stderr
     r = cmgsim("run", SCEN / "sim1_constant_torque.toml", "--set", "steering.C=big", "--fmus", fmu_dir,
                "--out", tmp_path)
     assert r.returncode == 2 and "C needs a number, got 'big'" in r.stderr

@@ -360,11 +360,11 @@ CASES = [
                               '"spacecraft.I" = [[15.0, 0.0, 0.0], [0.0, 12.0, 0.0], [0.0, 0.0, 0.0]]'), (),
      ["inertia I", "is not positive definite"]),
     ("unknown law name in --set", SIM1, None, ("--set", "steering.law=four"),
-     ["law = 'four' is none of its choices: 0 pseudoinverse"]),
+     ["law = 'four' is none of its choices (choose one of: 0 pseudoinverse"]),
     ("negative checkpoint period", SIM1, None, ("--checkpoint-every", "-1"), ["--checkpoint-every -1.0 must be positive"]),
     # what result.csv holds
     ("output interval that is no whole number of steps", SIM1, ("[inputs]", "[output]\ninterval = 0.012\n\n[inputs]"),
-     (), ["scenario.toml:30: [output] interval = 0.012 is not a whole multiple of the communication step, "
+     (), ["scenario.toml:31: [output] interval = 0.012 is not a whole multiple of the communication step, "
           "step = 0.005 in [experiment] (2.4 steps)"]),
     ("output interval shorter than the step", SIM1, ("[inputs]", "[output]\ninterval = 0.001\n\n[inputs]"), (),
      ["[output] interval = 0.001 is not a whole multiple of the communication step"]),
@@ -379,11 +379,11 @@ CASES = [
      ["--variables 'cmg.gimbal_angel' matches no input or output; the variables are steering.torque_cmd,"]),
     ("an [output] variables pattern that matches nothing", SIM1,
      ("[inputs]", '[output]\nvariables = ["cmg.*", "spacecraft.*"]\n\n[inputs]'), (),
-     ["scenario.toml:30: [output] variables: 'spacecraft.*' matches no input or output"]),
+     ["scenario.toml:31: [output] variables: 'spacecraft.*' matches no input or output"]),
     ("[output] variables that is not a list", SIM1, ("[inputs]", '[output]\nvariables = "cmg.*"\n\n[inputs]'), (),
-     ["scenario.toml:30: [output] variables must be a non-empty list of patterns"]),
+     ["scenario.toml:31: [output] variables must be a non-empty list of patterns"]),
     ("an unknown [output] key", SIM1, ("[inputs]", '[output]\nevery = 0.1\n\n[inputs]'), (),
-     ["scenario.toml:30: unknown key 'every' in [output]; expected interval or variables"]),
+     ["scenario.toml:31: unknown key 'every' in [output]; expected interval or variables"]),
     ("the record key, which was never read", SIM1, ("[experiment]", 'record = ["*"]\n\n[experiment]'), (),
      ["scenario.toml:11: record is not a scenario key; choose the columns of result.csv with [output] variables"]),
     # --set of an input
