@@ -133,14 +133,19 @@ def simulate_closed_loop(array: RotorArray, law, body: sc.SpacecraftModel, q0, o
             q_t, w_t = target(t)
             held["target"] = (sc.normalize_quaternion(q_t, "q_target"), w_t)
 
+    last = []       # (t, y, memory, parts): a step evaluates its start up to three times (record, memory, k1)
+
     def parts(t, y):
+        if last and last[0] == t and last[2] is memory and np.array_equal(last[1], y):
+            return last[3]
         s, beta, w = y[:n], y[n:n + 4], y[n + 4:]
         qe, we = sc.tracking_error(beta, w, *held["target"])
         tau = sc.control_torque(qe, we, body.k, body.K)
         h, J = array.momentum_jacobian(s.tolist())
         res = steer(law, array, s, tau, t, params, J, memory)
         hdot = np.array(linalg.matvec(J, res.rate.tolist()))
-        return s, beta, w, qe, we, tau, res, hdot, np.array(h)
+        last[:] = [t, y.copy(), memory, (s, beta, w, qe, we, tau, res, hdot, np.array(h))]
+        return last[3]
 
     def f(t, y):
         s, beta, w, _, _, _, res, hdot, h = parts(t, y)

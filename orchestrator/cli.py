@@ -209,6 +209,9 @@ def _simulate(fn, *args, **kwargs) -> int:
     def progress(stage, done, total):
         if stage == "steps":
             bar.update(done, total)
+        elif stage == "building":
+            print(f"cmgsim: building the FMUs into {kwargs['fmu_dir']}/ (missing or older than their sources; "
+                  f"a minute or so)", file=sys.stderr)
         else:
             bar.close()
             signals.raising = True
@@ -243,9 +246,10 @@ def cmd_run(args) -> int:
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
     variables = None if args.variables is None else [p for text in args.variables for p in _patterns(text)]
-    return _simulate(run_scenario, args.scenario, overrides, args.out, args.step, args.master, args.fmus,
+    return _simulate(run_scenario, args.scenario, overrides, args.out, args.step, args.master, fmu_dir=args.fmus,
                      checkpoint_every=args.checkpoint_every, stop_time=args.stop,
-                     figures=_figure_format(args).as_dict(),
+                     figures=not args.no_figure and _figure_format(args).as_dict(),
+                     compare_reference=not args.no_reference,
                      output_interval=args.output_interval, variables=variables)
 
 
@@ -502,6 +506,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--stop", type=float, help="stop time, s (default: the scenario's)")
     r.add_argument("--master", choices=["gauss-seidel", "jacobi"], help="master algorithm")
     r.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built there if missing)")
+    r.add_argument("--no-reference", action="store_true",
+                   help="skip the comparison with the monolithic reference (an in-process ODE of the same system)")
+    r.add_argument("--no-figure", action="store_true", help="write no figure (matplotlib is then not even imported)")
     r.add_argument("--checkpoint-every", type=float, metavar="T",
                    help="write the state of every FMU and of the master every T simulated seconds")
     _figure_options(r)

@@ -61,17 +61,17 @@ class FigureFormat:
         return out.parent / f"{out.name}.{self.format}"
 
 
-def pyplot():
-    """matplotlib.pyplot on the file-only Agg backend (every figure of cmgsim goes to a file)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+def subplots(*args, figsize=None, **kwargs):
+    """(figure, axes) as matplotlib.pyplot.subplots makes them, of a Figure outside pyplot: every figure
+    of cmgsim goes to a file (Agg), and pyplot's import and figure manager cost more than a figure."""
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(*args, **kwargs)
 
 
 def save_figure(fig, out: Path, fmt: FigureFormat | None = None) -> Path:
     """Write fig to out in ``fmt`` (default: PNG at DEFAULT_DPI; out's suffix becomes the format's),
-    its folder made if missing, and close it; the path written.
+    its folder made if missing; the path written.
 
     The vector formats carry no creation date, so the same figure gives the same file."""
     fmt = FigureFormat.of(fmt)
@@ -80,8 +80,6 @@ def save_figure(fig, out: Path, fmt: FigureFormat | None = None) -> Path:
     fig.tight_layout()
     metadata = {"pdf": {"CreationDate": None}, "svg": {"Date": None}}.get(fmt.format)
     fig.savefig(out, dpi=fmt.dpi, format=fmt.format, metadata=metadata)
-    import matplotlib.pyplot as plt
-    plt.close(fig)
     return out
 
 
@@ -96,11 +94,10 @@ def envelope_figure(array, out: Path, n_dir: int = 3601, fmt: FigureFormat | Non
     import numpy as np
 
     from cmgphysics import singularity as sg
-    plt = pyplot()
     ang = np.linspace(0, 2 * np.pi, n_dir)
     dirs = np.column_stack([np.cos(ang), np.zeros_like(ang), np.sin(ang)])
     surf = sg.surfaces(array, dirs)
-    fig, ax = plt.subplots(figsize=(6.4, 6.6))
+    fig, ax = subplots(figsize=(6.4, 6.6))
     colours = {0: "k", 1: "C0", 2: "C1", 3: "C2"}
     labelled = set()
 
@@ -221,8 +218,7 @@ def _mark_failures(axs, failures):
 
 def open_loop_figure(traj, out: Path, title: str, fmt: FigureFormat | None = None, failures=()) -> Path:
     """Gimbal angles, rates, torque and momentum (thesis Figs. 7-8)."""
-    plt = pyplot()
-    fig, axs = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True)
+    fig, axs = subplots(2, 2, figsize=(11, 7.5), sharex=True)
     _gimbal_panels(axs[0, 0], axs[0, 1], traj)
     _torque_lines(axs[1, 0], traj, list(range(traj.torque_cmd.shape[1])))
     _momentum_panel(axs[1, 1], traj)
@@ -232,8 +228,7 @@ def open_loop_figure(traj, out: Path, title: str, fmt: FigureFormat | None = Non
 
 def closed_loop_figure(traj, out: Path, title: str, fmt: FigureFormat | None = None, failures=()) -> Path:
     """Euler parameters, rates, gimbal angles and rates, torque per axis, momentum (thesis Figs. 9-10)."""
-    plt = pyplot()
-    fig, axs = plt.subplots(4, 2, figsize=(11, 12.5), sharex=True)
+    fig, axs = subplots(4, 2, figsize=(11, 12.5), sharex=True)
     t = traj.t
     q = traj.extra["q"]
     for i in range(4):

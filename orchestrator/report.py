@@ -441,9 +441,8 @@ def closed_loop_table(rows: list[dict]) -> str:
 def closed_loop_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     """Per law: the settling delay against the ideal actuator over the momentum ratio (completed slews),
     and the slews not completed marked at the top."""
-    from .plots import pyplot, save_figure
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(8.0, 4.6))
+    from .plots import save_figure, subplots
+    fig, ax = subplots(figsize=(8.0, 4.6))
     groups = _groups(rows)
     top = max([r.get("settling_delay") or 0.0 for r in rows] + [1.0]) * 1.15
     for k, (_, label, mine) in enumerate(groups):
@@ -463,11 +462,10 @@ def closed_loop_figure(rows: list[dict], path: Path, fmt=None) -> Path:
 
 
 def _panels(n: int):
-    from .plots import pyplot
-    plt = pyplot()
+    from .plots import subplots
     cols = min(3, n)
     rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows), squeeze=False)
+    fig, axes = subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows), squeeze=False)
     for ax in axes.flat[n:]:
         ax.set_visible(False)
     return fig, list(axes.flat[:n])
@@ -531,11 +529,10 @@ def goal_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     """Per law (and setting): the fraction that met the goal and the fraction trapped at an internal
     singularity, each with its 95 % Wilson interval."""
     import numpy as np
-    from .plots import pyplot, save_figure
+    from .plots import save_figure, subplots
     from cmgphysics.thresholds import GOAL_REACH, GOAL_T_ERR, GOAL_T_REACH
     stats = score_stats(rows)
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(8.0, 0.42 * len(stats) + 1.6))
+    fig, ax = subplots(figsize=(8.0, 0.42 * len(stats) + 1.6))
     y = np.arange(len(stats))[::-1]
     for k, (what, color, off) in enumerate((("goal", "C2", 0.17), ("trapped", "C3", -0.17))):
         for yi, s in zip(y, stats):
@@ -561,10 +558,9 @@ def error_time_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     """Per law (and setting): the distribution of the time with more than 10 % torque error on the way
     to 95 % of the envelope (time_err_to_95, an empirical CDF), with the goal's bound."""
     import numpy as np
-    from .plots import pyplot, save_figure
+    from .plots import save_figure, subplots
     from cmgphysics.thresholds import GOAL_T_ERR
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(8.0, 4.6))
+    fig, ax = subplots(figsize=(8.0, 4.6))
     styles = ["-", "--", ":", "-."]
     drawn = False
     for k, (_, label, mine) in enumerate(_groups(rows)):

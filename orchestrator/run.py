@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import ensure_fmus
+from .build import FMUS, ensure_fmus, missing_and_stale
 from .master import CoSimulation, SimulationError, communication_points
 from .recorder import Recorder
 from .results import column, momentum_balance, saturation, score_run
@@ -56,7 +56,8 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     Reports and stops through callbacks (the caller presents and decides; the run installs no signal
     handler):
 
-    ``progress(stage, done, total)``: ``("steps", k, n)`` after step k of the n steps (a resumed run
+    ``progress(stage, done, total)``: ``("building", 0, 1)`` before FMUs are built into fmu_dir (missing
+    or older than their sources), ``("steps", k, n)`` after step k of the n steps (a resumed run
     starts counting at its checkpoint), then ``("finishing", 0, 1)`` once the steps are over (all done,
     or an FMU failed): the summary, the monolithic reference and the figure follow;
     ``warn(text)``: once the FMUs are set up, before the first step, for each thing the run does
@@ -80,8 +81,12 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     if checkpoint_every is not None and not checkpoint_every > 0:
         raise ScenarioError(f"--checkpoint-every {checkpoint_every!r} must be positive (simulated seconds)")
     scen = prepare_scenario(path, step, master, stop_time, inputs, output_interval, variables, fmus)
-    fmu_dir = ensure_fmus(Path(fmu_dir), builtin_models(scen, overrides)) if rebuild else Path(fmu_dir)
-    sim = CoSimulation(scen, fmu_dir, list(overrides))
+    if rebuild:
+        models = builtin_models(scen, overrides)
+        if progress and any(missing_and_stale(fmu_dir, [spec.model for spec in FMUS] + list(models))):
+            progress("building", 0, 1)
+        fmu_dir = ensure_fmus(Path(fmu_dir), models)
+    sim = CoSimulation(scen, Path(fmu_dir), list(overrides))
     plan = {"scenario": str(Path(path).resolve()), "overrides": list(overrides), "step": scen.step,
             "master": scen.master, "stop_time": scen.stop_time, "inputs": inputs or {},
             "fmu_dir": str(Path(fmu_dir).resolve()), "fmus": dict(fmus or {}), "checkpoint_every": checkpoint_every,

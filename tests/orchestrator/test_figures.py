@@ -15,7 +15,7 @@ from support import SCEN, cmgsim
 
 @pytest.fixture
 def drawn(monkeypatch):
-    """The figures drawn, kept open instead of written: [(figure, path)]."""
+    """The figures drawn, not written: [(figure, path)]."""
     figures = []
 
     def keep(fig, out, fmt=None):
@@ -23,9 +23,6 @@ def drawn(monkeypatch):
         return plots.FigureFormat.of(fmt).path(out)
     monkeypatch.setattr(plots, "save_figure", keep)
     yield figures
-    plt = plots.pyplot()
-    for fig, _ in figures:
-        plt.close(fig)
 
 
 def labels(ax) -> list[str]:
