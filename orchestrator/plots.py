@@ -25,6 +25,8 @@ DEFAULT_DPI = 150
 #: the window of the thick (mean) rate lines: about this fraction of the run, at least WINDOW_MIN_STEPS
 WINDOW_FRACTION = 1 / 200
 WINDOW_MIN_STEPS = 2
+#: the least y span of a panel, as a fraction of the peak of its quantity over the run (span_at_least)
+MIN_SPAN = 0.2
 
 
 @dataclass(frozen=True)
@@ -169,41 +171,70 @@ def _rate_lines(ax, t, y, labels, what: str, unit: str, colours=None):
     return f"line: mean over {window:.3g} s ({n} steps); shaded: range over its single steps"
 
 
+def legend_above(ax, handles=None, ncol: int = 2, title: str | None = None, **kwargs):
+    """The legend of ax above its plotting area, where it covers none of the data; ``handles``: the
+    artists to name (default: those of ax)."""
+    options = dict(loc="lower left", bbox_to_anchor=(0.0, 1.01), borderaxespad=0.0, fontsize=7, ncol=ncol,
+                   frameon=False, title=title, title_fontsize=7, alignment="left") | kwargs
+    if handles is None:
+        return ax.legend(**options)
+    return ax.legend(handles, [h.get_label() for h in handles], **options)
+
+
+def span_at_least(ax, scale: float):
+    """Widen ax's y range to MIN_SPAN x ``scale`` (the peak of its quantity over the run) about its middle
+    if it is narrower: an axis left to autoscale stretches rounding noise (1e-14 N.m) over the panel."""
+    lo, hi = ax.get_ylim()
+    least = MIN_SPAN * scale
+    if scale > 0 and hi - lo < least:
+        mid = (lo + hi) / 2
+        ax.set_ylim(mid - least / 2, mid + least / 2)
+
+
 def _gimbal_panels(ax_angle, ax_rate, traj):
     n = traj.sigma.shape[1]
     names = [f"σ{i + 1}" for i in range(n)]
     for i in range(n):
         ax_angle.plot(traj.t, traj.sigma[:, i], color=f"C{i}", label=names[i])
     ax_angle.set_ylabel("gimbal angle σ (rad)")
-    ax_angle.legend(fontsize=7, ncol=2)
+    legend_above(ax_angle, ncol=min(n, 6))
     note = _rate_lines(ax_rate, traj.t, traj.sigma, names, "gimbal rate Δσ/Δt", "rad/s")
-    ax_rate.legend(fontsize=7, ncol=2, title=note, title_fontsize=7)
+    legend_above(ax_rate, ncol=min(n, 6), title=note)
 
 
-def _torque_lines(ax, traj, axes_idx, note_legend=True):
-    """Delivered torque Δh/Δt (thin per step, thick window mean) against the request (dashed)."""
+def _torque_lines(ax, traj, axes_idx, scale: float, note_legend=True):
+    """Delivered torque Δh/Δt (thin per step, thick window mean) against the request (dashed); the y
+    range at least MIN_SPAN x ``scale``, the run's peak torque."""
     colours = [f"C{i}" for i in axes_idx]
     note = _rate_lines(ax, traj.t, traj.h[:, axes_idx], [f"delivered Δh{i + 1}/Δt" for i in axes_idx],
                        "torque", "N.m", colours)
     for i, c in zip(axes_idx, colours):
         ax.plot(traj.t, traj.torque_cmd[:, i], "--", color=c, lw=0.9, label=f"requested τ{i + 1}")
-    ax.legend(fontsize=7, ncol=2, title=note if note_legend else None, title_fontsize=7)
+    legend_above(ax, ncol=min(2 * len(axes_idx), 4), title=note if note_legend else None)
+    span_at_least(ax, scale)
+
+
+def _peak_torque(traj) -> float:
+    """The largest torque of the run on any axis, requested or delivered (over one step), N.m."""
+    import numpy as np
+    _, delivered = step_rates(traj.t, traj.h)
+    return float(max(np.max(np.abs(traj.torque_cmd), initial=0.0), np.max(np.abs(delivered), initial=0.0)))
 
 
 def _momentum_panel(ax, traj):
-    """Array momentum components, |h| and the manipulability m on a second, labelled axis."""
+    """Array momentum components over |h| (a wide grey line beneath them, so that a component equal to it
+    shows), and the manipulability m on a second, labelled axis."""
     import numpy as np
+    ax.plot(traj.t, np.linalg.norm(traj.h, axis=1), color="0.7", lw=3.5, label="|h| (grey, beneath)", zorder=1.5)
     for i in range(traj.h.shape[1]):
         ax.plot(traj.t, traj.h[:, i], lw=1, color=f"C{i}", label=f"h{i + 1}")
-    ax.plot(traj.t, np.linalg.norm(traj.h, axis=1), "k", lw=1.2, label="|h|")
     ax.set_ylabel("array momentum h (N.m.s)")
     ax2 = ax.twinx()
     ax2.plot(traj.t, traj.m, "r:", lw=1.2, label="m (right axis)")
     ax2.set_ylabel("manipulability m = sqrt(det J Jᵀ) ((N.m.s)³)", color="r")
     ax2.tick_params(axis="y", colors="r")
     ax2.set_ylim(bottom=0.0)
-    lines = ax.get_lines() + ax2.get_lines()
-    ax.legend(lines, [ln.get_label() for ln in lines], fontsize=7, ncol=2)
+    legend_above(ax, ax.get_lines() + ax2.get_lines(), ncol=4)
 
 
 def _mark_failures(axs, failures):
@@ -213,36 +244,50 @@ def _mark_failures(axs, failures):
             ax.axvline(f["time"], color="m", lw=1.2, ls="-.",
                        label=f"gimbal {f['gimbal']} fails, t = {f['time']:g} s" if k == 0 else None)
     if failures:
-        axs.flat[0].legend(fontsize=7, ncol=2)
+        legend_above(axs.flat[0], ncol=3)
 
 
 def open_loop_figure(traj, out: Path, title: str, fmt: FigureFormat | None = None, failures=()) -> Path:
     """Gimbal angles, rates, torque and momentum (thesis Figs. 7-8)."""
-    fig, axs = subplots(2, 2, figsize=(11, 7.5), sharex=True)
+    fig, axs = subplots(2, 2, figsize=(11, 8), sharex=True)
     _gimbal_panels(axs[0, 0], axs[0, 1], traj)
-    _torque_lines(axs[1, 0], traj, list(range(traj.torque_cmd.shape[1])))
+    _torque_lines(axs[1, 0], traj, list(range(traj.torque_cmd.shape[1])), _peak_torque(traj))
     _momentum_panel(axs[1, 1], traj)
     _mark_failures(axs, failures)
     return _finish(fig, axs, title, out, fmt)
 
 
 def closed_loop_figure(traj, out: Path, title: str, fmt: FigureFormat | None = None, failures=()) -> Path:
-    """Euler parameters, rates, gimbal angles and rates, torque per axis, momentum (thesis Figs. 9-10)."""
-    fig, axs = subplots(4, 2, figsize=(11, 12.5), sharex=True)
+    """Euler parameters (and the commanded target's, if any), rates, gimbal angles and rates, torque per
+    axis, momentum (thesis Figs. 9-10), then the attitude error and the Lyapunov function."""
+    fig, axs = subplots(5, 2, figsize=(11, 16), sharex=True)
     t = traj.t
     q = traj.extra["q"]
     for i in range(4):
-        axs[0, 0].plot(t, q[:, i], label=f"β{i}")
-    axs[0, 0].set_ylabel("Euler parameters β (1)"); axs[0, 0].legend(fontsize=7, ncol=2)
+        axs[0, 0].plot(t, q[:, i], color=f"C{i}", label=f"β{i}")
+    target = traj.extra.get("q_target")
+    if target is not None:
+        for i in range(4):
+            axs[0, 0].plot(t, target[:, i], ":", color=f"C{i}", lw=1.6, label=f"β{i} commanded")
+    axs[0, 0].set_ylabel("Euler parameters β (1)")
+    legend_above(axs[0, 0], ncol=4)
     omega = traj.extra["omega"]
     for i in range(omega.shape[1]):
         axs[0, 1].plot(t, omega[:, i], label=f"ω{i + 1}")
-    axs[0, 1].set_ylabel("body rate ω (rad/s)"); axs[0, 1].legend(fontsize=7, ncol=3)
+    axs[0, 1].set_ylabel("body rate ω (rad/s)")
+    legend_above(axs[0, 1], ncol=3)
     _gimbal_panels(axs[1, 0], axs[1, 1], traj)
+    peak = _peak_torque(traj)
     for k, ax in enumerate([axs[2, 0], axs[2, 1], axs[3, 0]]):
-        _torque_lines(ax, traj, [k], note_legend=(k == 0))
+        _torque_lines(ax, traj, [k], peak, note_legend=(k == 0))
         ax.set_ylabel(f"torque, axis {k + 1} (N.m)")
     _momentum_panel(axs[3, 1], traj)
+    axs[4, 0].semilogy(t, traj.extra["att_error"], color="k", lw=1.2, label="principal angle of the attitude error")
+    axs[4, 0].set_ylabel("attitude error (rad)")
+    legend_above(axs[4, 0], ncol=1)
+    axs[4, 1].semilogy(t, traj.extra["V"], color="C4", lw=1.2, label="Lyapunov function V (eq. 6.4)")
+    axs[4, 1].set_ylabel("V (J)")
+    legend_above(axs[4, 1], ncol=1)
     _mark_failures(axs, failures)
     return _finish(fig, axs, title, out, fmt)
 
@@ -288,12 +333,22 @@ def figure_stem(stem: str, parameters: dict, models: dict, overrides=()) -> str:
     return re.sub(r"[^A-Za-z0-9._=,+-]", "-", "_".join(parts))
 
 
+#: between a parameter's name and its value in a title: no-break spaces, so that a title wraps between
+#: two parameters, never inside one
+EQUALS = "\u00a0=\u00a0"
+
+
 def figure_title(stem: str, parameters: dict, models: dict, overrides=(), how: str = "") -> str:
-    """Two lines: the scenario, the law with the parameters it reads (cmgphysics.steering.PARAMETERS);
-    how it was computed and the --set given."""
+    """Two lines: the scenario, the array, the law with the parameters it reads
+    (cmgphysics.steering.PARAMETERS); how it was computed and the --set given."""
     from cmgphysics.steering import PARAMETERS
+    from .reference import roles
+    from .results import geometry_of
     st, law = _law_of(parameters, models)
     first = stem
+    cmg = roles(models).get("cmg")
+    if cmg is not None:
+        first += f": the {geometry_of(models[cmg]).name}"
     if law is not None:
         own = []
         for par in PARAMETERS:
@@ -302,9 +357,9 @@ def figure_title(stem: str, parameters: dict, models: dict, overrides=(), how: s
             values = [float(v) for k, v in parameters.items()
                       if k == f"{st}.{par.name}" or k.startswith(f"{st}.{par.name}[")]
             if values:
-                own.append(f"{par.name} = {_value_text(values if par.per_gimbal else values[0], 4)}")
-        first += f": law {law.code} {law.name}" + (f" ({', '.join(own)})" if own else "")
-    second = how + ("; " if how and overrides else "") + " ".join(f"--set {k}={_value_text(v)}" for k, v in overrides)
+                own.append(f"{par.name}{EQUALS}{_value_text(values if par.per_gimbal else values[0], 4)}")
+        first += (", " if cmg is not None else ": ") + f"law {law.code} {law.name}" + (f" ({', '.join(own)})" if own else "")
+    second = how + ("; " if how and overrides else "") + " ".join(f"--set\u00a0{k}={_value_text(v)}" for k, v in overrides)
     return first + ("\n" + second if second else "")
 
 
@@ -313,6 +368,7 @@ def trajectory_from_result(result):
     from cmgphysics.simulate import Trajectory
     from .reference import roles
     from .results import column
+    import numpy as np
     r = roles(result.summary["fmus"])
     c, st = r.get("cmg"), r.get("steering")
     if c is None or st is None:
@@ -325,6 +381,10 @@ def trajectory_from_result(result):
     if sc is not None:
         tr.extra = {"q": get(f"{sc}.q"), "omega": get(f"{sc}.omega"), "V": get(f"{sc}.V"),
                     "att_error": get(f"{sc}.att_error")}
+        if f"{sc}.q_target_cmd[1]" in result.columns:
+            target = get(f"{sc}.q_target_cmd")
+            if np.any(target != 0):         # driven: the target the spacecraft was commanded to follow
+                tr.extra["q_target"] = target
     return tr
 
 

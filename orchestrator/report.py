@@ -441,7 +441,7 @@ def closed_loop_table(rows: list[dict]) -> str:
 def closed_loop_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     """Per law: the settling delay against the ideal actuator over the momentum ratio (completed slews),
     and the slews not completed marked at the top."""
-    from .plots import save_figure, subplots
+    from .plots import legend_above, save_figure, subplots
     fig, ax = subplots(figsize=(8.0, 4.6))
     groups = _groups(rows)
     top = max([r.get("settling_delay") or 0.0 for r in rows] + [1.0]) * 1.15
@@ -456,8 +456,7 @@ def closed_loop_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     ax.set_xlabel("momentum ratio: ideal actuator's peak momentum / envelope")
     ax.set_ylabel("settling time - ideal actuator's (s); x: not settled")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
+    legend_above(ax, ncol=2)
     return save_figure(fig, path, fmt)
 
 
@@ -473,7 +472,8 @@ def _panels(n: int):
 
 def min_m_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     import numpy as np
-    from .plots import save_figure
+    from matplotlib.ticker import MaxNLocator
+    from .plots import legend_above, save_figure
     from cmgphysics.thresholds import SINGULAR_M_REL
     good = [r for r in rows if not r["outcome"].startswith("failed") and r["min_m_rel"] is not None]
     laws = sorted({r["law"] for r in good})
@@ -486,18 +486,17 @@ def min_m_figure(rows: list[dict], path: Path, fmt=None) -> Path:
         ax.hist(m, bins=bins, color="C0")
         ax.axvline(SINGULAR_M_REL, color="C3", ls="--", lw=1, label=f"m_rel = {SINGULAR_M_REL}")
         ax.set_xscale("log")
-        ax.set_title(f"{law} {law_name(law)} ({len(m)} runs)", fontsize=10)
         ax.set_xlabel(f"min m_rel over the run (values < {floor:g} at {floor:g})")
         ax.set_ylabel("runs")
-    if laws:
-        axes[0].legend(fontsize=8)
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))       # counts
+        legend_above(ax, ncol=1, title=f"{law} {law_name(law)} ({len(m)} runs)", title_fontsize=10)
     fig.suptitle("Minimum scale-free manipulability m_rel = m / h_ref^3 per run")
     return save_figure(fig, path, fmt)
 
 
 def h_envelope_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     import numpy as np
-    from .plots import save_figure
+    from .plots import legend_above, save_figure
     from cmgphysics.thresholds import INTERNAL_FRACTION
     good = [r for r in rows if not r["outcome"].startswith("failed")]
     laws = sorted({r["law"] for r in good})
@@ -515,12 +514,12 @@ def h_envelope_figure(rows: list[dict], path: Path, fmt=None) -> Path:
         ax.plot(x, x, color="k", lw=0.8, label="u.h = envelope")
         ax.plot(x, INTERNAL_FRACTION * x, color="k", lw=0.8, ls=":", label=f"{INTERNAL_FRACTION} x envelope")
         clear = sum(r["outcome"] in ("ok", "stalled") for r in good if r["law"] == law)
-        ax.set_title(f"{law} {law_name(law)}" + (f" ({clear} never singular)" if clear else ""), fontsize=10)
         ax.set_xlim(lo, hi * 1.02)
         ax.set_ylim(0, hi * 1.05)
         ax.set_xlabel("envelope extent along u (N.m.s)")
         ax.set_ylabel("u.h at first m_rel < 0.05 (N.m.s)")
-        ax.legend(fontsize=7, loc="lower right")
+        legend_above(ax, ncol=2, title=f"{law} {law_name(law)}" + (f" ({clear} never singular)" if clear else ""),
+                     title_fontsize=10)
     fig.suptitle("Momentum along the singular direction u at the first m_rel < 0.05, against the envelope along u")
     return save_figure(fig, path, fmt)
 
@@ -558,7 +557,7 @@ def error_time_figure(rows: list[dict], path: Path, fmt=None) -> Path:
     """Per law (and setting): the distribution of the time with more than 10 % torque error on the way
     to 95 % of the envelope (time_err_to_95, an empirical CDF), with the goal's bound."""
     import numpy as np
-    from .plots import save_figure, subplots
+    from .plots import legend_above, save_figure, subplots
     from cmgphysics.thresholds import GOAL_T_ERR
     fig, ax = subplots(figsize=(8.0, 4.6))
     styles = ["-", "--", ":", "-."]
@@ -570,15 +569,13 @@ def error_time_figure(rows: list[dict], path: Path, fmt=None) -> Path:
             ax.step(np.concatenate([[0.0], x]), np.arange(x.size + 1) / x.size, where="post", lw=1.3,
                     ls=styles[(k // 10) % len(styles)], color=f"C{k % 10}", label=label)
             drawn = True
-    ax.axvline(GOAL_T_ERR, color="k", lw=0.8, ls="--")
-    ax.text(GOAL_T_ERR, 0.02, f" goal: {GOAL_T_ERR:g} s", fontsize=8)
+    ax.axvline(GOAL_T_ERR, color="k", lw=0.8, ls="--", label=f"the goal's bound: {GOAL_T_ERR:g} s")
     ax.set_xlabel("time with torque error > 10 % on the way to 95 % of the envelope (s)")
     ax.set_ylabel("fraction of runs with at most that time")
     ax.set_ylim(0, 1.01)
     ax.grid(alpha=0.3)
-    if drawn:
-        ax.legend(fontsize=7, loc="lower right")
-    else:
+    legend_above(ax, ncol=3)
+    if not drawn:
         ax.text(0.5, 0.5, "no run has a time_err_to_95 (no request was judged)", transform=ax.transAxes,
                 ha="center", fontsize=9)
     fig.tight_layout()

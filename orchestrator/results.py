@@ -16,14 +16,20 @@ def column(columns: list[str], data: np.ndarray, name: str) -> np.ndarray | None
     return data[:, idx] if idx else None
 
 
-def envelope_array(applied: dict, cmg: str, model: str = "CmgArray"):
-    """The CmgArray's geometry (the hardware) from its parameters, {instance.variable[i]: value}, and its
-    model's name (CmgArray, CmgArray_roof6: the geometry it was built for, fmus.base.split_model_name)."""
-    import math
-
+def geometry_of(model: str):
+    """The geometry (cmgphysics.kinematics) a CmgArray model was built for, by its name (CmgArray: the
+    default, CmgArray_roof6: roof6; fmus.base.split_model_name)."""
     from cmgphysics.kinematics import DEFAULT_GEOMETRY
     from fmus.base import split_model_name
-    geometry = split_model_name(model)[1] or DEFAULT_GEOMETRY
+    return split_model_name(model)[1] or DEFAULT_GEOMETRY
+
+
+def envelope_array(applied: dict, cmg: str, model: str = "CmgArray"):
+    """The CmgArray's geometry (the hardware) from its parameters, {instance.variable[i]: value}, and its
+    model's name (geometry_of)."""
+    import math
+
+    geometry = geometry_of(model)
     hw = [float(applied[f"{cmg}.h_wheel[{i}]"]) for i in range(1, geometry.n + 1)]
     skew = applied.get(f"{cmg}.skew_angle")          # a fixed table (the box) has none
     return geometry.array(hw, None if skew is None else math.degrees(float(skew)))

@@ -1,6 +1,7 @@
 """The figures (issue 15): what they show, read through matplotlib's objects, how they are named and
 written; `cmgsim reference SCENARIO` written like a run, and `cmgsim compare`."""
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +44,7 @@ def test_an_open_loop_figure_says_what_each_line_is_and_draws_what_the_gimbals_d
     assert "Δσ/Δt" in rate.get_ylabel()
     assert rate.get_legend().get_title().get_text() == \
         "line: mean over 0.02 s (4 steps); shaded: range over its single steps"
-    assert labels(momentum) == ["h1", "h2", "h3", "|h|", "m (right axis)"]
+    assert labels(momentum) == ["|h| (grey, beneath)", "h1", "h2", "h3", "m (right axis)"]
     twin = fig.axes[4]
     assert twin.get_ylabel().startswith("manipulability m") and twin.get_shared_x_axes().joined(twin, momentum)
     assert [ln.get_label() for ln in twin.get_lines()] == ["m (right axis)"]
@@ -71,8 +72,85 @@ def test_a_closed_loop_figure_has_legends_and_marks_a_gimbal_failure(fmu_dir, tm
     assert labels(axs[1]) == ["ω1", "ω2", "ω3"]
     assert labels(axs[2]) == labels(axs[3]) == ["σ1", "σ2", "σ3", "σ4"]
     assert "gimbal 2 fails, t = 5 s" in labels(axs[0])
-    for ax in axs[:8]:          # the eight panels (the ninth axis: m's)
+    for ax in axs[:10]:         # the ten panels (the eleventh axis: m's)
         assert any(list(ln.get_xdata()) == [5.0, 5.0] for ln in ax.get_lines()), ax.get_ylabel()
+
+
+def laid_out(fig):
+    """fig laid out and drawn as save_figure writes it (tight layout, on an Agg canvas)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    FigureCanvasAgg(fig)
+    fig.tight_layout()
+    fig.canvas.draw()
+    return fig
+
+
+def inside(box, points) -> np.ndarray:
+    """Which display points lie in a box (a matplotlib Bbox)."""
+    return ((points[:, 0] >= box.x0) & (points[:, 0] <= box.x1) & (points[:, 1] >= box.y0)
+            & (points[:, 1] <= box.y1))
+
+
+def covered_points(fig) -> list[str]:
+    """The data points of the figure's lines (any axes) that a legend box covers, as text."""
+    found = []
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+    boxes = [leg.get_window_extent() for leg in legends]
+    for ax in fig.axes:
+        for line in ax.get_lines():
+            xy = np.column_stack([line.get_xdata(), line.get_ydata()]).astype(float)
+            xy = xy[np.all(np.isfinite(xy), axis=1)]
+            if not len(xy):
+                continue
+            shown = ax.transData.transform(xy)
+            inside_axes = inside(ax.get_window_extent(), shown)   # what the axes shows, not clipped
+            for box, legend in zip(boxes, legends):
+                hit = inside(box, shown) & inside_axes
+                if hit.any():
+                    found.append(f"{line.get_label()!r} ({ax.get_ylabel()}) under the legend of "
+                                 f"{legend.axes.get_ylabel()!r}: {int(hit.sum())} points")
+    return found
+
+
+CLOSED = ("tracking.toml", "rest_to_rest.toml", "pyramid6_slew.toml")
+
+
+@pytest.mark.parametrize("scenario,stop", [("sim1_constant_torque.toml", 4.0), *((s, 6.0) for s in CLOSED)])
+def test_no_legend_covers_data_and_the_torque_axes_span_the_runs_torque(fmu_dir, tmp_path, drawn, scenario, stop):
+    res = run_scenario(SCEN / scenario, [], tmp_path, fmu_dir=fmu_dir, stop_time=stop, compare_reference=False)
+    (fig, _), = drawn
+    assert covered_points(laid_out(fig)) == []
+    # rounding noise (a torque axis the request leaves at 0) does not fill a panel
+    peak = np.max(np.abs(column(res.columns, res.data, "steering.torque_cmd")))
+    torque_axes = [ax for ax in fig.axes if ax.get_ylabel().startswith("torque")]
+    assert len(torque_axes) == (1 if scenario.startswith("sim1") else 3)
+    for ax in torque_axes:
+        lo, hi = ax.get_ylim()
+        assert hi - lo >= plots.MIN_SPAN * peak * (1 - 1e-12), (ax.get_ylabel(), lo, hi, peak)
+
+
+def test_a_tracking_figure_shows_the_commanded_target_and_the_attitude_error(fmu_dir, tmp_path, drawn):
+    res = run_scenario(SCEN / "tracking.toml", [], tmp_path, fmu_dir=fmu_dir, stop_time=6.0,
+                       compare_reference=False)
+    (fig, _), = drawn
+    beta = fig.axes[0]
+    assert labels(beta)[4:] == [f"β{i} commanded" for i in range(4)]
+    commanded = [ln for ln in beta.get_lines() if ln.get_label() == "β3 commanded"][0]
+    assert np.array_equal(commanded.get_ydata(), column(res.columns, res.data, "spacecraft.q_target_cmd[4]"))
+    error, = [ax for ax in fig.axes if ax.get_ylabel() == "attitude error (rad)"]
+    assert np.array_equal(error.get_lines()[0].get_ydata(), column(res.columns, res.data, "spacecraft.att_error"))
+
+
+def test_a_title_names_the_array_and_wraps_between_parameters_only(fmu_dir, tmp_path, drawn):
+    from cmgphysics.kinematics import GEOMETRIES
+    run_scenario(SCEN / "pyramid6_slew.toml", [], tmp_path, fmu_dir=fmu_dir, stop_time=0.1, compare_reference=False)
+    (fig, _), = drawn
+    text = fig._suptitle.get_text()
+    assert f"pyramid6_slew: the {GEOMETRIES['pyramid6'].name}, law 8 dsea (" in " ".join(text.split())
+    first = text.split("\nco-simulation")[0]
+    assert "\n" in first                                   # long enough to wrap (DSEA reads seven parameters)
+    for line in first.split("\n"):                         # and every "name = value" whole on its line
+        assert not re.search(r"=\s*$|^\s*=", line), text
 
 
 def test_a_figure_is_named_by_the_law_and_every_set_so_runs_never_share_a_file(fmu_dir, tmp_path, drawn):
@@ -186,3 +264,21 @@ def test_a_run_writes_its_figure_in_the_format_it_was_given_and_its_checkpoint_k
     assert s["figures"] == [str(figure)] and figure.read_bytes().startswith(b"%PDF")
     assert not list(tmp_path.glob("*.png"))
     assert plan["figures"] == {"format": "pdf", "dpi": 120}
+
+
+def test_a_sweeps_figures_count_in_whole_runs_and_keep_their_labels_off_the_data(tmp_path, drawn):
+    from cmgphysics.thresholds import GOAL_T_ERR
+    from orchestrator.report import error_time_figure, min_m_figure
+    rows = [{"law": law, "outcome": "ok", "min_m_rel": m, "time_err_to_95": t}
+            for law, m, t in ((0, 0.02, 0.1), (0, 0.3, 0.9), (8, 0.5, 0.0), (8, 0.6, 0.2), (8, 0.61, 1.5))]
+    min_m_figure(rows, tmp_path / "min_m.png")
+    error_time_figure(rows, tmp_path / "error_time.png")
+    (hist, _), (cdf, _) = drawn
+    for fig in (hist, cdf):
+        assert covered_points(laid_out(fig)) == []
+    for ax in hist.axes:
+        if ax.get_visible():
+            ticks = ax.get_yticks()
+            assert len(ticks) >= 2 and np.all(ticks == np.round(ticks)), (ax.get_ylabel(), ticks)
+    assert f"the goal's bound: {GOAL_T_ERR:g} s" in labels(cdf.axes[0])       # named in the legend, not over it
+    assert not cdf.axes[0].texts
