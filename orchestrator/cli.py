@@ -529,7 +529,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("describe", help="the FMUs' variable tables (Markdown), from their modelDescription")
     d.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built there if missing)")
-    d.add_argument("--readme", help="update the generated block of this README instead of printing")
+    d.add_argument("--readme", metavar="PAGE",
+                   help="update the generated blocks of this page (docs/fmus.md) instead of printing")
     d.add_argument("--columns-doc", metavar="PAGE",
                    help="instead, update the table of runs.csv's columns in this page (docs/sweeps.md)")
     d.set_defaults(func=cmd_describe)

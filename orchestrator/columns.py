@@ -155,7 +155,7 @@ def definitions() -> dict[str, tuple[str, str]]:
     values["MAX_REACH_DIRECTIONS"] = scoring.MAX_REACH_DIRECTIONS
     old = {new: name for name, new in RENAMED.items()}
     return {c.name: (c.unit, c.definition.format(**values)
-                     + (f"; named `{old[c.name]}` in a runs.csv of an earlier version" if c.name in old else ""))
+                     + (f"; a column `{old[c.name]}` is read as this one" if c.name in old else ""))
             for c in COLUMNS}
 
 

@@ -286,7 +286,7 @@ def closed_loop_figure(traj, out: Path, title: str, fmt: FigureFormat | None = N
     axs[4, 0].set_ylabel("attitude error (rad)")
     legend_above(axs[4, 0], ncol=1)
     axs[4, 1].semilogy(t, traj.extra["V"], color="C4", lw=1.2, label="Lyapunov function V (eq. 6.4)")
-    axs[4, 1].set_ylabel("V (J)")
+    axs[4, 1].set_ylabel("Lyapunov function V (N.m)")
     legend_above(axs[4, 1], ncol=1)
     _mark_failures(axs, failures)
     return _finish(fig, axs, title, out, fmt)

@@ -336,7 +336,7 @@ def _run_dask(specs: list[dict], scheduler, emit, content):
             except CodeMismatch as exc:
                 client.cancel(futures)
                 raise SweepError(f"{exc}: install cmgsim on every worker from the same sources as here "
-                                 f"(README, sweeps on a Dask cluster)") from None
+                                 f"(docs/command_line.md, sweeps on a Dask cluster)") from None
             except Exception as exc:       # e.g. KilledWorker: a run that kept killing its workers
                 row = failed_row(by_key[fut.key], f"{type(exc).__name__}: {exc}")
             emit(row)

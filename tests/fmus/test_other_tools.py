@@ -201,18 +201,18 @@ def test_ecos_command_line_runs_the_fmus_with_the_printed_environment(ssp, fmu_d
     assert not np.column_stack(list(read_ecos_csv(csv).values()))[:, 2:].any()
 
 
-def test_readme_variable_tables_are_the_generated_ones(fmu_paths):
-    from orchestrator.describe import END, START, tables_markdown
-    text = (ROOT / "README.md").read_text()
+def test_the_fmus_page_variable_tables_are_the_generated_ones(fmu_paths):
+    from orchestrator.describe import END, FMUS_PAGE, START, tables_markdown
+    text = (ROOT / FMUS_PAGE).read_text()
     block = text[text.index(START) + len(START):text.index(END)].strip("\n")
-    assert block == tables_markdown(fmu_paths).strip("\n"), "run `cmgsim describe --readme README.md`"
+    assert block == tables_markdown(fmu_paths).strip("\n"), f"run `cmgsim describe --readme {FMUS_PAGE}`"
 
 
-def test_readme_says_what_a_host_gets_as_the_state_machine_has_it():
+def test_the_fmus_page_says_what_a_host_gets_as_the_state_machine_has_it():
     from fmus.lifecycle import host_guide_markdown
-    from orchestrator.describe import HOST_END, HOST_START, generated_block
-    block = generated_block((ROOT / "README.md").read_text(), HOST_START, HOST_END)
-    assert block == host_guide_markdown(), "run `cmgsim describe --readme README.md`"
+    from orchestrator.describe import FMUS_PAGE, HOST_END, HOST_START, generated_block
+    block = generated_block((ROOT / FMUS_PAGE).read_text(), HOST_START, HOST_END)
+    assert block == host_guide_markdown(), f"run `cmgsim describe --readme {FMUS_PAGE}`"
 
 
 def test_the_front_s_state_table_is_generated_from_the_registry():

@@ -1,6 +1,7 @@
 """What result.csv holds ([output] interval and variables, --output-interval, --variables) and what the
 command line sets (--set of an unconnected input), issue 15."""
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -125,3 +126,23 @@ def test_set_of_an_unconnected_input_is_a_constant_input(fmu_dir, tmp_path):
     assert all(r.split(",")[1:4] == ["0.0", "1.0", "0.5"] for r in rows)
     gimbals = np.array([[float(x) for x in r.split(",")[4:]] for r in rows])
     assert np.ptp(gimbals[:, 0]) > 0                # the gimbals moved under the new request
+
+
+@pytest.mark.slow
+def test_the_sizes_the_command_line_page_gives_for_result_csv_are_those_of_the_runs(fmu_dir, tmp_path):
+    """docs/command_line.md: rest_to_rest's result.csv, whole and thinned, in rows, columns and MB."""
+    from support import ROOT
+    text = " ".join((ROOT / "docs" / "command_line.md").read_text().split())
+    stated = re.findall(r"(\d+) rows of (\d+) columns, ([0-9.]+) MB", text)
+    assert len(stated) == 2, stated
+    thinned = ["--output-interval", "0.1", "--variables", "spacecraft.*,cmg.gimbal_angle"]
+    assert "`--output-interval 0.1 --variables 'spacecraft.*,cmg.gimbal_angle'` the same run writes" in text
+    for (rows, cols, mb), extra in zip(stated, ([], thinned)):
+        out = tmp_path / ("thinned" if extra else "whole")
+        r = cmgsim("run", SCEN / "rest_to_rest.toml", *extra, "--fmus", fmu_dir, "--out", out, "--no-reference",
+                   "--no-figure")
+        assert r.returncode == 0, r.stderr
+        header, body = lines(out / "result.csv")
+        digits = len(mb.split(".")[1])
+        assert (len(body), len(header), round((out / "result.csv").stat().st_size / 1e6, digits)) == \
+            (int(rows), int(cols), float(mb))

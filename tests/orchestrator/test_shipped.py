@@ -37,3 +37,23 @@ def test_shipped_scenario_gives_the_array_once_in_its_array_table(path):
     scen = load_scenario(path)
     given = [key for key in scen.parameters if ELEMENT.match(key).group(2) in ARRAY_PARAMETERS]
     assert not given, f"{path.name} gives {', '.join(given)} in [parameters]; give it in [array]"
+
+
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[p.name for p in PAGES])
+def test_every_link_of_the_documentation_reaches_a_file(page):
+    import re
+    missing = [m.group(1) for m in re.finditer(r"\]\(([^)#:]+)(#[^)]*)?\)", page.read_text())
+               if not (page.parent / m.group(1)).exists()]
+    assert not missing, f"{page.name} links to {missing}"
+
+
+def test_the_readme_quick_start_is_make_run_and_make_test():
+    import re
+    text = (ROOT / "README.md").read_text()
+    section = text.split("## Quick start\n", 1)[1].split("\n## ", 1)[0]
+    commands = [line.split("#")[0].strip() for line in section.splitlines() if line.startswith("    ")]
+    assert commands == ["make run", "make test"]
+    assert len(text.splitlines()) <= 160 and not re.search(r"tests/\S+\.py", text)    # short, for users
