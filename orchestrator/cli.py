@@ -210,11 +210,12 @@ def _simulate(fn, *args, **kwargs) -> int:
         if stage == "steps":
             bar.update(done, total)
         elif stage == "building":
-            print(f"cmgsim: building the FMUs into {kwargs['fmu_dir']}/ (missing or older than their sources; "
-                  f"a minute or so)", file=sys.stderr)
+            print(f"cmgsim: building the FMUs into {kwargs.get('fmu_dir', 'build/fmus')}/ (missing or older than "
+                  f"their sources; a minute or so)", file=sys.stderr)
         else:
             bar.close()
             signals.raising = True
+
     def warn(text):
         bar.close()
         print(f"cmgsim: WARNING: {text}", file=sys.stderr)

@@ -24,6 +24,6 @@ def normal_name(text: str) -> str:
 def did_you_mean(word: str, choices) -> str:
     """'; did you mean 'x'?' for the choice nearest a misspelt ``word``, or '' if none is near."""
     import difflib
-    choices = [str(c) for c in choices]
-    near = difflib.get_close_matches(normal_name(word), [normal_name(c) for c in choices], n=1, cutoff=0.6)
-    return f"; did you mean {choices[[normal_name(c) for c in choices].index(near[0])]!r}?" if near else ""
+    spelt = {normal_name(str(c)): str(c) for c in choices}
+    near = difflib.get_close_matches(normal_name(word), list(spelt), n=1, cutoff=0.6)
+    return f"; did you mean {spelt[near[0]]!r}?" if near else ""

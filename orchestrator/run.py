@@ -83,8 +83,9 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     scen = prepare_scenario(path, step, master, stop_time, inputs, output_interval, variables, fmus)
     if rebuild:
         models = builtin_models(scen, overrides)
-        if progress and any(missing_and_stale(fmu_dir, [spec.model for spec in FMUS] + list(models))):
-            progress("building", 0, 1)
+        if progress and not Path(fmu_dir).is_file() and any(
+                missing_and_stale(fmu_dir, [spec.model for spec in FMUS] + list(models))):
+            progress("building", 0, 1)      # (a file is refused by ensure_fmus, naming it)
         fmu_dir = ensure_fmus(Path(fmu_dir), models)
     sim = CoSimulation(scen, Path(fmu_dir), list(overrides))
     plan = {"scenario": str(Path(path).resolve()), "overrides": list(overrides), "step": scen.step,
@@ -248,6 +249,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
     points = communication_points(scen.start_time, scen.stop_time, scen.step)
     every = plan.get("checkpoint_every")
     progress = progress or (lambda stage, done, total: None)
+    warn = warn or (lambda text: None)
     stop = stop or (lambda: None)
     failure = None
     t_wall = time.perf_counter() - (resume["wall_time_s"] if resume else 0.0)
@@ -263,7 +265,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
             out = default_out_dir(plan["scenario"], sim.applied, sim.models, plan["overrides"])
         work = out / UNFINISHED
         for text in sim.warnings:
-            (warn or (lambda text: None))(text)
+            warn(text)
         if resume is None:
             start_folder(out).joinpath("result.csv").write_bytes(_line(rec.header))
         last = len(points) - 1
@@ -330,10 +332,11 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
                 result, Path(plan["scenario"]).stem, plan["overrides"], FigureFormat.of(plan["figures"]))]
     except KeyboardInterrupt:
         summary.pop("figures", None)
-        write_summary(work, summary)
-        publish(work, out)
-        raise Interrupted(f"interrupted after the run: {out}/result.csv and summary.json hold all of it, "
-                          f"without {missing}", out) from None
+        if failure is None:          # the steps are all done: the run is whole, but for what is missing
+            write_summary(work, summary)
+            publish(work, out)
+            raise Interrupted(f"interrupted after the run: {out}/result.csv and summary.json hold all of it, "
+                              f"without {missing}", out) from None
     write_summary(work, summary)
     if failure is not None:
         failure.folder = work

@@ -147,7 +147,7 @@ def named_value(model: str, variable: str, value):
     name = normal_name(value)       # DSEA, "scaled null motion": forgiven
     if name not in choices:
         raise ValueError(f"{variable} = {value!r} is none of its choices{did_you_mean(value, choices)} "
-                         f"(choose one of: " + ", ".join(f"{c} {name}" for name, c in choices.items()) + ")")
+                         f"(choose one of: " + ", ".join(f"{c} {n}" for n, c in choices.items()) + ")")
     return choices[name]
 
 
