@@ -282,3 +282,20 @@ def test_a_sweeps_figures_count_in_whole_runs_and_keep_their_labels_off_the_data
             assert len(ticks) >= 2 and np.all(ticks == np.round(ticks)), (ax.get_ylabel(), ticks)
     assert f"the goal's bound: {GOAL_T_ERR:g} s" in labels(cdf.axes[0])       # named in the legend, not over it
     assert not cdf.axes[0].texts
+
+
+DOC_FIGURES = sorted(p for p in (SCEN.parent / "docs" / "figures").glob("*.png")
+                     if any(p.stem.startswith(s.stem + "_") for s in SCEN.glob("*.toml"))
+                     and p.stem.split("_")[-1] in ("motion", "pseudoinverse", "dsea"))
+
+
+@pytest.mark.parametrize("figure", DOC_FIGURES, ids=[p.stem for p in DOC_FIGURES])
+def test_a_run_figure_in_the_docs_has_the_layout_a_run_draws_today(fmu_dir, tmp_path, figure):
+    """A figure of a shipped scenario's run in docs/figures is as large as the one a run writes now (the
+    panels and their legends); regenerate it with the command docs/thesis_results.md gives."""
+    from cmgphysics.steering import LAW_NAMES
+    scenario = next(s for s in SCEN.glob("*.toml") if figure.stem.startswith(s.stem + "_"))
+    law = figure.stem[len(scenario.stem) + 1:]
+    res = run_scenario(scenario, [("steering.law", LAW_NAMES[law])], tmp_path, fmu_dir=fmu_dir, stop_time=0.1,
+                       compare_reference=False)
+    assert png_size(figure) == png_size(Path(res.summary["figures"][0])), f"{figure.name} is stale"
