@@ -2,12 +2,13 @@
 
 Heavy imports happen inside the branch that needs them so that --help is instant.
 User mistakes end in a one-line message and exit status 2 (1 for a failed
-simulation); --debug shows the traceback instead.
+simulation, STOPPED for one stopped by a signal); --debug shows the traceback instead.
 """
 from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -97,7 +98,7 @@ def cmd_reference(args) -> int:
                                  args.stop, args.dt, figures=_figure_format(args).as_dict())
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
-    print(format_summary(res.summary, res.out_dir))
+    print(format_summary(res.summary, res.out_dir, res.replaced))
     return 0
 
 
@@ -186,9 +187,14 @@ class Bar:
             self.shown = False
 
 
+#: the exit status of a command stopped by Ctrl-C or SIGTERM (run, resume, sweep, any other), as a shell's
+#: for SIGINT; 2 is a user's mistake, 1 a failed simulation or an internal error
+STOPPED = 130
+
+
 def _simulate(fn, *args, **kwargs) -> int:
     """Run a simulation call with a progress bar and the process's SIGTERM and SIGINT, and map its
-    outcomes to exit statuses (2 bad input, 1 failed or stopped).
+    outcomes to exit statuses (2 bad input, 1 failed, STOPPED stopped).
 
     A signal while the run steps stops it between two steps (after a checkpoint if it has them); once
     it reports "finishing", a signal interrupts the monolithic reference or the figure, and the run
@@ -203,24 +209,33 @@ def _simulate(fn, *args, **kwargs) -> int:
     def progress(stage, done, total):
         if stage == "steps":
             bar.update(done, total)
+        elif stage == "building":
+            print(f"cmgsim: building the FMUs into {kwargs.get('fmu_dir', 'build/fmus')}/ (missing or older than "
+                  f"their sources; a minute or so)", file=sys.stderr)
         else:
             bar.close()
             signals.raising = True
+
+    def warn(text):
+        bar.close()
+        print(f"cmgsim: WARNING: {text}", file=sys.stderr)
     try:
         with Signals() as signals:
             try:
-                res = fn(*args, progress=progress, stop=signals.stop, **kwargs)
+                res = fn(*args, progress=progress, stop=signals.stop, warn=warn, **kwargs)
             finally:
                 bar.close()
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
     except SimulationError as exc:
-        print(f"cmgsim: simulation failed: {exc}", file=sys.stderr)
+        folder = getattr(exc, "folder", None)
+        print(f"cmgsim: simulation failed: {exc}"
+              + (f"\n  what it computed is in {folder}/" if folder else ""), file=sys.stderr)
         return 1
     except Interrupted as exc:
         print(f"cmgsim: {exc}", file=sys.stderr)
-        return 1
-    print(format_summary(res.summary, res.out_dir))
+        return STOPPED
+    print(format_summary(res.summary, res.out_dir, res.replaced))
     return 0
 
 
@@ -232,15 +247,15 @@ def cmd_run(args) -> int:
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
     variables = None if args.variables is None else [p for text in args.variables for p in _patterns(text)]
-    return _simulate(run_scenario, args.scenario, overrides, args.out, args.step, args.master, args.fmus,
+    return _simulate(run_scenario, args.scenario, overrides, args.out, args.step, args.master, fmu_dir=args.fmus,
                      checkpoint_every=args.checkpoint_every, stop_time=args.stop,
-                     figures=_figure_format(args).as_dict(),
+                     figures=not args.no_figure and _figure_format(args).as_dict(),
+                     compare_reference=not args.no_reference,
                      output_interval=args.output_interval, variables=variables)
 
 
 def _patterns(text: str) -> list[str]:
     """--variables 'spacecraft.*,cmg.gimbal_angle': the patterns, split at commas outside brackets."""
-    import re
     return [p.strip() for p in re.split(r",(?![^\[]*\])", text) if p.strip()]
 
 
@@ -325,7 +340,7 @@ def cmd_sweep(args) -> int:
         why = f" ({exc})" if str(exc) else ""
         print(f"cmgsim: interrupted{why}; the finished runs are in {out}/runs.csv: continue with --resume",
               file=sys.stderr)
-        return 130
+        return STOPPED
     print(f"{args.sweep}: {res.count_text}; ran {res.ran} in {res.wall_time_s:.1f} s on {res.workers}"
           + (f", {res.skipped} already in runs.csv" if res.skipped else "")
           + f"; {res.failed} failed; {res.skipped + res.ran}/{res.total} done")
@@ -392,13 +407,17 @@ def cmd_plan(args) -> int:
     return 0
 
 
-def format_summary(s: dict, out_dir) -> str:
+def format_summary(s: dict, out_dir, replaced: bool = False) -> str:
+    from cmgphysics.scoring import MAX_REACH_DIRECTIONS
     from cmgphysics.thresholds import SINGULAR_M_REL, TORQUE_LOST
 
     def num(x, fmt=".4g", unit=""):
         return "-" if x is None else f"{x:{fmt}}{unit}"
+    reached = s.get("envelope_reached")
+    reached = (f"{reached:.3f} of the envelope" if reached is not None else
+               f"not scored (the request takes more than {MAX_REACH_DIRECTIONS} directions)")
     lines = [f"{s['scenario']}: {s['steps']} steps of {s['step']} s ({s['master']}) in {s['wall_time_s']:.2f} s wall",
-             f"  min m_rel = m / h_ref^3 {num(s['min_m_rel'])} at t = {num(s['min_m_rel_time'], '.3f', ' s')}; "
+             f"  min m_rel {num(s['min_m_rel'])} (m / h_ref^3) at t = {num(s['min_m_rel_time'], '.3f', ' s')}; "
              f"first m_rel < {SINGULAR_M_REL}: "
              + ("never" if s["first_singular_time"] is None else
                 f"t = {s['first_singular_time']:.3f} s with |h| = {s['first_singular_h']:.4f} N.m.s")]
@@ -407,8 +426,8 @@ def format_summary(s: dict, out_dir) -> str:
                      f"{e['min_m_rel']:.3g}), " + ("escaped" if e["escaped"] else "to the end"))
     if s.get("torque_err_rms") is not None:
         lines.append(f"  torque error before saturation: RMS {s['torque_err_rms']:.3g}, peak {s['torque_err_peak']:.3g}, "
-                     f"> {TORQUE_LOST:.0%} for {s['time_err_gt_10pct']:.3f} s; envelope reached along the request "
-                     f"{num(s.get('envelope_reached'), '.3f')}")
+                     f"> {TORQUE_LOST:.0%} for {s['time_err_gt_10pct']:.3f} s; envelope reached along the request: "
+                     f"{reached}")
     for f in s.get("failures", []):
         lines.append(f"  gimbal {f['gimbal']} failed at t = {f['time']:g} s")
     if s.get("saturation_time") is not None:
@@ -428,7 +447,9 @@ def format_summary(s: dict, out_dir) -> str:
             lines.append(txt)
         else:
             lines.append(f"  no monolithic reference: {ref['why']}")
-    lines.append(f"  wrote {out_dir}/result.csv, summary.json" + "".join(f", {p}" for p in s.get("figures", [])))
+    lines += [f"  WARNING: {w}" for w in s.get("warnings", [])]
+    lines.append(f"  wrote {out_dir}/result.csv, summary.json" + "".join(f", {p}" for p in s.get("figures", []))
+                 + (f"; they replace the earlier run's in {out_dir}" if replaced else ""))
     return "\n".join(lines)
 
 
@@ -472,7 +493,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
                    help="set a parameter, or an unconnected input to a constant (repeatable; vectors as 1,2,3, "
                         "an element as inst.var[2]=1)")
-    r.add_argument("--out", help="output folder (default out/<scenario name>)")
+    r.add_argument("--out", help="output folder (default out/ and the figure's name: the scenario, the law, "
+                                 "every other --set); the run writes in OUT/unfinished/ and replaces the "
+                                 "earlier run in OUT only once its steps are done")
     r.add_argument("--output-interval", type=float, metavar="T",
                    help="seconds between the rows of result.csv, a whole multiple of the step (default: the "
                         "scenario's [output] interval, else every step); the first and last rows are always written")
@@ -484,12 +507,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--stop", type=float, help="stop time, s (default: the scenario's)")
     r.add_argument("--master", choices=["gauss-seidel", "jacobi"], help="master algorithm")
     r.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built there if missing)")
+    r.add_argument("--no-reference", action="store_true",
+                   help="skip the comparison with the monolithic reference (an in-process ODE of the same system)")
+    r.add_argument("--no-figure", action="store_true", help="write no figure (matplotlib is then not even imported)")
     r.add_argument("--checkpoint-every", type=float, metavar="T",
                    help="write the state of every FMU and of the master every T simulated seconds")
     _figure_options(r)
     r.set_defaults(func=cmd_run)
     rs = sub.add_parser("resume", help="continue a checkpointed run to its stop time")
-    rs.add_argument("dir", help="the run's output folder (holds checkpoint.json and result.csv)")
+    rs.add_argument("dir", help="the stopped run's output folder (its steps so far are in DIR/unfinished/)")
     rs.set_defaults(func=cmd_resume)
 
     e = sub.add_parser("export-ssp", help="write a scenario as an SSP 1.0 package")
@@ -504,7 +530,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("describe", help="the FMUs' variable tables (Markdown), from their modelDescription")
     d.add_argument("--fmus", default="build/fmus", help="folder of the built FMUs (built there if missing)")
-    d.add_argument("--readme", help="update the generated block of this README instead of printing")
+    d.add_argument("--readme", metavar="PAGE",
+                   help="update the generated blocks of this page (docs/fmus.md) instead of printing")
     d.add_argument("--columns-doc", metavar="PAGE",
                    help="instead, update the table of runs.csv's columns in this page (docs/sweeps.md)")
     d.set_defaults(func=cmd_describe)
@@ -563,7 +590,7 @@ def build_parser() -> argparse.ArgumentParser:
     ref.add_argument("scenario", help="scenario TOML file, or sim1 / sim2 for the thesis's open-loop cases")
     ref.add_argument("--set", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
                      help="override a parameter (repeatable; vectors as 1,2,3), e.g. steering.law=0")
-    ref.add_argument("--out", help="output folder (default out/<scenario name>_reference)")
+    ref.add_argument("--out", help="output folder (default: the run's default folder with _reference)")
     ref.add_argument("--step", type=float, help="communication step, s: the rows' spacing (default: the scenario's)")
     ref.add_argument("--stop", type=float, help="stop time, s (default: the scenario's)")
     ref.add_argument("--dt", type=float, help="RK4 step, s, dividing the communication step "
@@ -593,9 +620,22 @@ def _save_traceback() -> str:
     return path
 
 
+def _joined_lists(argv: list[str]) -> list[str]:
+    """argv with each comma-separated list that starts with a minus sign joined to its option
+    (`--sigma0 -45,45,-45,45` as `--sigma0=-45,45,-45,45`): argparse takes a value that starts with -
+    for an option unless it is a single negative number."""
+    out = []
+    for arg in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and re.match(r"-[0-9.]", arg) and "," in arg:
+            out[-1] = f"{out[-1]}={arg}"
+        else:
+            out.append(arg)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_joined_lists(sys.argv[1:] if argv is None else list(argv)))
     try:
         return args.func(args)
     except UserError as exc:
@@ -607,7 +647,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             raise
         print("cmgsim: interrupted", file=sys.stderr)
-        return 130
+        return STOPPED
     except Exception as exc:     # not the user's mistake: a bug in cmgsim, shown as one
         if args.debug:
             raise

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import did_you_mean, normal_name
 from .scenario import (ARRAY, ARRAY_PARAMETERS, ELEMENT, GEOMETRY, TOTAL_MOMENTUM, InputSignal, Scenario,
                        ScenarioError, check_experiment, input_signal)
 
@@ -134,7 +135,8 @@ NAMED = {("SteeringLaw", "law"): _law_names}
 
 def named_value(model: str, variable: str, value):
     """``value`` of parameter ``variable`` (a scalar name) of ``model``, a name turned into its code
-    (NAMED: steering.law = "dsea" is 8); any other value as it is.  ValueError naming the choices
+    (NAMED: steering.law = "dsea" is 8, so are "DSEA" and errors.normal_name's other spellings); any
+    other value as it is.  ValueError naming the choices
     for a name the parameter does not take.  Every place that takes a law, by code or by name,
     resolves it here."""
     from .reference import base_model
@@ -142,10 +144,25 @@ def named_value(model: str, variable: str, value):
     if not isinstance(value, str) or (model, variable) not in NAMED:
         return value
     choices = NAMED[(model, variable)]()
-    if value not in choices:
-        raise ValueError(f"{variable} = {value!r} is none of its choices: "
-                         + ", ".join(f"{c} {name}" for name, c in choices.items()))
-    return choices[value]
+    name = normal_name(value)       # DSEA, "scaled null motion": forgiven
+    if name not in choices:
+        raise ValueError(f"{variable} = {value!r} is none of its choices{did_you_mean(value, choices)} "
+                         f"(choose one of: " + ", ".join(f"{c} {n}" for n, c in choices.items()) + ")")
+    return choices[name]
+
+
+def _looks_like_degrees(var, x: float) -> str:
+    """For an angle (unit rad) outside the range its model description declares that would be inside
+    it in degrees: what to say ("rad is outside ...; it looks like degrees ..."); else ""."""
+    low, high = (None if b is None else float(b) for b in (var.min, var.max))
+    if var.unit != "rad" or (low is None and high is None):
+        return ""
+    inside = lambda v: (low is None or v >= low) and (high is None or v <= high)  # noqa: E731
+    if inside(x) or not inside(np.radians(x)):
+        return ""
+    span = f"[{'-inf' if low is None else f'{low:.6g}'}, {'inf' if high is None else f'{high:.6g}'}]"
+    return (f"rad is outside its range {span} rad; it looks like degrees: {x:g} deg is "
+            f"{np.radians(x):.10g} rad")
 
 
 class Wiring:
@@ -200,6 +217,8 @@ class Wiring:
                 set_inputs[key] = value
             else:
                 self._add_parameter(key, value, None, origin=f"--set {key}")
+        #: what the run should say at its start, though it runs: a deliberate mismatch of the array and its model
+        self.warnings: list[str] = []
         self._check_array_agreement()
         self.signals = {}
         self._resolve_inputs(set_inputs)
@@ -271,6 +290,9 @@ class Wiring:
                 raise self.scen.error(f"{where}: {n} is an Integer, got {x!r}", needle)
             if not np.isfinite(float(x)):
                 raise self.scen.error(f"{where}: {n} = {x!r} must be finite", needle)
+            degrees = _looks_like_degrees(inst.variables[n], float(x))
+            if degrees:
+                raise self.scen.error(f"{where}: {n} = {x!r} {degrees}", needle)
             self.params[(inst.name, n)] = x
             self.origin[(inst.name, n)] = where
             self._shared.discard((inst.name, n))
@@ -335,12 +357,14 @@ class Wiring:
     def _check_array_agreement(self):
         """The array and the steering law's model of it must agree on the geometry, unless each was given
         its own value on purpose: a value left at an FMU's default, or given to one of them only while
-        [array] gave the other, is a mistake, named here."""
+        [array] gave the other, is a mistake, named here.  A deliberate mismatch is one of
+        ``self.warnings``, with both values."""
         models = self.array_models()
         for base in ARRAY_PARAMETERS:
             names = [i.expand(base) for i in models]
             if len(models) < 2 or len({len(n) for n in names}) > 1 or not all(names):
                 continue          # different sizes: the connections refuse the pairing
+            differ = False
             for k in range(len(names[0])):
                 seen = []
                 for inst, ns in zip(models, names):
@@ -355,6 +379,14 @@ class Wiring:
                         f"the array and its model disagree: {listed}; give the geometry once, in [array] or "
                         f"with --set {ARRAY}.{base}=..., or each instance its own value for a deliberate "
                         f"mismatch", f"{base}")
+                differ = differ or len({v for _, _, v, _, _ in seen}) > 1
+            if differ:
+                given = [[float(self.params[(inst.name, n)]) for n in ns] for inst, ns in zip(models, names)]
+                values = "; ".join(f"{inst.name}.{base} = {v if len(v) > 1 else v[0]!r} "
+                                   f"({self.origin[(inst.name, ns[0])]})" for inst, ns, v in zip(models, names, given))
+                self.warnings.append(f"the steering law models another array than the one it steers: {values}; "
+                                     f"its torque will not be the one requested (give the geometry once, in "
+                                     f"[array] or with --set {ARRAY}.{base}=..., for one array)")
 
     def _names_inputs(self, key: str) -> bool:
         """Whether instance.variable ``key`` names inputs (a scalar, an element or a whole vector)."""

@@ -182,7 +182,7 @@ def test_a_sweep_file_takes_the_law_by_name_or_code_alike(tmp_path, fmu_dir):
     drawn = specs('runs = 20\n[vary]\n"steering.law" = {distribution = "choice", values = ["dsea", "pseudoinverse"]}\n')
     assert {s["law"] for s in drawn} == {LAW_NAMES["dsea"], 0}
     with pytest.raises(SweepError, match=r"sweep.toml:3: \[vary\] 'steering.law': law = 'dsee' is none of its "
-                                         r"choices: 0 pseudoinverse"):
+                                         r"choices; did you mean 'dsea'[?] \(choose one of: 0 pseudoinverse"):
         specs('[vary]\n"steering.law" = {grid = ["dsee", 0]}\n')
     with pytest.raises(SweepError, match=r"sweep.toml:3: \[parameters\] 'steering.law': law = 'dsee' is none"):
         specs('[parameters]\n"steering.law" = "dsee"\n')
@@ -198,7 +198,7 @@ def test_plan_takes_the_law_by_name_or_code_alike(tmp_path):
     assert problem(args)[1].code == problem(Namespace(**{**vars(args), "law": 8}))[1].code == 8
     named = write(tmp_path, GOOD.replace('"steering.law" = 4 ', '"steering.law" = "odsr" '), "named.toml")
     assert problem(build_parser().parse_args(["plan", str(named)]))[1].name == "odsr"
-    with pytest.raises(PlanError, match="--law: law = 'dsee' is none of its choices: 0 pseudoinverse"):
+    with pytest.raises(PlanError, match="--law: law = 'dsee' is none of its choices; did you mean 'dsea'[?] [(]choose one of: 0 pseudoinverse"):
         problem(build_parser().parse_args(["plan", "--torque", "1", "0", "0", "--law", "dsee"]))
 
 
@@ -221,7 +221,8 @@ def test_an_unknown_law_name_is_refused_with_the_choices(tmp_path, fmu_dir):
     r = cmgsim("run", SCEN / "sim1_constant_torque.toml", "--set", "steering.law=pseudo_inverse",
                "--fmus", fmu_dir, "--out", tmp_path)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert "--set steering.law: law = 'pseudo_inverse' is none of its choices: 0 pseudoinverse, 1 sr_inverse" in r.stderr
+    assert ("--set steering.law: law = 'pseudo_inverse' is none of its choices; did you mean 'pseudoinverse'? "
+            "(choose one of: 0 pseudoinverse, 1 sr_inverse") in r.stderr
     r = cmgsim("run", SCEN / "sim1_constant_torque.toml", "--set", "steering.C=big", "--fmus", fmu_dir,
                "--out", tmp_path)
     assert r.returncode == 2 and "C needs a number, got 'big'" in r.stderr
@@ -239,10 +240,13 @@ def test_singularity_commands_take_any_registered_array(tmp_path):
     assert r.returncode == 0 and (tmp_path / "roof6.png").stat().st_size > 10_000, r.stderr
 
 
-NO_MODEL = GOOD.replace('"steering.h_wheel" = [1.0, 1.0, 1.0, 1.0]\n', "")
+ARRAY_TABLE = "[array]\nh_wheel = [1.0, 1.0, 1.0, 1.0]\n\n"
+assert ARRAY_TABLE in GOOD
+#: sim1 with the wheels given to the CmgArray only, to each instance on its own, or with a skew in [array]
+NO_MODEL = GOOD.replace(ARRAY_TABLE, "").replace("[parameters]\n", '[parameters]\n"cmg.h_wheel" = [1.0, 1.0, 1.0, 1.0]\n')
 ONE_SIDED = NO_MODEL.replace('"cmg.h_wheel" = [1.0, 1.0, 1.0, 1.0]', '"cmg.h_wheel" = [1.3, 1.3, 1.3, 1.3]')
-SHARED = NO_MODEL.replace('"cmg.h_wheel" = [1.0, 1.0, 1.0, 1.0]\n', "").replace(
-    "[parameters]", "[array]\nh_wheel = [1.2, 1.2, 1.2, 1.2]\nskew_angle = 0.9\n\n[parameters]")
+EACH_OWN = NO_MODEL.replace("[parameters]\n", '[parameters]\n"steering.h_wheel" = [1.0, 1.0, 1.0, 1.0]\n')
+SHARED = GOOD.replace(ARRAY_TABLE, "[array]\nh_wheel = [1.2, 1.2, 1.2, 1.2]\nskew_angle = 0.9\n\n")
 
 
 def _wired(tmp_path, fmu_dir, text, overrides=()):
@@ -258,9 +262,30 @@ def test_the_array_table_gives_the_geometry_to_the_array_and_to_the_steering_law
         assert w.params[(inst, "skew_angle")] == 0.9
     w = _wired(tmp_path, fmu_dir, SHARED, [("array.h_wheel", [2.0, 2.0, 2.0, 2.0])])     # --set array.h_wheel
     assert {w.params[(i, "h_wheel[3]")] for i in ("cmg", "steering")} == {2.0}
+    assert w.warnings == []
     # a deliberate mismatch: each instance given its own value
-    w = _wired(tmp_path, fmu_dir, GOOD, [("cmg.h_wheel", [1.1, 1.1, 1.1, 1.1])])
+    w = _wired(tmp_path, fmu_dir, EACH_OWN, [("cmg.h_wheel", [1.1, 1.1, 1.1, 1.1])])
     assert (w.params[("cmg", "h_wheel[1]")], w.params[("steering", "h_wheel[1]")]) == (1.1, 1.0)
+    assert w.warnings == ["the steering law models another array than the one it steers: "
+                          "steering.h_wheel = [1.0, 1.0, 1.0, 1.0] (parameter steering.h_wheel); "
+                          "cmg.h_wheel = [1.1, 1.1, 1.1, 1.1] (--set cmg.h_wheel); its torque will not be the one "
+                          "requested (give the geometry once, in [array] or with --set array.h_wheel=..., for one array)"]
+
+
+def test_a_run_whose_steering_law_models_another_array_warns_at_its_start_and_in_its_summary(tmp_path, fmu_dir):
+    r = cmgsim("run", write(tmp_path, EACH_OWN), "--set", "cmg.h_wheel=2,2,2,2", "--stop", "0.1", "--fmus", fmu_dir,
+               "--out", tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    warning = ("the steering law models another array than the one it steers: steering.h_wheel = [1.0, 1.0, 1.0, 1.0] "
+               "(parameter steering.h_wheel); cmg.h_wheel = [2.0, 2.0, 2.0, 2.0] (--set cmg.h_wheel)")
+    assert r.stderr.startswith(f"cmgsim: WARNING: {warning}")                      # at its start
+    assert f"\n  WARNING: {warning}" in r.stdout                                    # and with the summary
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert len(s["warnings"]) == 1 and s["warnings"][0].startswith(warning)
+    # the shipped scenarios give the wheels in [array]: a change to one side only is refused
+    r = cmgsim("run", SCEN / "rest_to_rest.toml", "--set", "cmg.h_wheel=2,2,2,2", "--fmus", fmu_dir,
+               "--out", tmp_path / "refused")
+    assert r.returncode == 2 and "the array and its model disagree" in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("text,overrides,expect", [
@@ -312,17 +337,23 @@ def test_an_fmu_failing_mid_run_names_itself_the_time_and_its_message(tmp_path, 
     text = GOOD.replace("[fmus]\n", f'[fmus]\nsrc = "{fmu}"\n').replace(
         'connections = [\n', 'connections = [\n    "src.tau -> steering.torque_cmd",\n').replace(
         '"steering.torque_cmd" = [1.0, 0.0, 0.0]\n', '')
-    r = cmgsim("run", write(tmp_path, text), "--fmus", fmu_dir, "--out", tmp_path / "out")
+    finished = cmgsim("run", write(tmp_path, text), "--fmus", fmu_dir, "--out", tmp_path / "out", "--stop", "0.25")
+    assert finished.returncode == 0, finished.stderr
+    before = {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()}
+    r = cmgsim("run", tmp_path / "bad.toml", "--fmus", fmu_dir, "--out", tmp_path / "out")
     assert r.returncode == 1, r.stderr
     assert "FMU src (Faulty) failed in doStep at t = 0.5 s" in r.stderr and "sensor lost at t = 0.5" in r.stderr
+    assert f"what it computed is in {tmp_path / 'out' / 'unfinished'}/" in r.stderr
     assert "Traceback" not in r.stderr
-    data = np.loadtxt(tmp_path / "out" / "result.csv", delimiter=",", skiprows=1)
+    data = np.loadtxt(tmp_path / "out" / "unfinished" / "result.csv", delimiter=",", skiprows=1)
     assert data[-1, 0] == pytest.approx(0.5) and data.shape[0] == 101    # what was computed so far
+    # and the finished run before it is as it was
+    assert {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir() if p.is_file()} == before
     # a thinned result.csv ends with the last point computed too, between two output intervals
     r = cmgsim("run", tmp_path / "bad.toml", "--fmus", fmu_dir, "--out", tmp_path / "thinned",
                "--output-interval", "0.03")
     assert r.returncode == 1 and "failed in doStep at t = 0.5 s" in r.stderr, r.stderr
-    thinned = np.loadtxt(tmp_path / "thinned" / "result.csv", delimiter=",", skiprows=1)
+    thinned = np.loadtxt(tmp_path / "thinned" / "unfinished" / "result.csv", delimiter=",", skiprows=1)
     assert np.array_equal(thinned, data[[*range(0, 100, 6), 100]], equal_nan=True)     # 0, 0.03, ..., 0.48, then 0.5
 
 
