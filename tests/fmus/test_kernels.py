@@ -204,6 +204,7 @@ def _steering_run(monkeypatch, choice: str, law: int, key: str, seed: int, steps
     ins = [vr[f"torque_cmd[{i}]"] for i in range(1, 4)] + [vr[f"gimbal_angle[{i}]"] for i in range(1, n + 1)]
     slave.set_integer([vr["law"]], [law])
     slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
     slave.exit_initialization_mode()
     rng = np.random.default_rng(seed)
     sigma, rows, dt, saved = np.zeros(n), [], 0.01, None
