@@ -175,9 +175,13 @@ def test_the_tunable_parameters_are_the_gains(fmu_paths):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_500_instantiate_free_cycles_keep_the_memory_flat(fmu_paths, model):
+    """From the 100th instance to the 500th the resident set grows by what pythonfmu 0.7 itself keeps per
+    fmi2Instantiate (here 2.3-3.1 kB: the FMU script run again, a sys.path entry, which a plain host does
+    not prune), under 8 kB an instance; a slave class kept per instance (17 kB, the leak
+    orchestrator/build.py's one-line script removed) exceeds it."""
     rss = host("cycles", fmu_paths[model], {"n": 500})["rss_kb"]
-    growth = rss[-1] - rss[0]               # from the 100th instance to the 500th
-    assert growth < 400 * 25, f"{model}: resident set grew by {growth} kB over 400 instances ({rss})"
+    growth = rss[-1] - rss[0]
+    assert growth < 400 * 8, f"{model}: resident set grew by {growth} kB over 400 instances ({rss})"
 
 
 def test_a_long_run_stays_finite(fmu_paths):
