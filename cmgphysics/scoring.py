@@ -19,7 +19,7 @@ The thresholds are those of :mod:`cmgphysics.thresholds`.
   largest: its RMS and peak over those points, and the time with e > TORQUE_LOST (the sum of the
   steps ending at such points).
 * **Envelope reached**: reach = (h . r) / rho(r), r the unit request, rho(r) the distance from the
-  origin to the saturation envelope along r (:func:`cmgphysics.singularity.radial_extent`, once per
+  origin to the saturation envelope along r (:func:`cmgphysics.singularity.hull_radial_extent`, once per
   distinct request direction).  ``envelope_reached`` = the largest reach before the torque was lost
   for good (e > TORQUE_LOST at every point from some point to the end of the run; if it never is,
   over the whole run); ``t_reach`` = the first time reach >= GOAL_REACH.
@@ -38,12 +38,12 @@ import numpy as np
 
 from . import measures
 from .kinematics import RotorArray, reference_momentum
-from .singularity import envelope_extent, null_motion_eigenvalues, null_motion_kind, radial_extent
+from .singularity import envelope_extent, hull_radial_extent, null_motion_eigenvalues, null_motion_kind
 from .thresholds import (GOAL_REACH, GOAL_T_ERR, GOAL_T_REACH, INTERNAL_FRACTION, REQUEST_FLOOR,
                          SETTLE_DEG, SINGULAR_M_REL, TORQUE_LOST)
 
 #: above this many distinct request directions (a continuously varying request) reach is not computed
-#: (each costs one radial_extent, ~0.1 s)
+#: (each costs one hull_radial_extent)
 MAX_REACH_DIRECTIONS = 20
 #: Q's eigenvalues within this fraction of the largest one count as zero (degenerate)
 DEGENERATE_RTOL = 1e-6
@@ -207,7 +207,7 @@ def envelope_reach(array: RotorArray, sigma, h, requested, failed=None) -> np.nd
     for g, i in enumerate(first):
         k, ks = idx[i], idx[group.reshape(-1) == g]
         sub, _, h_failed = working(array, sigma[k], masks[k])
-        reach[ks] = h[ks] @ r[k] / radial_extent(sub, r[k], h_failed)
+        reach[ks] = h[ks] @ r[k] / hull_radial_extent(sub, r[k], h_failed)
     return reach
 
 

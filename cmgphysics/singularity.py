@@ -206,14 +206,16 @@ def null_motion_kind(ev: np.ndarray, rtol: float, atol: float = 0.0) -> str:
     return "elliptic" if np.all(ev > 0) or np.all(ev < 0) else "hyperbolic"
 
 
-def radial_extent(array: RotorArray, direction, offset=None) -> float:
-    """Distance from the origin to the saturation envelope along ``direction``.
+def hull_radial_extent(array: RotorArray, direction, offset=None) -> float:
+    """Distance from the origin to the boundary of the momentum set's convex hull along ``direction``.
 
-    The envelope bounds the sum of the elements' discs, a convex body whose support value along a
-    unit u is envelope_extent(u), so the distance is min over u of envelope_extent(u) / (u . d)
-    (Nelder-Mead over u near d; scipy).  ``offset``: the body is shifted by it (the momentum of
-    gimbals that have failed and hold their angles), its support value then offset . u +
-    envelope_extent(u).
+    The hull is the sum of the discs the elements' momenta sweep, a convex body whose support value
+    along a unit u is envelope_extent(u), so the distance is min over u of envelope_extent(u) / (u . d)
+    (Nelder-Mead over u near d; scipy).  The set the array can reach is a sum of circles, not of discs,
+    and not convex: this is its true distance (:func:`cmgphysics.envelope.radial_extent`) where the set
+    is convex along d, and above it in the dimples round the gimbal axes.  ``offset``: the body is
+    shifted by it (the momentum of gimbals that have failed and hold their angles), its support value
+    then offset . u + envelope_extent(u).
     """
     from scipy.optimize import minimize
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from .kinematics import RotorArray
 from .scoring import settling_time
-from .singularity import radial_extent
+from .singularity import hull_radial_extent
 from .spacecraft import beta_dot, quat_multiply
 
 
@@ -106,6 +106,6 @@ def design_slews(array: RotorArray, I, k: float, K, q_target, axes, angles, rati
     for a, x, ratio, att_i, h_i in zip(axes, angles, ratios, att, h):
         hn = np.linalg.norm(h_i, axis=1)
         j = int(np.argmax(hn))
-        frac = float(hn[j] / radial_extent(array, h_i[j]))
+        frac = float(hn[j] / hull_radial_extent(array, h_i[j]))
         out.append(Slew(slew_start(q_target, a, x), float(ratio) / frac, settling_time(t, att_i, band_rad), frac))
     return out

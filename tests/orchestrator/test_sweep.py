@@ -292,29 +292,29 @@ step = 0.05
 
 
 def test_envelope_distance_along_a_gimbal_axis():
-    """radial_extent along g1: the ray meets the envelope's flat face normal to g1 (the disc CMG 1 sweeps
+    """hull_radial_extent along g1: the ray meets the envelope's flat face normal to g1 (the disc CMG 1 sweeps
     with the others saturated), so the distance is envelope_extent along g1 (checked in test_singularity)."""
-    from cmgphysics.singularity import radial_extent
+    from cmgphysics.singularity import hull_radial_extent
     arr = pyramid(1.0)
     g1 = arr.axes[:, 0]
-    assert radial_extent(arr, g1) == pytest.approx(envelope_extent(arr, g1), rel=1e-9)
+    assert hull_radial_extent(arr, g1) == pytest.approx(envelope_extent(arr, g1), rel=1e-9)
     near = g1 + 1e-7 * np.cross(g1, [0.0, 1.0, 0.0])
-    assert radial_extent(arr, g1) == pytest.approx(radial_extent(arr, near), abs=1e-6)
+    assert hull_radial_extent(arr, g1) == pytest.approx(hull_radial_extent(arr, near), abs=1e-6)
 
 
 def test_envelope_distance_along_a_direction():
-    """radial_extent: on the envelope for every saturated configuration, below the support value
+    """hull_radial_extent: on the envelope for every saturated configuration, below the support value
     envelope_extent along the same direction where the envelope's normal is not radial."""
     from cmgphysics.singularity import singular_angles
-    from cmgphysics.singularity import radial_extent
+    from cmgphysics.singularity import hull_radial_extent
     arr = pyramid(1.0)
-    assert radial_extent(arr, [1.0, 0.0, 0.0]) == pytest.approx(envelope_extent(arr, [1, 0, 0]), rel=1e-9)
+    assert hull_radial_extent(arr, [1.0, 0.0, 0.0]) == pytest.approx(envelope_extent(arr, [1, 0, 0]), rel=1e-9)
     rng = np.random.default_rng(5)
     below = []
     for u in rng.standard_normal((20, 3)):
         u /= np.linalg.norm(u)
         h = arr.momentum(singular_angles(arr, u, np.ones(4)))       # the saturated point with normal u
-        assert radial_extent(arr, h) == pytest.approx(np.linalg.norm(h), rel=1e-6)
+        assert hull_radial_extent(arr, h) == pytest.approx(np.linalg.norm(h), rel=1e-6)
         below.append(np.linalg.norm(h) / envelope_extent(arr, h))
     # the support value along h is no saturation test: saturated points would pass for internal ones
     assert max(below) <= 1 + 1e-12 and min(below) < INTERNAL_FRACTION
@@ -323,13 +323,13 @@ def test_envelope_distance_along_a_direction():
 def test_the_benchmarks_envelope_range_is_the_codes():
     """docs/steering_benchmark.md gives the distance from the origin to the envelope over all
     directions: smallest along a gimbal axis (the other three discs only), largest along z."""
-    from cmgphysics.singularity import radial_extent
+    from cmgphysics.singularity import hull_radial_extent
     arr = pyramid(1.0)
-    low = min(radial_extent(arr, s * g) for g in arr.axes.T for s in (1, -1))
-    high = radial_extent(arr, [0.0, 0.0, 1.0])
+    low = min(hull_radial_extent(arr, s * g) for g in arr.axes.T for s in (1, -1))
+    high = hull_radial_extent(arr, [0.0, 0.0, 1.0])
     rng = np.random.default_rng(11)
     for u in rng.standard_normal((200, 3)):
-        assert low - 1e-9 <= radial_extent(arr, u) <= high + 1e-9
+        assert low - 1e-9 <= hull_radial_extent(arr, u) <= high + 1e-9
     text = (ROOT / "docs" / "steering_benchmark.md").read_text()
     assert f"its distance from the origin is {low:.2f}-{high:.2f} N.m.s" in " ".join(text.split())
 

@@ -7,7 +7,7 @@ from scipy.optimize import least_squares, minimize
 
 from cmgphysics import measures
 from cmgphysics.kinematics import GEOMETRIES, PYRAMID_SKEW_DEG
-from cmgphysics.singularity import (classify, envelope_extent, radial_extent, sign_patterns, singular_angles,
+from cmgphysics.singularity import (classify, envelope_extent, hull_radial_extent, sign_patterns, singular_angles,
                                     singular_momenta, surfaces)
 
 KEYS = sorted(GEOMETRIES)
@@ -139,7 +139,7 @@ def test_envelope_extent_is_the_sum_and_the_maximum(key):
 
 @pytest.mark.parametrize("key", KEYS)
 def test_radial_extent_is_where_the_ray_leaves_the_body(key):
-    """radial_extent(d) = min over v of E(v) / (v . d) (the ray t d stays inside while v . t d <= E(v) for
+    """hull_radial_extent(d) = min over v of E(v) / (v . d) (the ray t d stays inside while v . t d <= E(v) for
     every v), found here by another optimizer: the best of 800 random v, then a random search around it
     with a shrinking radius.  t d is inside for every probe, and the two minima agree."""
     arr = GEOMETRIES[key].array(wheels(key))
@@ -150,7 +150,7 @@ def test_radial_extent_is_where_the_ray_leaves_the_body(key):
         return envelope_extent(arr, v) / (v @ d) if v @ d > 1e-9 else np.inf
 
     for d in [unit(v) for v in rng(arr.n, 7).normal(size=(3, 3))]:
-        t = radial_extent(arr, d)
+        t = hull_radial_extent(arr, d)
         assert 0 < t <= envelope_extent(arr, d) + 1e-12
         probes = r.normal(size=(800, 3))
         values = np.array([ratio(v) for v in probes])
