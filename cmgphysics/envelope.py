@@ -28,6 +28,10 @@ so t is the outermost crossing of the ray with the 2^n singular surfaces and the
 * Faces: in closed form, t from the plane g_k . (t d - A) = 0, kept when |t d - A| lies in the
   annulus the free units fill.
 
+The convex hull contains the set, so a reachable point at the hull's distance is the answer: the
+saturation surface (all eps_i = +1) and the faces are searched first, and the other patterns only
+when neither reaches the hull's distance to HULL_RTOL (in the dimples).
+
 That no crossing is missed rests on the starts.  tests/physics/test_envelope.py holds the result
 to a far denser set of starts, to SLSQP from many random starts, to dense sampling of sigma and,
 where R is convex along d, to the hull's distance.
@@ -57,6 +61,8 @@ FINE_ITERATIONS = 25
 CANDIDATE_TOL = 0.05
 #: candidates whose chart coordinates agree to this (rad) after the coarse iterations are one
 DEDUPLICATE = 1e-5
+#: a crossing within this fraction of the hull's distance is taken without the search of every pattern
+HULL_RTOL = 1e-9
 #: gimbal axes with |g_i x g_j| below this are parallel (one face)
 PARALLEL_TOL = 1e-9
 
@@ -216,20 +222,25 @@ def _angles(array: RotorArray, V: np.ndarray) -> np.ndarray:
     return np.arctan2(np.sum(array.b * V, axis=0), np.sum(array.a * V, axis=0))
 
 
-def _surface_crossings(array, d, offset, scale):
+def _surface_crossings(array, d, offset, scale, saturation_only=False):
     """The best crossing of the ray with the 2^n singular surfaces: (t, sigma, u) or None.
 
     Without an offset the pattern -eps is the point -H of eps at the same u: half the patterns
-    are searched and t = |d . H|."""
+    are searched and t = |d . H|.  ``saturation_only``: the all-plus pattern alone (the thesis's
+    saturation surface), on the sphere."""
     G = array.axes.T
     E = np.stack(_normal_basis(d))
     symmetric = not np.any(offset)
-    pats = np.array(list(itertools.product((1.0, -1.0), repeat=array.n - symmetric)))
-    if symmetric:
-        pats = np.hstack([np.ones((len(pats), 1)), pats])
+    if saturation_only:
+        pats = np.ones((1, array.n))
+    else:
+        pats = np.array(list(itertools.product((1.0, -1.0), repeat=array.n - symmetric)))
+        if symmetric:
+            pats = np.hstack([np.ones((len(pats), 1)), pats])
     pats = pats * array.w
     best = None
-    for chart in (_Sphere(G, offset, E), _Polar(G, offset, E)):
+    charts = (_Sphere(G, offset, E),) if saturation_only else (_Sphere(G, offset, E), _Polar(G, offset, E))
+    for chart in charts:
         X0 = chart.starts()
         X = np.tile(X0, (len(pats), 1))
         C = np.repeat(pats, len(X0), axis=0)
@@ -361,9 +372,14 @@ _CACHE: dict = {}
 
 
 def _ray_point(array: RotorArray, d: np.ndarray, offset: np.ndarray) -> RayPoint:
+    """The search of the module docstring, the faces and the saturation surface first: a point of them
+    at the hull's distance (to HULL_RTOL) is the answer, as the hull bounds the set."""
+    from .singularity import hull_radial_extent
     scale = float(np.sum(array.w))
-    found = [(x, face) for x, face in ((_surface_crossings(array, d, offset, scale), False),
+    found = [(x, face) for x, face in ((_surface_crossings(array, d, offset, scale, True), False),
                                        (_face_crossings(array, d, offset, scale), True)) if x is not None]
+    if not found or max(x[0] for x, _ in found) < (1.0 - HULL_RTOL) * hull_radial_extent(array, d, offset):
+        found += [(x, False) for x in (_surface_crossings(array, d, offset, scale),) if x is not None]
     if not found:
         raise ValueError(f"the ray along {d} meets no momentum the {array.name} can hold")
     (t, sigma, u), face = max(found, key=lambda x: x[0][0])
@@ -374,3 +390,12 @@ def radial_extent(array: RotorArray, direction, offset=None) -> float:
     """The envelope's true distance from the origin along ``direction``: the largest t with
     offset + h(sigma) = t d (:func:`ray_point`), N.m.s."""
     return ray_point(array, direction, offset).t
+
+
+def hull_ratio(array: RotorArray, direction, offset=None) -> float:
+    """rho_true / rho_hull along ``direction``: :func:`radial_extent` over the convex hull's distance
+    (:func:`cmgphysics.singularity.hull_radial_extent`); 1 where the set is convex along the ray, below
+    1 in the dimples.  A request held exactly stays on its ray and so reaches at most this fraction of
+    the hull's distance."""
+    from .singularity import hull_radial_extent
+    return radial_extent(array, direction, offset) / hull_radial_extent(array, direction, offset)

@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import fsolve, minimize
 
 from cmgphysics import envelope
-from cmgphysics.envelope import radial_extent, ray_point
+from cmgphysics.envelope import hull_ratio, radial_extent, ray_point
 from cmgphysics.kinematics import GEOMETRIES, pyramid
 from cmgphysics.singularity import hull_radial_extent, singular_directions
 
@@ -66,6 +66,7 @@ def test_pyramid_along_a_gimbal_axis_x_and_z():
         for s in (1.0, -1.0):
             assert radial_extent(arr, s * arr.axes[:, k]) == pytest.approx(2.52256, abs=5e-6)
             assert hull_radial_extent(arr, s * arr.axes[:, k]) == pytest.approx(2 * np.sqrt(2), abs=1e-7)
+            assert hull_ratio(arr, s * arr.axes[:, k]) == pytest.approx(2.52256 / (2 * np.sqrt(2)), abs=2e-6)
     for d, value in (([1, 0, 0], 3.15458), ([0, 1, 0], 3.15458), ([0, 0, 1], 3.26616), ([0, 0, -1], 3.26616)):
         assert radial_extent(arr, d) == pytest.approx(value, abs=5e-6)
         assert radial_extent(arr, d) == pytest.approx(hull_radial_extent(arr, d), rel=1e-9)
@@ -101,9 +102,10 @@ def test_slsqp_from_random_starts_finds_nothing_farther(key):
 
 @pytest.mark.parametrize("key", ["pyramid3", "pyramid4"])
 def test_far_denser_starts_find_the_same_crossing(key, monkeypatch):
-    """The Newton search from 16 times the starts on the sphere, 2.5 x 3 times the polar grid, and no
-    merging of candidates gives the same t in every direction tried (among them the gimbal axes,
-    where the dimples are, and directions a degree off them)."""
+    """The Newton search of every pattern from 16 times the starts on the sphere, 2.5 x 3 times the polar
+    grid, no merging of candidates and no short cut by the hull (HULL_RTOL < 0: every direction
+    searched in full) gives the same t in every direction tried (among them the gimbal axes, where the
+    dimples are, and directions a degree and five off them)."""
     arr = GEOMETRIES[key].array(wheels(key))
     dirs = [unit(v) for v in rng(arr.n, 3).normal(size=(12, 3))]
     for g in arr.axes.T[:2]:
@@ -115,6 +117,7 @@ def test_far_denser_starts_find_the_same_crossing(key, monkeypatch):
     monkeypatch.setattr(envelope._Polar, "RADII", tuple(np.linspace(0.0, 0.45, 15)))
     monkeypatch.setattr(envelope._Polar, "ANGLES", 3 * envelope._Polar.ANGLES)
     monkeypatch.setattr(envelope, "DEDUPLICATE", 1e-12)
+    monkeypatch.setattr(envelope, "HULL_RTOL", -1.0)
     dense = [radial_extent(arr, d) for d in dirs]
     assert np.max(np.abs(np.subtract(fast, dense))) < 1e-10 * np.sum(arr.w)
 
