@@ -77,14 +77,50 @@ class RayPoint:
     face: bool              #: u lies along a gimbal axis (units free in its plane)
 
 
+def _dot(a, b):
+    """a . b over the last axis (length 3), broadcast, written out: elementwise products and sums give the
+    same bits whatever the arrays' sizes and alignment (matmul, einsum and BLAS need not)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def _norm(a):
+    return np.sqrt(_dot(a, a))
+
+
+def _wsum(C, p):
+    """sum_i C[:, i] p[:, i, :], in order of i."""
+    out = C[:, 0, None] * p[:, 0, :]
+    for i in range(1, C.shape[1]):
+        out = out + C[:, i, None] * p[:, i, :]
+    return out
+
+
+def _rowsum(C):
+    """sum_i C[:, i], in order of i."""
+    out = C[:, 0]
+    for i in range(1, C.shape[1]):
+        out = out + C[:, i]
+    return out
+
+
+def _norm2(F):
+    """|f| for the rows f = (f_1, f_2) of F."""
+    return np.sqrt(F[:, 0] * F[:, 0] + F[:, 1] * F[:, 1])
+
+
+def _project(H, E):
+    """(e_1 . h, e_2 . h) for the rows h of H."""
+    return np.stack([_dot(H, E[0]), _dot(H, E[1])], axis=1)
+
+
 def _unit(v) -> np.ndarray:
     v = np.asarray(v, dtype=float)
-    return v / np.linalg.norm(v)
+    return v / _norm(v)
 
 
 def _normal_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     e1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
+    e1 = e1 / _norm(e1)
     return e1, np.cross(d, e1)
 
 
@@ -99,8 +135,8 @@ def _hemisphere() -> np.ndarray:
 
 def _dp(p, qn, G, V):
     """dp_i/du . v for the rows of V (k, 3): (qv - p_i (p_i . qv)) / |q_i|, qv = v - (g_i . v) g_i."""
-    qv = V[:, None, :] - (V @ G.T)[:, :, None] * G[None]
-    return (qv - p * np.sum(p * qv, axis=2)[:, :, None]) / qn[:, :, None]
+    qv = V[:, None, :] - _dot(V[:, None, :], G[None])[:, :, None] * G[None]
+    return (qv - p * _dot(p, qv)[:, :, None]) / qn[:, :, None]
 
 
 class _Sphere:
@@ -113,25 +149,25 @@ class _Sphere:
         return _hemisphere()
 
     def evaluate(self, X, C, jacobian=True):
-        U = X / np.linalg.norm(X, axis=1)[:, None]
+        U = X / _norm(X)[:, None]
         G = self.G
-        q = U[:, None, :] - (U @ G.T)[:, :, None] * G[None]        # (k, n, 3)
-        qn = np.linalg.norm(q, axis=2)
+        q = U[:, None, :] - _dot(U[:, None, :], G[None])[:, :, None] * G[None]        # (k, n, 3)
+        qn = _norm(q)
         p = q / qn[:, :, None]
-        H = self.offset + np.einsum("kn,knj->kj", C, p)
+        H = self.offset + _wsum(C, p)
         if not jacobian:
             return H, p, qn, U
         E = self.E
-        t1 = np.cross(U, np.where((np.abs(U @ E[0]) < 0.9)[:, None], E[0], E[1]))
-        t1 /= np.linalg.norm(t1, axis=1)[:, None]
+        t1 = np.cross(U, np.where((np.abs(_dot(U, E[0])) < 0.9)[:, None], E[0], E[1]))
+        t1 = t1 / _norm(t1)[:, None]
         t2 = np.cross(U, t1)
-        dH = [np.einsum("kn,knj->kj", C, _dp(p, qn, G, t)) for t in (t1, t2)]
+        dH = [_wsum(C, _dp(p, qn, G, t)) for t in (t1, t2)]
         return H, dH, (t1, t2)
 
     @staticmethod
     def step(X, dx, tangents):
         X = X + dx[:, :1] * tangents[0] + dx[:, 1:] * tangents[1]
-        return X / np.linalg.norm(X, axis=1)[:, None]
+        return X / _norm(X)[:, None]
 
     @staticmethod
     def rounded(X):
@@ -154,7 +190,7 @@ class _Polar:
         self.G, self.offset, self.E = G, offset, E
         axes = []
         for g in G:
-            if not any(np.linalg.norm(np.cross(g, x)) < PARALLEL_TOL for x in axes):
+            if not any(_norm(np.cross(g, x)) < PARALLEL_TOL for x in axes):
                 axes.append(g)
         self.axes = np.array(axes)
 
@@ -168,22 +204,22 @@ class _Polar:
         r, a = X[:, 0:1], X[:, 1:2]
         g = self.axes[X[:, 2].astype(int)]
         e1 = np.cross(g, np.where((np.abs(g[:, :1]) < 0.9), [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
-        e1 /= np.linalg.norm(e1, axis=1)[:, None]
+        e1 = e1 / _norm(e1)[:, None]
         e2 = np.cross(g, e1)
         m = np.cos(a) * e1 + np.sin(a) * e2
         U = np.cos(r) * g + np.sin(r) * m
         G = self.G
-        grp = np.linalg.norm(np.cross(g[:, None, :], G[None]), axis=2) < PARALLEL_TOL      # (k, n)
-        q = U[:, None, :] - (U @ G.T)[:, :, None] * G[None]
-        qn = np.where(grp, 1.0, np.linalg.norm(q, axis=2))
+        grp = _norm(np.cross(g[:, None, :], G[None])) < PARALLEL_TOL      # (k, n)
+        q = U[:, None, :] - _dot(U[:, None, :], G[None])[:, :, None] * G[None]
+        qn = np.where(grp, 1.0, _norm(q))
         p = np.where(grp[:, :, None], m[:, None, :], q / qn[:, :, None])
-        H = self.offset + np.einsum("kn,knj->kj", C, p)
+        H = self.offset + _wsum(C, p)
         if not jacobian:
             return H, p, qn, U
         dm = -np.sin(a) * e1 + np.cos(a) * e2
         Cg = np.where(grp, 0.0, C)
-        dH_r = np.einsum("kn,knj->kj", Cg, _dp(p, qn, G, -np.sin(r) * g + np.cos(r) * m))
-        dH_a = np.einsum("kn,knj->kj", Cg, _dp(p, qn, G, np.sin(r) * dm)) + np.sum(C - Cg, axis=1)[:, None] * dm
+        dH_r = _wsum(Cg, _dp(p, qn, G, -np.sin(r) * g + np.cos(r) * m))
+        dH_a = _wsum(Cg, _dp(p, qn, G, np.sin(r) * dm)) + _rowsum(C - Cg)[:, None] * dm
         return H, (dH_r, dH_a), None
 
     @staticmethod
@@ -203,11 +239,11 @@ def _newton(chart, X, C, iterations, tol=0.0):
     active = np.arange(len(X))
     for _ in range(iterations):
         H, dH, tangents = chart.evaluate(X[active], C[active])
-        F = H @ E.T                                                  # (k, 2)
+        F = _project(H, E)                                           # (k, 2)
         going = np.any(np.abs(F) >= tol, axis=1)
         if not np.any(going):
             break
-        (a, c), (b, d) = (dH[0][going] @ E.T).T, (dH[1][going] @ E.T).T
+        (a, c), (b, d) = _project(dH[0][going], E).T, _project(dH[1][going], E).T
         F, active = F[going], active[going]
         det = a * d - b * c
         det = np.where(np.abs(det) < 1e-300, 1e-300, det)
@@ -245,7 +281,7 @@ def _surface_crossings(array, d, offset, scale, saturation_only=False):
         X = np.tile(X0, (len(pats), 1))
         C = np.repeat(pats, len(X0), axis=0)
         X = _newton(chart, X, C, COARSE_ITERATIONS)
-        keep = np.linalg.norm(chart.evaluate(X, C, False)[0] @ E.T, axis=1) < CANDIDATE_TOL * scale
+        keep = _norm2(_project(chart.evaluate(X, C, False)[0], E)) < CANDIDATE_TOL * scale
         if not np.any(keep):
             continue
         # starts that have gone to the same root (the same pattern, x to DEDUPLICATE) are one
@@ -253,10 +289,10 @@ def _surface_crossings(array, d, offset, scale, saturation_only=False):
         keep = np.flatnonzero(keep)[first]
         X, C = _newton(chart, X[keep], C[keep], FINE_ITERATIONS, CONVERGED * scale), C[keep]
         H, p, qn, U = chart.evaluate(X, C, False)
-        ok = (np.linalg.norm(H @ E.T, axis=1) < ROOT_TOL * scale) & np.all(qn > 1e-12, axis=1)
+        ok = (_norm2(_project(H, E)) < ROOT_TOL * scale) & np.all(qn > 1e-12, axis=1)
         if not np.any(ok):
             continue
-        t = H @ d
+        t = _dot(H, d)
         sign = np.where(t < 0, -1.0, 1.0) if symmetric else np.ones(len(t))
         t = t * sign
         k = int(np.flatnonzero(ok)[np.argmax(t[ok])])
@@ -269,7 +305,7 @@ def _surface_crossings(array, d, offset, scale, saturation_only=False):
 def _free_units(array, free, f):
     """Angles of the units ``free`` (parallel axes, momentum in one plane) summing to f, or None."""
     w = array.w[free]
-    fn = float(np.linalg.norm(f))
+    fn = float(_norm(f))
     g = array.axes[:, free[0]]
     if fn > 1e-15:
         x = f / fn
@@ -312,30 +348,31 @@ def _face_crossings(array, d, offset, scale):
         if done[k]:
             continue
         g = G[k]
-        par = np.linalg.norm(np.cross(g, G), axis=1) < PARALLEL_TOL
+        par = _norm(np.cross(g, G)) < PARALLEL_TOL
         done |= par
         free, fixed = np.flatnonzero(par), np.flatnonzero(~par)
         w = array.w[free]
         r_max = float(np.sum(w))
         r_min = max(0.0, 2.0 * float(np.max(w)) - r_max)
-        q = g - (G[fixed] @ g)[:, None] * G[fixed]
-        P = q / np.linalg.norm(q, axis=1)[:, None]                    # (n_fixed, 3)
+        q = g - _dot(G[fixed], g)[:, None] * G[fixed]
+        P = q / _norm(q)[:, None]                                     # (n_fixed, 3)
         pats = np.array(list(itertools.product((1.0, -1.0), repeat=len(fixed)))).reshape(-1, len(fixed))
-        A = offset + (pats * array.w[fixed]) @ P                      # (patterns, 3)
-        gd, gA = float(g @ d), A @ g
+        A = offset + (_wsum(pats * array.w[fixed], np.broadcast_to(P, (len(pats),) + P.shape))
+                      if len(fixed) else np.zeros((1, 3)))           # (patterns, 3)
+        gd, gA = float(_dot(g, d)), _dot(A, g)
         if abs(gd) > 1e-12:
             ts = [np.array([x]) for x in gA / gd]
         else:                       # the ray lies in the faces' plane: only where that plane holds it
             ts = []
             for a, ga in zip(A, gA):
-                lateral = a - (a @ d) * d
-                disc = r_max ** 2 - lateral @ lateral
-                ts.append(np.array([a @ d + math.sqrt(disc)]) if abs(ga) < ROOT_TOL * scale and disc >= 0
+                lateral = a - _dot(a, d) * d
+                disc = r_max ** 2 - float(_dot(lateral, lateral))
+                ts.append(np.array([_dot(a, d) + math.sqrt(disc)]) if abs(ga) < ROOT_TOL * scale and disc >= 0
                           else np.array([]))
         for j, tj in enumerate(ts):
             for t in tj:
                 f = t * d - A[j]
-                fn = float(np.linalg.norm(f))
+                fn = float(_norm(f))
                 if r_min - ROOT_TOL * scale <= fn <= r_max + ROOT_TOL * scale and (best is None or t > best[0]):
                     sigma = np.empty(n)
                     sigma[fixed] = _angles(array.subset(~par), (P * pats[j][:, None]).T) if len(fixed) else []
