@@ -19,8 +19,9 @@ The thresholds are those of :mod:`cmgphysics.thresholds`.
   largest: its RMS and peak over those points, and the time with e > TORQUE_LOST (the sum of the
   steps ending at such points).
 * **Envelope reached**: reach = (h . r) / rho(r), r the unit request, rho(r) the distance from the
-  origin to the saturation envelope along r (:func:`cmgphysics.singularity.hull_radial_extent`, once per
-  distinct request direction).  ``envelope_reached`` = the largest reach before the torque was lost
+  origin to the envelope along r: the largest momentum the array can hold on that ray
+  (:func:`cmgphysics.envelope.radial_extent`, once per distinct request direction), below the
+  convex hull's distance in the dimples round the gimbal axes.  ``envelope_reached`` = the largest reach before the torque was lost
   for good (e > TORQUE_LOST at every point from some point to the end of the run; if it never is,
   over the whole run); ``t_reach`` = the first time reach >= GOAL_REACH.
 * **The goal** (the benchmark's): t_reach <= GOAL_T_REACH with e > TORQUE_LOST for at most GOAL_T_ERR on the
@@ -38,12 +39,13 @@ import numpy as np
 
 from . import measures
 from .kinematics import RotorArray, reference_momentum
-from .singularity import envelope_extent, hull_radial_extent, null_motion_eigenvalues, null_motion_kind
+from .envelope import radial_extent
+from .singularity import envelope_extent, null_motion_eigenvalues, null_motion_kind
 from .thresholds import (GOAL_REACH, GOAL_T_ERR, GOAL_T_REACH, INTERNAL_FRACTION, REQUEST_FLOOR,
                          SETTLE_DEG, SINGULAR_M_REL, TORQUE_LOST)
 
 #: above this many distinct request directions (a continuously varying request) reach is not computed
-#: (each costs one hull_radial_extent)
+#: (each costs one radial_extent, 0.03 s for the 4-CMG pyramid)
 MAX_REACH_DIRECTIONS = 20
 #: Q's eigenvalues within this fraction of the largest one count as zero (degenerate)
 DEGENERATE_RTOL = 1e-6
@@ -186,9 +188,10 @@ def lost_for_good(e: np.ndarray) -> int | None:
 
 
 def envelope_reach(array: RotorArray, sigma, h, requested, failed=None) -> np.ndarray | None:
-    """(h . r) / rho(r) per point, r the unit request (NaN where there is none); None when the request
-    takes more than MAX_REACH_DIRECTIONS directions.  After a failure rho is that of the working
-    gimbals' envelope shifted by the failed ones' momentum."""
+    """(h . r) / rho(r) per point, r the unit request (NaN where there is none), rho(r) the largest
+    momentum the array can hold along r; None when the request takes more than MAX_REACH_DIRECTIONS
+    directions.  After a failure rho is that of the working gimbals' set shifted by the failed ones'
+    momentum."""
     sigma, h, requested = (np.asarray(x, float) for x in (sigma, h, requested))
     masks = _masks(sigma, failed)
     rn, judged = _judged(requested)
@@ -207,7 +210,7 @@ def envelope_reach(array: RotorArray, sigma, h, requested, failed=None) -> np.nd
     for g, i in enumerate(first):
         k, ks = idx[i], idx[group.reshape(-1) == g]
         sub, _, h_failed = working(array, sigma[k], masks[k])
-        reach[ks] = h[ks] @ r[k] / hull_radial_extent(sub, r[k], h_failed)
+        reach[ks] = h[ks] @ r[k] / radial_extent(sub, r[k], h_failed)
     return reach
 
 

@@ -9,8 +9,9 @@ Scaling.  Multiplying I, k and K by s leaves that ideal slew's attitude and rate
 multiplies its momentum h(t) by s (every term of eqs. 6.3b and 6.5 is linear in I, k, K and h, with
 h(0) = 0).  So one ideal run per (axis, angle) gives the peak momentum for every s, and s is chosen
 so that the peak momentum the controller asks for is a chosen fraction (the *momentum ratio*) of
-the saturation envelope: max_t |h(t)| / rho(h(t*)), rho the envelope's distance from the origin
-along the peak's direction.  The attitude history, and so the ideal settling time, does not depend
+the envelope: max_t |h(t)| / rho(h(t*)), rho the envelope's distance from the origin along the
+peak's direction (the largest momentum the array can hold on that ray,
+:func:`cmgphysics.envelope.radial_extent`).  The attitude history, and so the ideal settling time, does not depend
 on s: the array's limits are the only thing a ratio changes.
 
 Everything is vectorized over the slews (a sweep designs all of its draws at once).
@@ -21,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .envelope import radial_extent
 from .kinematics import RotorArray
 from .scoring import settling_time
-from .singularity import hull_radial_extent
 from .spacecraft import beta_dot, quat_multiply
 
 
@@ -106,6 +107,6 @@ def design_slews(array: RotorArray, I, k: float, K, q_target, axes, angles, rati
     for a, x, ratio, att_i, h_i in zip(axes, angles, ratios, att, h):
         hn = np.linalg.norm(h_i, axis=1)
         j = int(np.argmax(hn))
-        frac = float(hn[j] / hull_radial_extent(array, h_i[j]))
+        frac = float(hn[j] / radial_extent(array, h_i[j]))
         out.append(Slew(slew_start(q_target, a, x), float(ratio) / frac, settling_time(t, att_i, band_rad), frac))
     return out

@@ -85,7 +85,7 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict, score=None) -> 
     """
     import numpy as np
     from cmgphysics.scoring import classify_near_singular, settling_time, working
-    from cmgphysics.singularity import hull_radial_extent
+    from cmgphysics.envelope import radial_extent
     from cmgphysics.thresholds import TORQUE_LOST
 
     from .reference import roles
@@ -117,7 +117,7 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict, score=None) -> 
     k = int(np.argmax(hn))
     if hn[k] > 1e-12:
         sub, _, h_failed = working(array, sigma[k], mask(k))
-        out["max_h_frac"] = float(hn[k] / hull_radial_extent(sub, h[k], h_failed))
+        out["max_h_frac"] = float(hn[k] / radial_extent(sub, h[k], h_failed))
     missed = sc.torque_err > TORQUE_LOST
     out["time_err_gt_10pct_total"] = float(np.sum(np.diff(t)[missed[1:]]))
     if missed.any():

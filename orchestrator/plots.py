@@ -91,7 +91,10 @@ def envelope_figure(array, out: Path, n_dir: int = 3601, fmt: FigureFormat | Non
 
     Directions u sweep the h1-h3 plane; for each of the 2^n sign patterns eps_i (h_i = eps_i h_w,i d_i(u),
     cmgphysics.singularity.singular_momenta) the singular momentum is one dot per direction.  A pattern and its negation give the same surface;
-    surfaces are coloured by how many eps_i differ from the rest (0: the saturation envelope).
+    surfaces are coloured by how many eps_i differ from the rest (0: the saturation surface).  The line is
+    the envelope, the farthest momentum the array holds on each ray of the plane
+    (cmgphysics.envelope.radial_extent): the saturation surface, except in the dimples round the gimbal
+    axes that lie in the plane, where an internal surface bounds the set.
     """
     import numpy as np
 
@@ -116,10 +119,16 @@ def envelope_figure(array, out: Path, n_dir: int = 3601, fmt: FigureFormat | Non
         if k not in labelled:
             labelled.add(k)
             n = len(pat)
-            label = (f"saturation envelope: all eps_i equal ({n} : 0)" if k == 0 else
+            label = (f"saturation surface: all eps_i equal ({n} : 0)" if k == 0 else
                      f"internal: eps_i split {n - k} : {k}")
         ax.plot(H[:, 0], H[:, 2], ".", ms=2.5 if k == 0 else 1.5, color=colours.get(k, f"C{k}"),
                 alpha=1.0 if k == 0 else 0.6, label=label)
+    if array.axes is not None:      # the envelope: the farthest momentum on each ray of the plane
+        from cmgphysics.envelope import radial_extent
+        rays = np.linspace(0, 2 * np.pi, 361)
+        rho = np.array([radial_extent(array, [np.cos(a), 0.0, np.sin(a)]) for a in rays])
+        ax.plot(rho * np.cos(rays), rho * np.sin(rays), "-", color="C3", lw=0.9,
+                label="envelope: the farthest momentum on each ray (envelope.radial_extent)")
     ax.set_xlabel("h1 / h_w")
     ax.set_ylabel("h3 / h_w")
     ax.set_title(f"Singular momenta of the {array.name}, in the h1-h3 plane (thesis Fig. 6)\n"

@@ -97,7 +97,8 @@ def test_the_envelope_figure_explains_its_colours(tmp_path, drawn):
     (fig, _), = drawn
     ax = fig.axes[0]
     assert labels(ax) == ["internal: eps_i split 2 : 2", "internal: eps_i split 3 : 1",
-                          "saturation envelope: all eps_i equal (4 : 0)"]
+                          "saturation surface: all eps_i equal (4 : 0)",
+                          "envelope: the farthest momentum on each ray (envelope.radial_extent)"]
     assert "each dot" in ax.get_title()
 
 

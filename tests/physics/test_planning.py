@@ -57,14 +57,16 @@ def test_zero_momentum_loop_passes_through_the_hyperbolic_point(zero_manifold):
 
 def test_sampled_loop_reproduces_the_benchmark_runs():
     # sweeps/benchmark_open_loop.toml's draws 0 and 9 (seed 13) with the pseudoinverse; the values are
-    # those of its co-simulated runs.csv (t_reach_95, time_err_to_95, goal_met)
+    # those of its co-simulated runs.csv (t_reach_95, time_err_to_95, goal_met).  Draw 9 lies in a dimple
+    # (the true envelope 0.940 of the hull's distance along it): held exactly, the request reaches 95 % of
+    # the true envelope at 2.56 s (against the hull it never reached 95 %, and missed the goal)
     rng = np.random.default_rng([13, zlib.crc32(b"steering.torque_cmd")])
     d = rng.standard_normal((1000, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     a = score_start(ARRAY, 0, d[0], np.zeros(4))
     assert a.goal_met and a.t_reach == pytest.approx(3.07) and a.time_err_gt_to_reach == 0.0
     b = score_start(ARRAY, 0, d[9], np.zeros(4))
-    assert not b.goal_met and b.t_reach is None and b.time_err_gt_to_reach == pytest.approx(1.44)
+    assert b.goal_met and b.t_reach == pytest.approx(2.56) and b.time_err_gt_to_reach == 0.0
 
 
 @pytest.mark.parametrize("law, params", [(0, SteeringParams()), (4, SteeringParams())],

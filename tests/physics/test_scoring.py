@@ -6,7 +6,8 @@ from cmgphysics import pyramid
 from cmgphysics.measures import manipulability
 from cmgphysics.scoring import (classify_near_singular, encounters, lost_for_good, meets_goal,
                                 relative_manipulability, score, singular_runs, torque_error)
-from cmgphysics.singularity import envelope_extent, hull_radial_extent
+from cmgphysics.envelope import radial_extent
+from cmgphysics.singularity import envelope_extent
 from cmgphysics.thresholds import SINGULAR_M_REL
 
 ARR = pyramid(1.0)
@@ -125,7 +126,7 @@ def test_torque_error_stops_at_the_first_saturation_encounter():
     assert e.kind == "saturation" and not e.escaped and e.start == t[k]
     assert s.time_err_gt == 0.0 and s.torque_err_peak == 0.0
     assert s.t_lost_for_good == t[k]
-    assert s.envelope_reached == pytest.approx(h[k - 1, 2] / hull_radial_extent(ARR, [0, 0, 1]), rel=1e-6)
+    assert s.envelope_reached == pytest.approx(h[k - 1, 2] / radial_extent(ARR, [0, 0, 1]), rel=1e-6)
     assert s.envelope_reached > 0.95 and s.t_reach is not None and s.t_reach < t[k]
 
 

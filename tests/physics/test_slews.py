@@ -9,7 +9,7 @@ import pytest
 
 from cmgphysics import pyramid
 from cmgphysics.simulate import simulate_closed_loop
-from cmgphysics.singularity import hull_radial_extent
+from cmgphysics.envelope import radial_extent
 from cmgphysics.slews import axis_angle_quaternion, design_slews, ideal_slews, slew_start
 from cmgphysics.spacecraft import SpacecraftModel, error_quaternion, lyapunov, principal_angle
 
@@ -70,7 +70,7 @@ def test_designed_slews_ask_for_the_drawn_fraction_of_the_envelope():
     for s, r, h_i in zip(slews, ratios, h):
         hs = s.scale * h_i
         j = int(np.argmax(np.linalg.norm(hs, axis=1)))
-        assert np.linalg.norm(hs[j]) / hull_radial_extent(array, hs[j]) == pytest.approx(r, rel=1e-6)
+        assert np.linalg.norm(hs[j]) / radial_extent(array, hs[j]) == pytest.approx(r, rel=1e-6)
         assert 3.0 < s.ideal_settling_time < 9.0
 
 
