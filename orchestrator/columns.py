@@ -48,7 +48,8 @@ SLEW = (
     Column("slew.axis[3]", "number", "1", "z component"),
     Column("slew.angle_deg", "number", "deg", "the slew's angle"),
     Column("slew.momentum_ratio", "number", "1",
-           "the ideal torque actuator's peak momentum on this slew over the envelope's distance along it"),
+           "the ideal torque actuator's peak momentum on this slew over the envelope's distance along it "
+           "(the largest momentum the array holds on that ray)"),
     Column("slew.scale", "number", "1", "the scale s applied to the Spacecraft's I, k and K to give that ratio"),
     Column("slew.ideal_settling_time", "number", "s",
            "the settling time of the same slew with an ideal torque actuator"),
@@ -107,7 +108,8 @@ OUTCOME = (
            "the time from which e > {TORQUE_LOST} at every point to the end (empty if the run ends below)"),
     Column("envelope_reached", "number", "1",
            "largest reach = (h . r) / rho(r) before t_lost_for_good (the whole run if empty), r the unit "
-           "request, rho(r) the distance from the origin to the saturation envelope along r; empty for a "
+           "request, rho(r) the envelope's distance from the origin along r (the largest momentum the array "
+           "holds on that ray; cmgphysics.envelope.radial_extent); empty for a "
            "request of more than {MAX_REACH_DIRECTIONS} directions (closed loop)"),
     Column("t_reach_95", "number", "s", "first time reach >= {GOAL_REACH} (empty if never)"),
     Column("time_err_to_95", "number", "s",
@@ -117,7 +119,8 @@ OUTCOME = (
            "1 if t_reach_95 <= {GOAL_T_REACH} s and time_err_to_95 <= {GOAL_T_ERR} s (the steering benchmark's "
            "goal), else 0; empty where reach is not computed"),
     Column("max_h", "number", "N.m.s", "largest \\|h\\|"),
-    Column("max_h_frac", "number", "1", "that \\|h\\| over the envelope's distance from the origin along h"),
+    Column("max_h_frac", "number", "1", "that \\|h\\| over the envelope's distance from the origin along h "
+           "(the largest momentum the array holds on that ray)"),
     Column("final_att_error", "number", "rad", "closed loop: attitude error at the stop time"),
     Column("settling_time", "number", "s",
            "closed loop: first time after which the attitude error stays within {SETTLE_DEG} deg to the end "

@@ -321,15 +321,16 @@ def test_envelope_distance_along_a_direction():
 
 
 def test_the_benchmarks_envelope_range_is_the_codes():
-    """docs/steering_benchmark.md gives the distance from the origin to the envelope over all
-    directions: smallest along a gimbal axis (the other three discs only), largest along z."""
-    from cmgphysics.singularity import hull_radial_extent
+    """docs/steering_benchmark.md gives the distance from the origin to the envelope (the largest momentum
+    the array holds on the ray) over all directions: smallest along a gimbal axis (the bottom of a dimple),
+    largest along z."""
+    from cmgphysics.envelope import radial_extent
     arr = pyramid(1.0)
-    low = min(hull_radial_extent(arr, s * g) for g in arr.axes.T for s in (1, -1))
-    high = hull_radial_extent(arr, [0.0, 0.0, 1.0])
+    low = min(radial_extent(arr, s * g) for g in arr.axes.T for s in (1, -1))
+    high = radial_extent(arr, [0.0, 0.0, 1.0])
     rng = np.random.default_rng(11)
     for u in rng.standard_normal((200, 3)):
-        assert low - 1e-9 <= hull_radial_extent(arr, u) <= high + 1e-9
+        assert low - 1e-9 <= radial_extent(arr, u) <= high + 1e-9
     text = (ROOT / "docs" / "steering_benchmark.md").read_text()
     assert f"its distance from the origin is {low:.2f}-{high:.2f} N.m.s" in " ".join(text.split())
 
