@@ -187,11 +187,12 @@ def lost_for_good(e: np.ndarray) -> int | None:
     return int(kept[-1] + 1) if kept.size else 0
 
 
-def envelope_reach(array: RotorArray, sigma, h, requested, failed=None) -> np.ndarray | None:
+def envelope_reach(array: RotorArray, sigma, h, requested, failed=None, extent=radial_extent) -> np.ndarray | None:
     """(h . r) / rho(r) per point, r the unit request (NaN where there is none), rho(r) the largest
     momentum the array can hold along r; None when the request takes more than MAX_REACH_DIRECTIONS
     directions.  After a failure rho is that of the working gimbals' set shifted by the failed ones'
-    momentum."""
+    momentum.  ``extent``: rho as a function (array, direction, offset); the default is the true
+    envelope, :func:`cmgphysics.singularity.hull_radial_extent` the convex hull's distance."""
     sigma, h, requested = (np.asarray(x, float) for x in (sigma, h, requested))
     masks = _masks(sigma, failed)
     rn, judged = _judged(requested)
@@ -210,7 +211,7 @@ def envelope_reach(array: RotorArray, sigma, h, requested, failed=None) -> np.nd
     for g, i in enumerate(first):
         k, ks = idx[i], idx[group.reshape(-1) == g]
         sub, _, h_failed = working(array, sigma[k], masks[k])
-        reach[ks] = h[ks] @ r[k] / radial_extent(sub, r[k], h_failed)
+        reach[ks] = h[ks] @ r[k] / extent(sub, r[k], h_failed)
     return reach
 
 
@@ -280,8 +281,8 @@ def settling_time(t, att_error, band_rad: float | None = None) -> float | None:
     return float(t[above[-1] + 1] - t[0])
 
 
-def score(t, sigma, requested, delivered, h, array: RotorArray, failed=None) -> Score:
-    """Score a trajectory (arrays as in the module docstring)."""
+def score(t, sigma, requested, delivered, h, array: RotorArray, failed=None, extent=radial_extent) -> Score:
+    """Score a trajectory (arrays as in the module docstring); ``extent`` as in :func:`envelope_reach`."""
     t, sigma, h = np.asarray(t, float), np.asarray(sigma, float), np.asarray(h, float)
     m_rel = relative_manipulability(array, sigma, failed)
     enc = encounters(t, sigma, h, array, m_rel, failed)
@@ -292,7 +293,7 @@ def score(t, sigma, requested, delivered, h, array: RotorArray, failed=None) -> 
     ew = e[judged]
     time_gt = float(np.sum(np.diff(t)[(judged & (e > TORQUE_LOST))[1:]]))    # the steps ending there
     k_lost = lost_for_good(e)
-    reach = envelope_reach(array, sigma, h, requested, failed)
+    reach = envelope_reach(array, sigma, h, requested, failed, extent)
     reached = t_reach = None
     if reach is not None:
         before = reach[:max(k_lost, 1)] if k_lost is not None else reach

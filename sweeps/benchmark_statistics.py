@@ -1,5 +1,7 @@
 """The intervals and paired tests of docs/steering_benchmark.md that compare runs across sweeps, or
-fractions `cmgsim report` does not tabulate, from the benchmark sweeps' runs.csv files (read only).
+fractions `cmgsim report` does not tabulate, from the benchmark sweeps' runs.csv files (read only; the
+runs of the open loop's dimple directions are run again on the monolithic sampled loop to score them
+against the hull's distance, see dimples_against_the_hull).
 
     PYTHONPATH=. .venv/bin/python sweeps/benchmark_statistics.py [--out out]
 
@@ -73,6 +75,68 @@ def pair(label: str, a, b, success=goal):
     print(f"  {label}: {len(common)} pairs, A-only {a_only}, B-only {b_only}, p = {mcnemar_exact(a_only, b_only):.2g}")
 
 
+def hull_ratios(rows) -> dict:
+    """{draw: rho_true / rho_hull along the run's request} for the 4-CMG pyramid at h = 1 N.m.s
+    (cmgphysics.envelope.hull_ratio), one per draw (every law of a draw has the same direction)."""
+    from cmgphysics.envelope import hull_ratio
+    from cmgphysics.kinematics import pyramid
+    arr, out = pyramid(1.0), {}
+    for r in rows:
+        if r["draw"] not in out:
+            out[r["draw"]] = hull_ratio(arr, [float(r[f"steering.torque_cmd[{i}]"]) for i in (1, 2, 3)])
+    return out
+
+
+def dimples(name: str, rows, laws) -> None:
+    """The physical limit against the hull (the fraction of the sweep's directions where rho_true >=
+    GOAL_REACH rho_hull), and per law how many of its failures of the goal lie where rho_true < GOAL_REACH
+    rho_hull: there a request held exactly stays on its ray and cannot reach GOAL_REACH of the hull."""
+    from cmgphysics.thresholds import GOAL_REACH
+    if rows is None:
+        return
+    ratio = hull_ratios(rows)
+    print(f"  {name}: rho_true >= {GOAL_REACH} rho_hull in "
+          f"{fraction_text(sum(x >= GOAL_REACH for x in ratio.values()), len(ratio))} of the directions")
+    for law in laws:
+        failed = [r for r in rows if r["law"] == law and not goal(r)]
+        print(f"  {name} law {law}: {len(failed)} failures, {sum(ratio[r['draw']] < GOAL_REACH for r in failed)} "
+              f"of them where rho_true < {GOAL_REACH} rho_hull")
+
+
+def dimples_against_the_hull(rows, ratio) -> None:
+    """Per law, its failures in the directions where rho_true < GOAL_REACH rho_hull when the goal is
+    judged against the hull's distance (as before issue 25) and against the true envelope.  The runs of
+    those directions are run again on the monolithic sampled loop (cmgphysics.planning.simulate_sampled,
+    the co-simulation's steps; the goal it gives against the true envelope is compared with runs.csv)
+    and scored both ways (cmgphysics.scoring.score with extent = the hull's distance)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from cmgphysics.kinematics import pyramid
+    from cmgphysics.planning import simulate_sampled
+    from cmgphysics.scoring import score
+    from cmgphysics.singularity import hull_radial_extent
+    from cmgphysics.steering import SteeringParams
+    from cmgphysics.thresholds import GOAL_REACH
+    arr = pyramid(1.0)
+    base = SteeringParams(sda_sv_min=0.25)                  # benchmark_open_loop.toml's parameters
+    for law in range(9):
+        params = replace(base, C=1.25, p=1.5) if law == 4 else base
+        runs = [r for r in rows if r["law"] == law and ratio[r["draw"]] < GOAL_REACH]
+        hull = true = agree = 0
+        for r in runs:
+            d = [float(r[f"steering.torque_cmd[{i}]"]) for i in (1, 2, 3)]
+            run = simulate_sampled(arr, law, d, 4.0, 0.01, np.zeros(4), params)
+            args = (run.t, run.sigma, run.requested, run.delivered, run.h, arr)
+            met = score(*args).goal_met
+            hull += not score(*args, extent=hull_radial_extent).goal_met
+            true += not met
+            agree += met == goal(r)
+        print(f"  law {law}: of its {len(runs)} runs there, {hull} fail the goal against the hull, {true} against "
+              f"the true envelope (the sampled loop's goal agrees with runs.csv in {agree})")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="out", help="the folder holding the sweeps' output folders")
@@ -84,6 +148,14 @@ def main(argv=None) -> int:
         for b in (0, 3, 4, 5, 6, 8):
             pair(f"{a} against {b}", s.runs(bench, law=a), s.runs(bench, law=b))
     fraction("the extended Jacobian stalled", s.runs(bench, law=3), lambda r: r["outcome"] == "stalled")
+
+    print("The dimples: failures of the goal where the true envelope is below 95 % of the hull's distance")
+    dimples(bench, s.runs(bench), range(9))
+    if s.runs(bench) is not None:
+        dimples_against_the_hull(s.runs(bench), hull_ratios(s.runs(bench)))
+    dimples("benchmark_dsea_tuned", s.runs("benchmark_dsea_tuned"), (8,))
+    for name in ("benchmark_other_starts_1000", "benchmark_hyperbolic_start_1000"):
+        dimples(name, s.runs(name), (1, 8))
 
     print("Other starts: reached 95 % of the envelope by 4 s; DSEA and SDA at the paper's setting")
     for name in ("benchmark_zero_momentum_starts", "benchmark_hyperbolic_start"):
