@@ -292,7 +292,7 @@ step = 0.05
 
 
 def test_envelope_distance_along_a_gimbal_axis():
-    """hull_radial_extent along g1: the ray meets the envelope's flat face normal to g1 (the disc CMG 1 sweeps
+    """hull_radial_extent along g1: the ray meets the hull's flat face normal to g1 (the disc CMG 1 sweeps
     with the others saturated), so the distance is envelope_extent along g1 (checked in test_singularity)."""
     from cmgphysics.singularity import hull_radial_extent
     arr = pyramid(1.0)
