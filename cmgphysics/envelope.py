@@ -303,7 +303,10 @@ def _surface_crossings(array, d, offset, scale, saturation_only=False):
 
 
 def _free_units(array, free, f):
-    """Angles of the units ``free`` (parallel axes, momentum in one plane) summing to f, or None."""
+    """Angles of the units ``free`` (parallel axes, their momenta in one plane) whose momenta sum to f,
+    |f| in their annulus.  Exact for one unit (f on its circle) and two (the triangle closed), the
+    faces of every geometry of the registry; a third unit and more are laid along +-f first, greedily,
+    which need not close the sum exactly (no such table is tested)."""
     w = array.w[free]
     fn = float(_norm(f))
     g = array.axes[:, free[0]]
