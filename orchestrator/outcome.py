@@ -85,7 +85,7 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict, score=None) -> 
     """
     import numpy as np
     from cmgphysics.scoring import classify_near_singular, settling_time, working
-    from cmgphysics.singularity import radial_extent
+    from cmgphysics.envelope import radial_extent
     from cmgphysics.thresholds import TORQUE_LOST
 
     from .reference import roles

@@ -6,7 +6,8 @@ from cmgphysics import pyramid
 from cmgphysics.measures import manipulability
 from cmgphysics.scoring import (classify_near_singular, encounters, lost_for_good, meets_goal,
                                 relative_manipulability, score, singular_runs, torque_error)
-from cmgphysics.singularity import envelope_extent, radial_extent
+from cmgphysics.envelope import radial_extent
+from cmgphysics.singularity import envelope_extent
 from cmgphysics.thresholds import SINGULAR_M_REL
 
 ARR = pyramid(1.0)

@@ -9,7 +9,7 @@ import pytest
 
 from cmgphysics import pyramid
 from cmgphysics.simulate import simulate_closed_loop
-from cmgphysics.singularity import radial_extent
+from cmgphysics.envelope import radial_extent
 from cmgphysics.slews import axis_angle_quaternion, design_slews, ideal_slews, slew_start
 from cmgphysics.spacecraft import SpacecraftModel, error_quaternion, lyapunov, principal_angle
 
