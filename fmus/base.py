@@ -720,11 +720,11 @@ class CmgSlave(Fmi2Slave):
     # refused with nothing changed.
     @property
     def built_guid(self) -> str:
-        """The GUID the FMU was built with (orchestrator.fmi.GUID_RECORD in its resources); "" for a slave
-        made in-process."""
+        """The GUID the FMU was built with (lifecycle.GUID_FILE in its resources); "" for a slave made
+        in-process."""
         if not hasattr(self, "_guid"):
             try:
-                with open(f"{self.resources}/cmgsim_guid.txt", encoding="utf-8") as f:
+                with open(f"{self.resources}/{lifecycle.GUID_FILE}", encoding="utf-8") as f:
                     self._guid = f.read().strip()
             except (OSError, TypeError):
                 self._guid = ""

@@ -60,6 +60,9 @@ STATE_MAGIC = "cmgsim-fmu-state"
 STATE_FORMAT = 1
 #: the longest header line fmi2_front.c reads (model names and GUIDs are far shorter)
 STATE_HEADER_MAX = 512
+#: the file of an FMU's resources in which cmgsim's build records the GUID it stamped (orchestrator/build.py),
+#: which a slave puts into its serialized states
+GUID_FILE = "cmgsim_guid.txt"
 
 
 #: what a host gets, situation by situation: the README's and each FMU's documentation say it from here

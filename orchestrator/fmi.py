@@ -21,6 +21,8 @@ from fmpy import calloc, extract, free, read_model_description
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
+from fmus.lifecycle import GUID_FILE
+
 _logs: dict[str, list[tuple[int, str]]] = {}
 _first_error: dict[str, int] = {}       # instance -> when (a process-wide message count) it first logged an error
 _count = itertools.count()
@@ -28,7 +30,7 @@ _unzipped: dict[tuple, str] = {}
 
 #: where cmgsim's build (orchestrator.build.stamp_identity) records the GUID the FMU's binary and
 #: resources were built with
-GUID_RECORD = "resources/cmgsim_guid.txt"
+GUID_RECORD = f"resources/{GUID_FILE}"
 
 
 def recorded_guid(path: Path | str) -> str | None:
