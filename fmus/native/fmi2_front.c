@@ -200,9 +200,8 @@ static fmi2Status finish(Front *f, fmi2Status status, unsigned success)
     }
     if (f->refused && !f->failed)
         return fmi2Error;
-    if (status == fmi2Discard) {                 /* fmi2DoStep: the step failed (stepping() below) */
+    if (status == fmi2Discard)                   /* fmi2DoStep's failed step: it enters step failed itself */
         return fmi2Discard;
-    }
     if (f->failed || status == fmi2Error) {
         f->state = STATE_ERROR;
         return fmi2Error;
