@@ -42,6 +42,10 @@ class SteeringParams:
         smallest singular value s_m of J / h (Valk et al. 2018, eq. 40).
     dsea_sv_acp, dsea_d0, dsea_tau_min, dsea_tau_max, dsea_zeta : DSEA's secondary rates (eqs.
         24-26, 46-47), scaled from the paper's h = 10 N.m.s to h = 1 N.m.s (cmgphysics.dsea).
+    pred_null_rate, pred_horizon, pred_step, pred_commit_step, pred_commit_max, pred_margin : the
+        predictive law's null-motion rate, prediction horizon and step, the null-motion durations it
+        tries (every pred_commit_step up to pred_commit_max) and the gain in predicted error it needs
+        to move off pure tracking (:func:`predictive_null_motion`).
 
     :data:`PARAMETERS` describes each field once (unit, meaning, bound, the laws that read it); the
     SteeringLaw FMU's parameters are generated from it.
@@ -65,6 +69,12 @@ class SteeringParams:
     dsea_tau_min: float = 1e-4
     dsea_tau_max: float = 1.0
     dsea_zeta: float = 0.5
+    pred_null_rate: float = 3.0
+    pred_horizon: float = 2.0
+    pred_step: float = 0.02
+    pred_commit_step: float = 0.2
+    pred_commit_max: float = 1.2
+    pred_margin: float = 0.01
 
     def replace(self, **changes) -> "SteeringParams":
         return replace(self, **changes)
@@ -114,6 +124,19 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("dsea_tau_max", "N.m", "DSEA: largest request, scale of the escape rate (eq. 46); "
               "h_wheel x 1 rad/s", ("dsea",), low=0.0, strict=True),
     Parameter("dsea_zeta", "1", "DSEA: exponent of |tau|/tau_max in the escape rate (eq. 46)", ("dsea",), low=0.0),
+    Parameter("pred_null_rate", "rad/s", "predictive: the null-motion rate |sigma_dot_N| of every candidate "
+              "(docs/theory.md, the predictive law)", ("predictive",), low=0.0, strict=True),
+    Parameter("pred_horizon", "s", "predictive: how far ahead each candidate is predicted, the request held",
+              ("predictive",), low=0.0, strict=True),
+    Parameter("pred_step", "s", "predictive: the prediction's Euler step (at most pred_horizon)",
+              ("predictive",), low=0.0, strict=True),
+    Parameter("pred_commit_step", "s", "predictive: the candidates' null motion lasts k pred_commit_step, "
+              "k = 1, 2, ... up to pred_commit_max, either way along the null vector", ("predictive",),
+              low=0.0, strict=True),
+    Parameter("pred_commit_max", "s", "predictive: the longest null motion a candidate tries (at most "
+              "pred_horizon)", ("predictive",), low=0.0, strict=True),
+    Parameter("pred_margin", "s", "predictive: the predicted torque error (relative error integrated over the "
+              "horizon) a candidate must save over pure tracking to be chosen", ("predictive",), low=0.0),
 )
 
 
@@ -490,6 +513,124 @@ def dsea_law(J, tau, state: SteeringState):
     return [x / h + g - y for x, g, y in zip(linalg.matvec(Fo, tau), gs, back)]
 
 
+#: the most predicted steps one evaluation of the predictive law may take (its parameters are refused
+#: beyond it, naming them): the bound on its cost per call
+PREDICTION_STEPS_MAX = 20000
+#: the most null-motion lengths k pred_commit_step <= pred_commit_max it may try
+PREDICTION_COMMITS_MAX = 64
+
+
+def prediction_plan(params: SteeringParams) -> tuple[int, list[int]]:
+    """(K, commits): the predictive law's horizon in steps, K = round(pred_horizon / pred_step), and its
+    candidates' null-motion lengths in steps, round(k pred_commit_step / pred_step) for k = 1, 2, ... while
+    k pred_commit_step <= pred_commit_max (each at least 1 and at most K; equal lengths once).  ValueError
+    naming the parameters where they ask for no candidate or for more than PREDICTION_STEPS_MAX steps."""
+    p = params
+    K = round(p.pred_horizon / p.pred_step) if p.pred_step > 0 else 0
+    if not 1 <= K <= PREDICTION_STEPS_MAX:
+        raise ValueError(f"pred_horizon / pred_step = {p.pred_horizon!r} / {p.pred_step!r} must give 1 to "
+                         f"{PREDICTION_STEPS_MAX} prediction steps")
+    commits = []
+    k = 1
+    while p.pred_commit_step > 0 and k * p.pred_commit_step <= p.pred_commit_max * (1 + 1e-12):
+        if k > PREDICTION_COMMITS_MAX:
+            raise ValueError(f"pred_commit_max / pred_commit_step = {p.pred_commit_max!r} / "
+                             f"{p.pred_commit_step!r} asks for more than {PREDICTION_COMMITS_MAX} null-motion "
+                             f"lengths")
+        c = min(max(round(k * p.pred_commit_step / p.pred_step), 1), K)
+        if c not in commits:
+            commits.append(c)
+        k += 1
+    if not commits:
+        raise ValueError(f"pred_commit_step = {p.pred_commit_step!r} s with pred_commit_max = "
+                         f"{p.pred_commit_max!r} s gives no candidate null motion")
+    steps = K + 2 * sum(K - c for c in commits) + 2 * max(commits)
+    if steps > PREDICTION_STEPS_MAX:
+        raise ValueError(f"the predictive law's parameters ask for {steps} predicted steps a call "
+                         f"(pred_horizon / pred_step = {K} steps, {len(commits)} null-motion lengths up to "
+                         f"pred_commit_max); at most {PREDICTION_STEPS_MAX}")
+    return K, commits
+
+
+def _with_null_motion(J, rate, speed: float) -> list:
+    """rate + speed N / |N|, N the generalized cross product of J (eq. 5.3b); rate itself where N = 0 (a
+    rank-deficient J, whose null space has no one direction)."""
+    N = linalg.null_vector(J)
+    nn = linalg.norm(N)
+    if nn == 0.0:
+        return rate
+    k = speed / nn
+    return [x + k * y for x, y in zip(rate, N)]
+
+
+def _predicted_step(array: RotorArray, sigma, tau, tn: float, params: SteeringParams, null_sign: float):
+    """One Euler step of the predictive law's prediction: (sigma after pred_step, the relative torque error
+    e = |J r - tau| / |tau| of the step), r the SR rate plus null_sign pred_null_rate N/|N| (null_sign 0:
+    none), limited as :func:`limit_rate` limits it."""
+    J = array.momentum_jacobian(sigma)[1]
+    M = linalg.gram(J)
+    r = linalg.tmatvec(J, linalg.solve(_shifted(M, sr_weight(M, params)), tau))
+    if null_sign != 0.0:
+        r = _with_null_motion(J, r, null_sign * params.pred_null_rate)
+    r = limit_rate(r, params.rate_norm_max)[0]
+    e = linalg.norm([d - t for d, t in zip(linalg.matvec(J, r), tau)]) / tn
+    dt = params.pred_step
+    return [s + dt * x for s, x in zip(sigma, r)], e
+
+
+def prediction_costs(array: RotorArray, sigma, tau, params: SteeringParams) -> list[tuple[float, int, float]]:
+    """[(null_sign, commit steps, cost)] of every candidate of :func:`predictive_null_motion`, in the order
+    it ranks them: pure tracking (0, 0) first, then +1 and -1 for each commit length (prediction_plan).
+    cost = sum over the K predicted steps of pred_step x e, e the step's relative torque error (s)."""
+    K, commits = prediction_plan(params)
+    tau = [float(x) for x in tau]
+    tn = linalg.norm(tau)
+    dt = params.pred_step
+    s, cost = list(sigma), 0.0
+    for _ in range(K):
+        s, e = _predicted_step(array, s, tau, tn, params, 0.0)
+        cost += dt * e
+    out = [(0.0, 0, cost)]
+    tails = {}
+    for sign in (1.0, -1.0):
+        s, cost = list(sigma), 0.0
+        for k in range(max(commits)):
+            s, e = _predicted_step(array, s, tau, tn, params, sign)
+            cost += dt * e
+            if k + 1 in commits:            # this length's null motion ends: track the rest of the horizon
+                ts, tc = s, cost
+                for _ in range(K - k - 1):
+                    ts, e = _predicted_step(array, ts, tau, tn, params, 0.0)
+                    tc += dt * e
+                tails[sign, k + 1] = tc
+    return out + [(sign, c, tails[sign, c]) for c in commits for sign in (1.0, -1.0)]
+
+
+def predictive_null_motion(J, tau, state: SteeringState):
+    """Predictive null motion (this project's law; docs/theory.md, the predictive law): the SR inverse
+    (eq. 4.5) tracks the request, plus null motion chosen by predicting the next pred_horizon seconds.
+
+    The request is held over the horizon.  Candidates: pure tracking, and null motion at pred_null_rate
+    along +N/|N| or -N/|N| (N the generalized cross product, eq. 5.3b) for k pred_commit_step seconds,
+    then pure tracking.  Each is predicted by Euler steps of pred_step through the same rate limit, and
+    costed by its relative torque error integrated over the horizon; the cheapest wins (ties: the first
+    in :func:`prediction_costs`' order) if it saves more than pred_margin over pure tracking.  The rate
+    returned is the winner's first step: the whole search is repeated at the next call (receding horizon),
+    so the law keeps no memory.  Needs at most one degree of redundancy; with none (n = m) it is the SR
+    inverse.
+    """
+    M = state.gram
+    rate = linalg.tmatvec(J, linalg.solve(_shifted(M, sr_weight(M, state.params)), tau))
+    n, m = len(J[0]), len(J)
+    if n != m + 1 or linalg.norm(tau) == 0.0:
+        return rate
+    costs = prediction_costs(state.array, state.sigma.tolist(), tau, state.params)
+    best = min(costs, key=lambda c: c[2])            # the first of equal costs
+    if not costs[0][2] - best[2] > state.params.pred_margin:
+        return rate
+    return _with_null_motion(J, rate, best[0] * state.params.pred_null_rate)
+
+
 @dataclass(frozen=True)
 class Law:
     code: int
@@ -501,6 +642,7 @@ class Law:
     reference: str = ""     #: where its equations come from
     max_redundancy: int | None = None  #: most null directions n - m it is defined for (None: any n)
     limit: str = ""         #: why it stops at max_redundancy
+    check: Callable | None = None  #: check(params) raises ValueError for parameters the law cannot run with
 
 
 LAWS: dict[int, Law] = {
@@ -521,6 +663,11 @@ LAWS: dict[int, Law] = {
             reference="Wie, JGCD 28(5), 2005; Valk et al. 2018, eqs. 60-63"),
         Law(8, "dsea", dsea_law, False, True, True,
             reference="Valk, Berry and Vallery, JGCD 41(5), 2018, eqs. 24-53"),
+        Law(9, "predictive", predictive_null_motion, False, True,
+            reference="this project: SR inverse (eq. 4.5) plus null motion chosen by a receding-horizon "
+                      "prediction (docs/theory.md)", max_redundancy=1,
+            limit="its candidates move along the one null vector of J (eq. 5.3b); with several null "
+                  "directions it would have to search a sphere of them", check=prediction_plan),
     )
 }
 LAW_NAMES: dict[str, int] = {law.name: code for code, law in LAWS.items()}

@@ -55,7 +55,8 @@ class SpacecraftCtx(ctypes.Structure):
 
 #: the steering parameters the compiled laws read (cmgphysics.steering.SteeringParams)
 LAW_PARAMETERS = ("rate_norm_max", "C", "p", "alpha0", "mu", "gsr_eps0", "gsr_omega", "gradient_gain", "ej_gain",
-                  "sda_sv_min", "sda_eta", "dsea_sv_acp", "dsea_d0", "dsea_tau_min", "dsea_tau_max", "dsea_zeta")
+                  "sda_sv_min", "sda_eta", "dsea_sv_acp", "dsea_d0", "dsea_tau_min", "dsea_tau_max", "dsea_zeta",
+                  "pred_null_rate", "pred_horizon", "pred_step", "pred_commit_step", "pred_commit_max", "pred_margin")
 
 
 class Law(ctypes.Structure):
@@ -79,10 +80,10 @@ class RefCtx(ctypes.Structure):
 
 
 #: the laws kernels.c compiles, by their codes in cmgphysics.steering.LAWS (pseudoinverse, sr_inverse,
-#: gsr_inverse, extended_jacobian, scaled_null_motion, local_gradient, sda, odsr, dsea: every law), which
+#: gsr_inverse, extended_jacobian, scaled_null_motion, local_gradient, sda, odsr, dsea, predictive: every law), which
 #: kernels.c's LAW_ names repeat (a test holds the three to one another; the Spacecraft's FMU does not import
 #: the steering laws to read them)
-COMPILED_LAWS = frozenset({0, 1, 2, 3, 4, 5, 6, 7, 8})
+COMPILED_LAWS = frozenset({0, 1, 2, 3, 4, 5, 6, 7, 8, 9})
 ODSR = 7
 
 #: the kernels of each context: <slave>_outputs(ctx) and <slave>_step(ctx) (kernels.c)

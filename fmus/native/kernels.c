@@ -30,6 +30,8 @@
 #define OK 0
 #define DECLINED 1
 #define MAX_GIMBALS 16
+#define PREDICTION_STEPS_MAX 20000      /* steering.PREDICTION_STEPS_MAX */
+#define PREDICTION_COMMITS_MAX 64       /* steering.PREDICTION_COMMITS_MAX */
 
 /* ------------------------------------------------------------------ cmgphysics.linalg */
 
@@ -739,12 +741,14 @@ int spacecraft_step(SpacecraftCtx *c)
 #define LAW_SDA 6
 #define LAW_ODSR 7
 #define LAW_DSEA 8
+#define LAW_PREDICTIVE 9
 
 /* a law and its parameters (cmgphysics.steering.SteeringParams, those the compiled laws read) */
 typedef struct {
     long law;
     double rate_norm_max, C, p, alpha0, mu, gsr_eps0, gsr_omega, gradient_gain, ej_gain;
     double sda_sv_min, sda_eta, dsea_sv_acp, dsea_d0, dsea_tau_min, dsea_tau_max, dsea_zeta;
+    double pred_null_rate, pred_horizon, pred_step, pred_commit_step, pred_commit_max, pred_margin;
     const double *gsr_phase;            /* 3 */
     const double *odsr_weights;         /* n: W_i of the o-DSR inverse */
     const double *gimbal_axes;          /* 3 n, unit by unit (RotorArray.axes; NULL: none) */
@@ -1190,6 +1194,150 @@ static int dsea_law(const Law *c, const double *J, long n, const double *w, cons
     return OK;
 }
 
+/* ------------------------------------------------------------------ steering.predictive_null_motion */
+
+/* steering.prediction_plan: K (returned; 0 where the Python raises ValueError) and the commit lengths in
+ * steps (*count of them, in order) */
+static long prediction_plan(const Law *c, long *commits, long *count)
+{
+    double K = c->pred_step > 0.0 ? nearbyint(c->pred_horizon / c->pred_step) : 0.0;
+    long k, steps, longest = 0;
+    if (!(K >= 1.0 && K <= PREDICTION_STEPS_MAX))
+        return 0;
+    *count = 0;
+    for (k = 1; c->pred_commit_step > 0.0 && k * c->pred_commit_step <= c->pred_commit_max * (1 + 1e-12); k++) {
+        if (k > PREDICTION_COMMITS_MAX)
+            return 0;
+        double x = nearbyint(k * c->pred_commit_step / c->pred_step);
+        long len = x < 1.0 ? 1 : x > K ? (long)K : (long)x, seen = 0;
+        for (long j = 0; j < *count; j++)
+            seen |= commits[j] == len;
+        if (!seen)
+            commits[(*count)++] = len;
+    }
+    if (*count == 0)
+        return 0;
+    steps = (long)K;
+    for (long j = 0; j < *count; j++) {
+        steps += 2 * ((long)K - commits[j]);
+        if (commits[j] > longest)
+            longest = commits[j];
+    }
+    if (steps + 2 * longest > PREDICTION_STEPS_MAX)
+        return 0;
+    return (long)K;
+}
+
+/* steering._with_null_motion: rate + speed N / |N| (rate kept where N = 0), n = 4 */
+static void with_null_motion(const double *J, double *rate, double speed)
+{
+    double N[4], nn, k;
+    null_vector4(J, N);
+    nn = norm(N, 4);
+    if (nn == 0.0)
+        return;
+    k = speed / nn;
+    for (int i = 0; i < 4; i++)
+        rate[i] = rate[i] + k * N[i];
+}
+
+/* steering._predicted_step (n = 4): sigma advanced by pred_step in place, *e the step's relative error */
+static int predicted_step(const Law *c, const double *w, const double *a, const double *b, double *sigma,
+                          const double *tau, double tn, double null_sign, double *e)
+{
+    double h[3], J[12], M[9], r[4], d[3], rn;
+    momentum_jacobian(4, w, a, b, sigma, h, J);
+    gram(J, 4, M);
+    if (sr_inverse(c, J, 4, M, tau, NULL, r) != OK)
+        return DECLINED;
+    if (null_sign != 0.0)
+        with_null_motion(J, r, null_sign * c->pred_null_rate);
+    rn = norm(r, 4);
+    if (!isfinite(rn))
+        return DECLINED;            /* FloatingPointError */
+    if (rn > c->rate_norm_max) {
+        double s = c->rate_norm_max / rn;
+        for (int i = 0; i < 4; i++)
+            r[i] = r[i] * s;
+    }
+    matvec(J, 4, r, d);
+    for (int i = 0; i < 3; i++)
+        d[i] = d[i] - tau[i];
+    *e = norm(d, 3) / tn;
+    for (int i = 0; i < 4; i++)
+        sigma[i] = sigma[i] + c->pred_step * r[i];
+    return OK;
+}
+
+/* track from sigma (n = 4, in place) for `steps` steps, adding each step's pred_step x e to *cost */
+static int predict(const Law *c, const double *w, const double *a, const double *b, double *sigma,
+                   const double *tau, double tn, double null_sign, long steps, double *cost)
+{
+    double e;
+    for (long k = 0; k < steps; k++) {
+        if (predicted_step(c, w, a, b, sigma, tau, tn, null_sign, &e) != OK)
+            return DECLINED;
+        *cost += c->pred_step * e;
+    }
+    return OK;
+}
+
+/* steering.predictive_null_motion: the SR rate, plus the null motion of the cheapest predicted candidate
+ * (steering.prediction_costs, in its order; the first of equal costs) where it saves more than pred_margin */
+static int predictive_null_motion(const Law *c, const double *J, long n, const double *w, const double *a,
+                                  const double *b, const double *sigma, const double *M, const double *tau,
+                                  double *out)
+{
+    long commits[PREDICTION_COMMITS_MAX], count, K, longest = 0;
+    double s[4], ts[4], tn, cost0 = 0.0, best, best_sign = 0.0, tails[2][PREDICTION_COMMITS_MAX];
+    if (sr_inverse(c, J, n, M, tau, NULL, out) != OK)
+        return DECLINED;
+    tn = norm(tau, 3);
+    if (n != 4 || tn == 0.0)
+        return n == 4 || n == 3 ? OK : DECLINED;    /* n > 4: refused when the parameters are applied */
+    K = prediction_plan(c, commits, &count);
+    if (K == 0)
+        return DECLINED;            /* ValueError */
+    for (int i = 0; i < 4; i++)
+        s[i] = sigma[i];
+    if (predict(c, w, a, b, s, tau, tn, 0.0, K, &cost0) != OK)
+        return DECLINED;
+    for (long j = 0; j < count; j++)
+        if (commits[j] > longest)
+            longest = commits[j];
+    for (int side = 0; side < 2; side++) {
+        double sign = side == 0 ? 1.0 : -1.0, cost = 0.0, e;
+        for (int i = 0; i < 4; i++)
+            s[i] = sigma[i];
+        for (long k = 0; k < longest; k++) {
+            if (predicted_step(c, w, a, b, s, tau, tn, sign, &e) != OK)
+                return DECLINED;
+            cost += c->pred_step * e;
+            for (long j = 0; j < count; j++) {
+                if (commits[j] != k + 1)
+                    continue;
+                double tc = cost;
+                for (int i = 0; i < 4; i++)
+                    ts[i] = s[i];
+                if (predict(c, w, a, b, ts, tau, tn, 0.0, K - k - 1, &tc) != OK)
+                    return DECLINED;
+                tails[side][j] = tc;
+            }
+        }
+    }
+    best = cost0;
+    for (long j = 0; j < count; j++)
+        for (int side = 0; side < 2; side++)
+            if (tails[side][j] < best) {
+                best = tails[side][j];
+                best_sign = side == 0 ? 1.0 : -1.0;
+            }
+    if (!(cost0 - best > c->pred_margin))
+        return OK;
+    with_null_motion(J, out, best_sign * c->pred_null_rate);
+    return OK;
+}
+
 /* steering.steer with J = J(sigma) given (and h, J from momentum_jacobian): the law at time t, its
  * limit_rate, det_je and m; rate (n) is the limited rate.  DSEA reads its memory from `memory` and writes
  * the new one to `memory_out` (MEMORY_SIZE each; the other laws touch neither) */
@@ -1229,6 +1377,9 @@ static int steer(const Law *c, long n, const double *w, const double *a, const d
         break;
     case LAW_DSEA:
         status = dsea_law(c, J, n, w, a, b, sigma, tau, memory, rate, memory_out);
+        break;
+    case LAW_PREDICTIVE:
+        status = predictive_null_motion(c, J, n, w, a, b, sigma, M, tau, rate);
         break;
     default:
         return DECLINED;

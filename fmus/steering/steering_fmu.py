@@ -136,6 +136,11 @@ class SteeringLaw(CmgSlave):
         if refusal:
             raise ModelError(f"law = {code}: {refusal}")
         self.params = SteeringParams(**values)
+        if self.law.check is not None:
+            try:
+                self.law.check(self.params)
+            except ValueError as exc:
+                raise ModelError(f"law = {code}: {exc}") from None
         if not self._initialized:
             self._memory = self._pending = None
         self.bind_kernels(self._kernel_context)

@@ -167,7 +167,8 @@ def test_the_compiled_laws_codes_are_the_registrys():
                re.findall(r"^#define LAW_(\w+) (\d+)$", KERNELS_SOURCE.read_text(encoding="utf-8"), re.M)}
     registry = {"PSEUDOINVERSE": "pseudoinverse", "SR": "sr_inverse", "GSR": "gsr_inverse",
                 "EXTENDED_JACOBIAN": "extended_jacobian", "SCALED_NULL_MOTION": "scaled_null_motion",
-                "LOCAL_GRADIENT": "local_gradient", "SDA": "sda", "ODSR": "odsr", "DSEA": "dsea"}
+                "LOCAL_GRADIENT": "local_gradient", "SDA": "sda", "ODSR": "odsr", "DSEA": "dsea",
+                "PREDICTIVE": "predictive"}
     assert {name: LAW_NAMES[registry[name]] for name in defined} == defined
     assert set(defined.values()) == COMPILED_LAWS and ODSR == LAW_NAMES["odsr"]
 
@@ -181,7 +182,9 @@ def test_the_compiled_laws_constants_are_the_pythons():
     defined = dict(re.findall(r"^#define (\w+) (\S+)", KERNELS_SOURCE.read_text(encoding="utf-8"), re.M))
     python = {"JACOBI_TOL": linalg.JACOBI_TOL, "JACOBI_SWEEPS": linalg.JACOBI_SWEEPS,
               "OPTIMALITY_STEP": steering.OPTIMALITY_STEP, "JE_COND_MAX": steering.JE_COND_MAX,
-              "INVERSE_FLOOR": dsea.INVERSE_FLOOR, "ANTI_SATURATION_REL": dsea.ANTI_SATURATION_REL}
+              "INVERSE_FLOOR": dsea.INVERSE_FLOOR, "ANTI_SATURATION_REL": dsea.ANTI_SATURATION_REL,
+              "PREDICTION_STEPS_MAX": steering.PREDICTION_STEPS_MAX,
+              "PREDICTION_COMMITS_MAX": steering.PREDICTION_COMMITS_MAX}
     assert {name: float(defined[name]) for name in python} == python
 
 
@@ -225,17 +228,19 @@ def _steering_run(monkeypatch, choice: str, law: int, key: str, seed: int, steps
     return rows, slave._kernel_step is not None
 
 
-@pytest.mark.parametrize("key", ["pyramid4", "roof6", "pyramid6"])
-@pytest.mark.parametrize("law", [6, 8])
-def test_compiled_and_python_sda_and_dsea_agree_in_process(law, key, fmu_paths, tmp_path, monkeypatch):
-    """SDA and DSEA, compiled and in Python, step for step in one process: the same outputs to the bit and
-    the same memory (DSEA's signs and secondary rates, committed and pending), across a decline to the
-    Python kernels (a failed gimbal) and a restored FMU state."""
+@pytest.mark.parametrize("law, key", [(law, key) for law in (6, 8) for key in ("pyramid4", "roof6", "pyramid6")]
+                         + [(9, "pyramid4")])
+def test_compiled_and_python_sda_dsea_and_predictive_agree_in_process(law, key, fmu_paths, tmp_path, monkeypatch):
+    """SDA, DSEA and the predictive law, compiled and in Python, step for step in one process: the same outputs
+    to the bit and the same memory (DSEA's signs and secondary rates, committed and pending), across a decline
+    to the Python kernels (a failed gimbal) and a restored FMU state.  The predictive law (pyramid only: it
+    refuses more null directions) runs fewer steps: each Python evaluation predicts 1000 steps."""
     library = tmp_path / LIBRARY_NAME
     with zipfile.ZipFile(fmu_paths["SteeringLaw"]) as z:
         library.write_bytes(z.read(next(x for x in z.namelist() if x.endswith("/" + LIBRARY_NAME))))
-    compiled, bound = _steering_run(monkeypatch, str(library), law, key, seed=law)
-    python, unbound = _steering_run(monkeypatch, "python", law, key, seed=law)
+    steps = 100 if law == 9 else 400
+    compiled, bound = _steering_run(monkeypatch, str(library), law, key, seed=law, steps=steps)
+    python, unbound = _steering_run(monkeypatch, "python", law, key, seed=law, steps=steps)
     assert bound and not unbound
     assert repr(compiled) == repr(python)           # repr: exact, and NaN (det_Je of six gimbals) equal to NaN
     if law == 8:        # the memory was used: secondary rates on some steps, and some signs kept

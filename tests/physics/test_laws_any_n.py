@@ -19,6 +19,7 @@ FREE = SteeringParams(rate_norm_max=1e9)
 EXACT = sorted(code for code, law in LAWS.items() if law.exact)
 SNM, EJ, LG = LAW_NAMES["scaled_null_motion"], LAW_NAMES["extended_jacobian"], LAW_NAMES["local_gradient"]
 SR, GSR, SDA, ODSR, DSEA = (LAW_NAMES[k] for k in ("sr_inverse", "gsr_inverse", "sda", "odsr", "dsea"))
+PRED = LAW_NAMES["predictive"]
 
 
 def rng(*seed):
@@ -81,10 +82,10 @@ def test_each_law_steers_the_array_or_says_why_not(key, code):
     arr = GEOMETRIES[key].array(1.0)
     law = LAWS[code]
     sigma, tau = np.full(arr.n, 0.3), np.array([0.1, -0.2, 0.05])
-    if code == SNM and arr.n > 4:
+    if law.max_redundancy == 1 and arr.n > 4:
         reason = law_refusal(code, arr)
-        for text in ("steering law 4 scaled_null_motion", f"cannot steer the {arr.name}", "one degree of redundancy",
-                     f"n = {arr.n} gimbals, {arr.n - 3} null directions", "eq. 5.5"):
+        for text in (f"steering law {code} {law.name}", f"cannot steer the {arr.name}", "one degree of redundancy",
+                     f"n = {arr.n} gimbals, {arr.n - 3} null directions", law.limit):
             assert text in reason
         with pytest.raises(ValueError) as info:
             steer(code, arr, sigma, tau)
@@ -100,8 +101,9 @@ def test_each_law_steers_the_array_or_says_why_not(key, code):
 
 
 def test_the_registry_says_which_laws_stop_where():
-    assert [c for c, law in LAWS.items() if law.max_redundancy is not None] == [SNM]
-    assert LAWS[SNM].max_redundancy == 1 and LAWS[SNM].limit
+    assert [c for c, law in LAWS.items() if law.max_redundancy is not None] == [SNM, PRED]
+    assert all(LAWS[c].max_redundancy == 1 and LAWS[c].limit for c in (SNM, PRED))
+    assert "eq. 5.5" in LAWS[SNM].limit and "null vector" in LAWS[PRED].limit
 
 
 # --------------------------------------------------------------------------- exact laws

@@ -91,12 +91,13 @@ def test_every_law_runs_on_the_arm(code, theta, v, t):
         assert np.linalg.norm(J @ res.rate_unlimited - v) <= 1e-9 * max(1.0, np.linalg.norm(res.rate_unlimited))
         if not res.limited:
             assert np.linalg.norm(J @ res.rate - v) <= 1e-9
-    elif LAWS[code].name in ("sr_inverse", "gsr_inverse"):
-        # SR/GSR: the documented torque-error bounds (E is the 2x2 block of the dither)
+    elif LAWS[code].name in ("sr_inverse", "gsr_inverse", "predictive"):
+        # SR/GSR: the documented torque-error bounds (E is the 2x2 block of the dither); the predictive law's
+        # null motion adds no torque to its SR rate
         p = SteeringParams()
         lam_min = np.linalg.eigvalsh(J @ J.T)[0]
         w = p.alpha0 * np.exp(-p.mu * np.linalg.det(J @ J.T))
-        bound = w / (lam_min + w) if code == 1 else w * (1 + 2 * p.gsr_eps0) / (lam_min + w * (1 - 2 * p.gsr_eps0))
+        bound = w / (lam_min + w) if LAWS[code].name != "gsr_inverse" else w * (1 + 2 * p.gsr_eps0) / (lam_min + w * (1 - 2 * p.gsr_eps0))
         assert np.linalg.norm(J @ res.rate_unlimited - v) <= bound * np.linalg.norm(v) * (1 + 1e-9) + 1e-15
     elif LAWS[code].name in ("sda", "dsea"):
         # the error lies along the weakest direction u_m alone (Valk et al. 2018, eq. 41)
