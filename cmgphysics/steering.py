@@ -42,10 +42,11 @@ class SteeringParams:
         smallest singular value s_m of J / h (Valk et al. 2018, eq. 40).
     dsea_sv_acp, dsea_d0, dsea_tau_min, dsea_tau_max, dsea_zeta : DSEA's secondary rates (eqs.
         24-26, 46-47), scaled from the paper's h = 10 N.m.s to h = 1 N.m.s (cmgphysics.dsea).
-    pred_null_rate, pred_horizon, pred_step, pred_commit_step, pred_commit_max, pred_margin : the
-        predictive law's null-motion rate, prediction horizon and step, the null-motion durations it
-        tries (every pred_commit_step up to pred_commit_max) and the gain in predicted error it needs
-        to move off pure tracking (:func:`predictive_null_motion`).
+    pred_null_rate, pred_horizon, pred_step, pred_commit_step, pred_commit_max, pred_margin,
+    pred_margin_rel : the predictive law's null-motion rate, prediction horizon and step, the null-motion
+        durations it tries (every pred_commit_step up to pred_commit_max) and the saving in predicted
+        error it needs to move off pure tracking, pred_margin + pred_margin_rel x tracking's
+        (:func:`predictive_null_motion`).
 
     :data:`PARAMETERS` describes each field once (unit, meaning, bound, the laws that read it); the
     SteeringLaw FMU's parameters are generated from it.
@@ -75,6 +76,7 @@ class SteeringParams:
     pred_commit_step: float = 0.2
     pred_commit_max: float = 1.2
     pred_margin: float = 0.01
+    pred_margin_rel: float = 0.35
 
     def replace(self, **changes) -> "SteeringParams":
         return replace(self, **changes)
@@ -136,7 +138,11 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("pred_commit_max", "s", "predictive: the longest null motion a candidate tries (at most "
               "pred_horizon)", ("predictive",), low=0.0, strict=True),
     Parameter("pred_margin", "s", "predictive: the predicted torque error (relative error integrated over the "
-              "horizon) a candidate must save over pure tracking to be chosen", ("predictive",), low=0.0),
+              "horizon) a candidate must save over pure tracking to be chosen, besides pred_margin_rel of "
+              "tracking's own", ("predictive",), low=0.0),
+    Parameter("pred_margin_rel", "1", "predictive: the fraction of pure tracking's predicted error a candidate "
+              "must save besides pred_margin (keeps the choice from switching on small differences)",
+              ("predictive",), low=0.0),
 )
 
 
@@ -563,13 +569,22 @@ def _with_null_motion(J, rate, speed: float) -> list:
     return [x + k * y for x, y in zip(rate, N)]
 
 
-def _predicted_step(array: RotorArray, sigma, tau, tn: float, params: SteeringParams, null_sign: float):
+def _tracking_rate(J, tau, params: SteeringParams, h: float) -> list:
+    """The predictive law's tracking rate: the SR inverse (eq. 4.5) on the dimensionless A = J / h,
+    (1/h) A^T (A A^T + alpha I)^-1 tau with alpha = alpha0 exp(-mu det(A A^T)), h the mean wheel momentum
+    (:func:`normalized_jacobian`): law 1's rate with its weight scaled by h^2, the same for h = 1 N.m.s."""
+    A = [[x / h for x in row] for row in J]
+    M = linalg.gram(A)
+    return [x / h for x in linalg.tmatvec(A, linalg.solve(_shifted(M, sr_weight(M, params)), tau))]
+
+
+def _predicted_step(array: RotorArray, sigma, tau, tn: float, params: SteeringParams, null_sign: float,
+                    h: float):
     """One Euler step of the predictive law's prediction: (sigma after pred_step, the relative torque error
-    e = |J r - tau| / |tau| of the step), r the SR rate plus null_sign pred_null_rate N/|N| (null_sign 0:
-    none), limited as :func:`limit_rate` limits it."""
+    e = |J r - tau| / |tau| of the step), r the tracking rate (:func:`_tracking_rate`) plus null_sign
+    pred_null_rate N/|N| (null_sign 0: none), limited as :func:`limit_rate` limits it."""
     J = array.momentum_jacobian(sigma)[1]
-    M = linalg.gram(J)
-    r = linalg.tmatvec(J, linalg.solve(_shifted(M, sr_weight(M, params)), tau))
+    r = _tracking_rate(J, tau, params, h)
     if null_sign != 0.0:
         r = _with_null_motion(J, r, null_sign * params.pred_null_rate)
     r = limit_rate(r, params.rate_norm_max)[0]
@@ -585,22 +600,23 @@ def prediction_costs(array: RotorArray, sigma, tau, params: SteeringParams) -> l
     K, commits = prediction_plan(params)
     tau = [float(x) for x in tau]
     tn = linalg.norm(tau)
+    h = reference_momentum(array)
     dt = params.pred_step
     s, cost = list(sigma), 0.0
     for _ in range(K):
-        s, e = _predicted_step(array, s, tau, tn, params, 0.0)
+        s, e = _predicted_step(array, s, tau, tn, params, 0.0, h)
         cost += dt * e
     out = [(0.0, 0, cost)]
     tails = {}
     for sign in (1.0, -1.0):
         s, cost = list(sigma), 0.0
         for k in range(max(commits)):
-            s, e = _predicted_step(array, s, tau, tn, params, sign)
+            s, e = _predicted_step(array, s, tau, tn, params, sign, h)
             cost += dt * e
             if k + 1 in commits:            # this length's null motion ends: track the rest of the horizon
                 ts, tc = s, cost
                 for _ in range(K - k - 1):
-                    ts, e = _predicted_step(array, ts, tau, tn, params, 0.0)
+                    ts, e = _predicted_step(array, ts, tau, tn, params, 0.0, h)
                     tc += dt * e
                 tails[sign, k + 1] = tc
     return out + [(sign, c, tails[sign, c]) for c in commits for sign in (1.0, -1.0)]
@@ -608,27 +624,29 @@ def prediction_costs(array: RotorArray, sigma, tau, params: SteeringParams) -> l
 
 def predictive_null_motion(J, tau, state: SteeringState):
     """Predictive null motion (this project's law; docs/theory.md, the predictive law): the SR inverse
-    (eq. 4.5) tracks the request, plus null motion chosen by predicting the next pred_horizon seconds.
+    (eq. 4.5, on J / h: :func:`_tracking_rate`) tracks the request, plus null motion chosen by predicting the
+    next pred_horizon seconds.
 
     The request is held over the horizon.  Candidates: pure tracking, and null motion at pred_null_rate
     along +N/|N| or -N/|N| (N the generalized cross product, eq. 5.3b) for k pred_commit_step seconds,
     then pure tracking.  Each is predicted by Euler steps of pred_step through the same rate limit, and
     costed by its relative torque error integrated over the horizon; the cheapest wins (ties: the first
-    in :func:`prediction_costs`' order) if it saves more than pred_margin over pure tracking.  The rate
+    in :func:`prediction_costs`' order) if it saves more than pred_margin + pred_margin_rel c_0 over pure
+    tracking's cost c_0.  The rate
     returned is the winner's first step: the whole search is repeated at the next call (receding horizon),
     so the law keeps no memory.  Needs at most one degree of redundancy; with none (n = m) it is the SR
     inverse.
     """
-    M = state.gram
-    rate = linalg.tmatvec(J, linalg.solve(_shifted(M, sr_weight(M, state.params)), tau))
+    rate = _tracking_rate(J, tau, state.params, reference_momentum(state.array))
     n, m = len(J[0]), len(J)
     if n != m + 1 or linalg.norm(tau) == 0.0:
         return rate
     costs = prediction_costs(state.array, state.sigma.tolist(), tau, state.params)
     best = min(costs, key=lambda c: c[2])            # the first of equal costs
-    if not costs[0][2] - best[2] > state.params.pred_margin:
+    p = state.params
+    if not costs[0][2] - best[2] > p.pred_margin + p.pred_margin_rel * costs[0][2]:
         return rate
-    return _with_null_motion(J, rate, best[0] * state.params.pred_null_rate)
+    return _with_null_motion(J, rate, best[0] * p.pred_null_rate)
 
 
 @dataclass(frozen=True)

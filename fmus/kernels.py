@@ -56,7 +56,8 @@ class SpacecraftCtx(ctypes.Structure):
 #: the steering parameters the compiled laws read (cmgphysics.steering.SteeringParams)
 LAW_PARAMETERS = ("rate_norm_max", "C", "p", "alpha0", "mu", "gsr_eps0", "gsr_omega", "gradient_gain", "ej_gain",
                   "sda_sv_min", "sda_eta", "dsea_sv_acp", "dsea_d0", "dsea_tau_min", "dsea_tau_max", "dsea_zeta",
-                  "pred_null_rate", "pred_horizon", "pred_step", "pred_commit_step", "pred_commit_max", "pred_margin")
+                  "pred_null_rate", "pred_horizon", "pred_step", "pred_commit_step", "pred_commit_max", "pred_margin",
+                  "pred_margin_rel")
 
 
 class Law(ctypes.Structure):

@@ -748,7 +748,7 @@ typedef struct {
     long law;
     double rate_norm_max, C, p, alpha0, mu, gsr_eps0, gsr_omega, gradient_gain, ej_gain;
     double sda_sv_min, sda_eta, dsea_sv_acp, dsea_d0, dsea_tau_min, dsea_tau_max, dsea_zeta;
-    double pred_null_rate, pred_horizon, pred_step, pred_commit_step, pred_commit_max, pred_margin;
+    double pred_null_rate, pred_horizon, pred_step, pred_commit_step, pred_commit_max, pred_margin, pred_margin_rel;
     const double *gsr_phase;            /* 3 */
     const double *odsr_weights;         /* n: W_i of the o-DSR inverse */
     const double *gimbal_axes;          /* 3 n, unit by unit (RotorArray.axes; NULL: none) */
@@ -1228,6 +1228,18 @@ static long prediction_plan(const Law *c, long *commits, long *count)
     return (long)K;
 }
 
+/* steering._tracking_rate: the SR inverse on A = J / h, (1/h) A^T (A A^T + alpha I)^-1 tau */
+static int tracking_rate(const Law *c, const double *J, long n, const double *w, const double *tau, double *out)
+{
+    double A[3 * MAX_GIMBALS], M[9], h = normalized_jacobian(J, n, w, A);
+    gram(A, n, M);
+    if (sr_inverse(c, A, n, M, tau, NULL, out) != OK)
+        return DECLINED;
+    for (long i = 0; i < n; i++)
+        out[i] = out[i] / h;
+    return OK;
+}
+
 /* steering._with_null_motion: rate + speed N / |N| (rate kept where N = 0), n = 4 */
 static void with_null_motion(const double *J, double *rate, double speed)
 {
@@ -1245,10 +1257,9 @@ static void with_null_motion(const double *J, double *rate, double speed)
 static int predicted_step(const Law *c, const double *w, const double *a, const double *b, double *sigma,
                           const double *tau, double tn, double null_sign, double *e)
 {
-    double h[3], J[12], M[9], r[4], d[3], rn;
+    double h[3], J[12], r[4], d[3], rn;
     momentum_jacobian(4, w, a, b, sigma, h, J);
-    gram(J, 4, M);
-    if (sr_inverse(c, J, 4, M, tau, NULL, r) != OK)
+    if (tracking_rate(c, J, 4, w, tau, r) != OK)
         return DECLINED;
     if (null_sign != 0.0)
         with_null_motion(J, r, null_sign * c->pred_null_rate);
@@ -1283,14 +1294,14 @@ static int predict(const Law *c, const double *w, const double *a, const double 
 }
 
 /* steering.predictive_null_motion: the SR rate, plus the null motion of the cheapest predicted candidate
- * (steering.prediction_costs, in its order; the first of equal costs) where it saves more than pred_margin */
+ * (steering.prediction_costs, in its order; the first of equal costs) where it saves more than
+ * pred_margin + pred_margin_rel x tracking's cost */
 static int predictive_null_motion(const Law *c, const double *J, long n, const double *w, const double *a,
-                                  const double *b, const double *sigma, const double *M, const double *tau,
-                                  double *out)
+                                  const double *b, const double *sigma, const double *tau, double *out)
 {
     long commits[PREDICTION_COMMITS_MAX], count, K, longest = 0;
     double s[4], ts[4], tn, cost0 = 0.0, best, best_sign = 0.0, tails[2][PREDICTION_COMMITS_MAX];
-    if (sr_inverse(c, J, n, M, tau, NULL, out) != OK)
+    if (tracking_rate(c, J, n, w, tau, out) != OK)
         return DECLINED;
     tn = norm(tau, 3);
     if (n != 4 || tn == 0.0)
@@ -1332,7 +1343,7 @@ static int predictive_null_motion(const Law *c, const double *J, long n, const d
                 best = tails[side][j];
                 best_sign = side == 0 ? 1.0 : -1.0;
             }
-    if (!(cost0 - best > c->pred_margin))
+    if (!(cost0 - best > c->pred_margin + c->pred_margin_rel * cost0))
         return OK;
     with_null_motion(J, out, best_sign * c->pred_null_rate);
     return OK;
@@ -1379,7 +1390,7 @@ static int steer(const Law *c, long n, const double *w, const double *a, const d
         status = dsea_law(c, J, n, w, a, b, sigma, tau, memory, rate, memory_out);
         break;
     case LAW_PREDICTIVE:
-        status = predictive_null_motion(c, J, n, w, a, b, sigma, M, tau, rate);
+        status = predictive_null_motion(c, J, n, w, a, b, sigma, tau, rate);
         break;
     default:
         return DECLINED;

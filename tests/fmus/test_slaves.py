@@ -285,6 +285,8 @@ REFUSED = [
     (SteeringLaw, {"rate_norm_max": 0.0}, "rate_norm_max = 0.0 must be positive"),
     (SteeringLaw, {"alpha0": -0.1}, "alpha0 = -0.1 must be >= 0"),
     (SteeringLaw, {"odsr_weights[3]": 0.0}, "odsr_weights[3] = 0.0 must be positive"),
+    (SteeringLaw, {"law": 9, "pred_horizon": 1000.0}, "law = 9: pred_horizon / pred_step = 1000.0 / 0.02 must give"),
+    (SteeringLaw, {"law": 9, "pred_commit_step": 5.0}, "pred_commit_step = 5.0 s with pred_commit_max = 1.2 s"),
     (CmgArray, {"h_wheel[3]": 0.0}, "h_wheel[3] = 0.0 must be positive"),
     (CmgArray, {"h_wheel[1]": -1.0}, "h_wheel[1] = -1.0 must be positive"),
     (CmgArray, {"gimbal_rate_max": 0.0}, "gimbal_rate_max = 0.0 must be positive"),

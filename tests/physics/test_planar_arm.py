@@ -97,6 +97,9 @@ def test_every_law_runs_on_the_arm(code, theta, v, t):
         p = SteeringParams()
         lam_min = np.linalg.eigvalsh(J @ J.T)[0]
         w = p.alpha0 * np.exp(-p.mu * np.linalg.det(J @ J.T))
+        if LAWS[code].name == "predictive":     # its SR weight is defined on J / h: alpha h^2 on J
+            h = np.mean(ARM.w)
+            w = h ** 2 * p.alpha0 * np.exp(-p.mu * np.linalg.det(J @ J.T / h ** 2))
         bound = w / (lam_min + w) if LAWS[code].name != "gsr_inverse" else w * (1 + 2 * p.gsr_eps0) / (lam_min + w * (1 - 2 * p.gsr_eps0))
         assert np.linalg.norm(J @ res.rate_unlimited - v) <= bound * np.linalg.norm(v) * (1 + 1e-9) + 1e-15
     elif LAWS[code].name in ("sda", "dsea"):

@@ -15,13 +15,14 @@ ARRAY = pyramid()
 
 def rollout(array, sigma, tau, params, sign, commit, steps):
     """The cost of one candidate written independently of the law's plain floats: numpy's solve for the SR
-    rate, measures.null_vector, the rate limit, Euler steps of pred_step."""
+    rate on J / h, measures.null_vector, the rate limit, Euler steps of pred_step."""
     s, cost = np.array(sigma, float), 0.0
-    tau = np.asarray(tau, float)
+    tau, h = np.asarray(tau, float), np.mean(array.w)
     for k in range(steps):
         J = array.jacobian(s)
-        M = J @ J.T
-        r = J.T @ np.linalg.solve(M + params.alpha0 * np.exp(-params.mu * np.linalg.det(M)) * np.eye(3), tau)
+        A = J / h
+        M = A @ A.T
+        r = A.T @ np.linalg.solve(M + params.alpha0 * np.exp(-params.mu * np.linalg.det(M)) * np.eye(3), tau) / h
         if k < commit:
             N = measures.null_vector(J)
             r = r + sign * params.pred_null_rate * N / np.linalg.norm(N)
@@ -33,19 +34,25 @@ def rollout(array, sigma, tau, params, sign, commit, steps):
     return cost
 
 
-def test_the_prediction_costs_each_candidate_as_documented():
+@pytest.mark.parametrize("h", [1.0, 10.0])
+def test_the_prediction_costs_each_candidate_as_documented(h):
     """Away from singularities (a short horizon, a small request) every candidate's cost equals an independent
-    numpy rollout of its definition, in the documented order: tracking first, then + and - for each length."""
+    numpy rollout of its definition, in the documented order: tracking first, then + and - for each length;
+    the request scaled with the wheels (h = 10 N.m.s) costs the same (the SR weight is on J / h)."""
     p = SteeringParams(pred_horizon=0.4, pred_commit_step=0.1, pred_commit_max=0.3)
-    sigma, tau = [0.4, -0.3, 0.2, 0.6], [0.05, -0.1, 0.08]
+    array = pyramid(h)
+    sigma, tau = [0.4, -0.3, 0.2, 0.6], [0.05 * h, -0.1 * h, 0.08 * h]
     K, commits = prediction_plan(p)
     assert (K, commits) == (20, [5, 10, 15])
-    costs = prediction_costs(ARRAY, sigma, tau, p)
+    costs = prediction_costs(array, sigma, tau, p)
     assert [(c[0], c[1]) for c in costs] == [(0.0, 0), (1.0, 5), (-1.0, 5), (1.0, 10), (-1.0, 10), (1.0, 15),
                                              (-1.0, 15)]
     for sign, commit, cost in costs:
-        assert cost == pytest.approx(rollout(ARRAY, sigma, tau, p, sign, commit, K), rel=1e-9, abs=1e-15)
+        assert cost == pytest.approx(rollout(array, sigma, tau, p, sign, commit, K), rel=1e-9, abs=1e-15)
     assert costs[0][2] < 1e-3             # regular: SR's error is tiny
+    if h != 1.0:
+        assert [c[2] for c in costs] == pytest.approx([c[2] for c in prediction_costs(pyramid(1.0), sigma,
+                                                       [x / h for x in tau], p)], rel=1e-12)
     assert max(c[2] for c in costs) > costs[0][2]      # the null motion runs into the rate limit's error
 
 
