@@ -39,6 +39,40 @@ def snm_numpy(J, tau, C=1.0, p=1.0):
     return rate_mp + C * det_je * np.linalg.norm(rate_mp) ** p * N / norm
 
 
+def compiled_outputs(sigma, tau) -> dict:
+    """{law code: a call of the compiled SteeringLaw outputs kernel at (sigma, tau)}: the library the built
+    SteeringLaw.fmu ships, bound to an in-process slave of each law (kept alive with its call: the kernel
+    points into the slave's arrays)."""
+    import os
+    import tempfile
+    import zipfile
+    from pathlib import Path
+
+    from fmus.kernels import LIBRARY_NAME, SWITCH
+    from orchestrator.build import ensure_fmus
+    fmu = ensure_fmus(Path(__file__).resolve().parent.parent / "build" / "fmus") / "SteeringLaw.fmu"
+    library = Path(tempfile.mkdtemp()) / LIBRARY_NAME
+    with zipfile.ZipFile(fmu) as z:
+        library.write_bytes(z.read(next(x for x in z.namelist() if x.endswith("/" + LIBRARY_NAME))))
+    os.environ[SWITCH] = str(library)
+    from fmus.steering.steering_fmu import SteeringLaw
+    out = {}
+    for code in LAWS:
+        slave = SteeringLaw(instance_name=f"bench-{code}")
+        vr = {v.name: k for k, v in slave.vars.items()}
+        slave.set_integer([vr["law"]], [code])
+        slave.setup_experiment(0.0)
+        slave.enter_initialization_mode()
+        slave.exit_initialization_mode()
+        slave.set_real([vr[f"torque_cmd[{i}]"] for i in (1, 2, 3)] + [vr[f"gimbal_angle[{i}]"] for i in (1, 2, 3, 4)],
+                       list(tau) + list(sigma))
+        if slave._kernel_outputs() != 0:
+            raise RuntimeError(f"law {code}: the compiled kernel declined at the benchmark's state")
+        out[code] = lambda slave=slave: slave._kernel_outputs()
+    os.environ.pop(SWITCH)
+    return out
+
+
 def best_of(fn, number, repeat=7):
     return min(timeit.repeat(fn, number=number, repeat=repeat)) / number
 
@@ -68,9 +102,14 @@ def main():
     t_pf = best_of(lambda: steer(4, arr, sigma, tau, 0.0, SteeringParams(), J), 2000)
     print(f"scaled null motion law: numpy {t_np * 1e6:7.1f} us (law only), steer() in plain floats "
           f"{t_pf * 1e6:7.1f} us (law, rate limit, m, det J_e), ratio {t_np / t_pf:.1f}")
+    compiled = compiled_outputs(sigma, tau)
     for code, law in LAWS.items():
-        t = best_of(lambda: steer(code, arr, sigma, tau, 0.0, SteeringParams()), 200)
-        print(f"steering law {code} {law.name}: {t * 1e6:7.1f} us per call")
+        once = best_of(lambda: steer(code, arr, sigma, tau, 0.0, SteeringParams()), 1, 3)
+        number = max(3, min(200, int(0.05 / once)))         # about 50 ms a repeat
+        t = best_of(lambda: steer(code, arr, sigma, tau, 0.0, SteeringParams()), number)
+        c = best_of(compiled[code], max(3, min(2000, int(0.05 / t * 10))))
+        print(f"steering law {code} {law.name}: {t * 1e6:9.1f} us per call in Python, {c * 1e6:7.1f} us compiled "
+              f"(the SteeringLaw FMU's kernel: the law, its rate limit, m, det J_e and the torque)")
 
 
 if __name__ == "__main__":

@@ -137,6 +137,69 @@ def dimples_against_the_hull(rows, ratio) -> None:
               f"the true envelope (the sampled loop's goal agrees with runs.csv in {agree})")
 
 
+def trapped(r: dict) -> bool:
+    """The run ends in an internal encounter (orchestrator.report's count)."""
+    return r.get("trapped") not in (None, "", "saturation")
+
+
+def failure_class(r: dict) -> str:
+    """How a run missed the goal, as the benchmark classes it: not at 95 % of the envelope by 4 s (trapped
+    at an internal singularity, or not), or there but with more than 0.8 s of error above 10 % on the way
+    (the class of the encounter that cost it: its first)."""
+    if not reached(r):
+        return f"not reached: trapped at an internal {r['trapped']} singularity" if trapped(r) else "not reached"
+    return f"reached, error time {r['time_err_to_95']:.2f} s on the way (first encounter {r['first_encounter_class']})"
+
+
+def paired_values(label: str, a, b, column: str) -> None:
+    """A against B, run by run, on a continuous column: the median difference, how many runs A is lower,
+    equal or higher, and the two-sided Wilcoxon signed-rank p-value (scipy) of the differences."""
+    if a is None or b is None:
+        return
+    from scipy.stats import wilcoxon
+    ma = {_key(r): r[column] for r in a if r[column] is not None}
+    mb = {_key(r): r[column] for r in b if r[column] is not None}
+    common = sorted(ma.keys() & mb.keys())
+    d = [ma[k] - mb[k] for k in common]
+    lower, higher = sum(x < 0 for x in d), sum(x > 0 for x in d)
+    p = wilcoxon(d).pvalue if lower + higher else 1.0
+    d.sort()
+    print(f"  {label}: {len(common)} pairs, median A - B {d[len(d) // 2]:.3g}, A lower in {lower}, equal in "
+          f"{len(d) - lower - higher}, higher in {higher}; Wilcoxon p = {p:.2g}")
+
+
+def predictive(s: Sweeps) -> None:
+    """The predictive law (9) against DSEA at its default (8), paired, on the benchmark_predictive_* sweeps."""
+    sets = {"benchmark_predictive_open_loop": "from sigma = 0",
+            "benchmark_predictive_zero_momentum_starts": "from random zero-momentum starts",
+            "benchmark_predictive_hyperbolic_start": "from the hyperbolic start"}
+    for name, what in sets.items():
+        pred, dsea = s.runs(name, law=9), s.runs(name, law=8)
+        if pred is None:
+            continue
+        print(f"The predictive law {what} ({name})")
+        for law, rows in ((9, pred), (8, dsea)):
+            fraction(f"law {law} goal, all", rows)
+            fraction(f"law {law} goal, draws 0-99", [r for r in rows if r["draw"] < 100])
+            fraction(f"law {law} goal, draws 100-999", [r for r in rows if r["draw"] >= 100])
+            fraction(f"law {law} trapped at an internal singularity", rows, trapped)
+        pair("9 against 8", pred, dsea)
+        pair("9 against 8, draws 100-999", [r for r in pred if r["draw"] >= 100], [r for r in dsea if r["draw"] >= 100])
+        for law, rows in ((9, pred), (8, dsea)):
+            for r in rows:
+                if not goal(r):
+                    print(f"    law {law} missed draw {r['draw']}: {failure_class(r)}")
+    closed = "benchmark_predictive_closed_loop"
+    pred, dsea = s.runs(closed, law=9), s.runs(closed, law=8)
+    if pred is not None:
+        print(f"The predictive law in closed loop ({closed})")
+        for law, rows in ((9, pred), (8, dsea)):
+            fraction(f"law {law} completed (settled within 1 deg)", rows, lambda r: r["settling_time"] is not None)
+            fraction(f"law {law} runs with an internal encounter", rows, internal)
+        for column in ("settling_time", "settling_delay", "final_att_error"):
+            paired_values(f"9 against 8: {column}", pred, dsea, column)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="out", help="the folder holding the sweeps' output folders")
@@ -198,6 +261,8 @@ def main(argv=None) -> int:
         fraction(f"alpha0 = {a}", s.runs("sr_tuning", **{"steering.alpha0": a}))
         if a != 0.01:
             pair(f"alpha0 = 0.01 against {a}", default, s.runs("sr_tuning", **{"steering.alpha0": a}))
+
+    predictive(s)
 
     print("DSEA with sda_sv_min = 0.05 on all 1000 directions")
     tuned = s.runs("benchmark_dsea_tuned")

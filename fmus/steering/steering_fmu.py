@@ -42,9 +42,17 @@ from fmus.base import CmgSlave, ModelError, Var, geometry_parameters, geometry_t
 
 IN = ("torque_cmd", "gimbal_angle", "failed")
 DEFAULTS = SteeringParams()
-#: the FMU's default law: DSEA (with its default sda_sv_min = 0.05), the best of the steering benchmark
-#: (docs/steering_benchmark.md); the thesis's scenarios name their laws
-DEFAULT_LAW = 8
+#: the FMU's default laws: the predictive law (9), which meets the steering benchmark's goal from every start
+#: tried, on arrays with exactly one null direction, where it predicts; elsewhere DSEA (8, with its default
+#: sda_sv_min = 0.05), the best of the laws that do not look ahead: law 9 refuses more null directions, and
+#: without one it is only the SR inverse (docs/steering_benchmark.md).  The thesis's scenarios name their laws.
+PREDICTING_LAW, OTHER_ARRAYS_LAW = 9, 8
+
+
+def default_law(geometry) -> int:
+    """The default law of the SteeringLaw FMU of a cmgphysics.kinematics.Geometry."""
+    array = geometry.array(1.0)
+    return PREDICTING_LAW if array.n == array.dim + 1 else OTHER_ARRAYS_LAW
 
 
 def _parameter_var(par, n: int) -> Var:
@@ -72,7 +80,7 @@ def interface(geometry) -> tuple[Var, ...]:
             f"eq. 5.3b only one"), depends=IN),
         Var("torque_out", "output", [0.0] * 3, "N.m", "torque the command delivers, J gimbal_rate_cmd", (3,),
             depends=IN),
-        Var("law", "parameter", DEFAULT_LAW, "1", "steering law: " + ", ".join(
+        Var("law", "parameter", default_law(geometry), "1", "steering law: " + ", ".join(
             f"{code} {law.name} ({law.reference})" for code, law in LAWS.items()), kind="Integer",
             low=min(LAWS), high=max(LAWS)),
         *(_parameter_var(par, n) for par in PARAMETERS),
@@ -90,11 +98,11 @@ def _description(geometry) -> str:
 def _law_table(geometry) -> tuple:
     """The laws as the FMU's documentation lists them: code, name, source, the parameters each reads and
     whether it steers this array."""
-    rows = []
+    rows, default = [], default_law(geometry)
     for code, law in LAWS.items():
         reads = ", ".join(p.name for p in PARAMETERS if law.name in p.laws) or "-"
         limit = law.max_redundancy is not None and geometry.n - 3 > law.max_redundancy
-        rows.append((str(code) + (" (default)" if code == DEFAULT_LAW else ""), law.name, law.reference, reads,
+        rows.append((str(code) + (" (default)" if code == default else ""), law.name, law.reference, reads,
                      f"no: {law.limit}" if limit else "yes"))
     return (("Steering laws", "The parameter law takes the code (an Integer; fmpy: --start-values law 8).",
              ("code", "name", "source", "parameters it reads", "steers this array"), tuple(rows)),)

@@ -68,8 +68,10 @@ def test_documentation_is_bundled(all_fmu_paths, tmp_path):
         assert not [w for w in ("cmgphysics", "orchestrator", "fmus.", "slave_for", "LAWS", "index.html") if w in doc]
         assert "<h2>What a host gets</h2>" in doc and "fmi2DoStep is" not in doc and "fmi2Discard" in doc
         assert ("<h2>Steering laws</h2>" in doc) == model.startswith("SteeringLaw")
-        if model.startswith("SteeringLaw"):
-            assert "<td>8 (default)</td><td>dsea</td>" in doc and "--start-values law 8" in doc
+        if model.startswith("SteeringLaw"):     # the predictive law where it steers the array, else DSEA
+            default = "<td>9 (default)</td><td>predictive</td>" if model in ("SteeringLaw", "SteeringLaw_roof4") \
+                else "<td>8 (default)</td><td>dsea</td>"
+            assert default in doc and doc.count("(default)</td>") == 1 and "--start-values law 8" in doc
         assert ("Tunable (a host may change them between steps" in doc) == (not model.startswith("CmgArray"))
 
 
@@ -365,7 +367,7 @@ def test_a_rejected_input_neither_crashes_nor_corrupts_the_process(fmu_paths, tm
 from fmpy import simulate_fmu
 from fmpy.fmi1 import FMICallException
 for _ in range(3):
-    for sv in ({{"law": 9}}, {{"h_wheel[2]": -1.0}}):
+    for sv in ({{"law": 99}}, {{"h_wheel[2]": -1.0}}):
         try:
             simulate_fmu({str(fmu_paths["SteeringLaw"])!r}, stop_time=0.2, step_size=0.1, start_values=sv)
         except FMICallException as exc:
@@ -397,8 +399,8 @@ except FMICallException as exc:
 
 
 @pytest.mark.parametrize("model,start,expect", [
-    ("SteeringLaw", {"law": 9}, "SteeringLaw (SteeringLaw), evaluating outputs at t = 0: law = 9: unknown steering "
-                                "law 9; choose one of: 0 pseudoinverse, "),
+    ("SteeringLaw", {"law": 99}, "SteeringLaw (SteeringLaw), evaluating outputs at t = 0: law = 99: unknown steering "
+                                "law 99; choose one of: 0 pseudoinverse, "),
     ("CmgArray", {"h_wheel[3]": 0.0}, "CmgArray (CmgArray), evaluating outputs at t = 0: h_wheel[3] = 0.0 must be "
                                       "positive"),
     ("Spacecraft", {"I[3,3]": -1.0}, "Spacecraft (Spacecraft), evaluating outputs at t = 0: inertia I = [[15.0, 0.0, "
@@ -461,11 +463,11 @@ print("freed")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and "corrupted" not in r.stderr, r.stderr
     lines = r.stdout.splitlines()
-    assert lines[0].startswith("[ERROR] SteeringLaw (SteeringLaw), evaluating outputs at t = 0: law = 9: unknown")
+    assert lines[0].startswith("[ERROR] SteeringLaw (SteeringLaw), evaluating outputs at t = 0: law = 99: unknown")
     assert lines[1] == "exitInitializationMode 3"
     assert lines[2].startswith("[ERROR] fmi2Terminate is not allowed in state error (allowed in: step complete, "
                                "step failed); the call is refused and changes nothing (the instance failed before: "
-                               "SteeringLaw (SteeringLaw), evaluating outputs at t = 0: law = 9"), r.stdout
+                               "SteeringLaw (SteeringLaw), evaluating outputs at t = 0: law = 99"), r.stdout
     assert lines[3:] == ["terminate 3", "m 1.0884851649026996", "freed"], r.stdout
 
 
@@ -498,7 +500,7 @@ def test_a_refusal_a_getter_finds_fails_it_and_then_initialization_is_refused(fm
     """An output read in initialization mode evaluates the model first (the orchestrator's set-up does):
     that fmi2GetReal fails, the instance enters the error state, and fmi2ExitInitializationMode is then
     an illegal call, whose message gives the failure (fmus/lifecycle.py)."""
-    s = Slave(fmu_paths["SteeringLaw"], {"law": 9})
+    s = Slave(fmu_paths["SteeringLaw"], {"law": 99})
     s.fmu.enterInitializationMode()
     with pytest.raises(FMICallException) as info:
         s.get(["m"])
@@ -507,7 +509,7 @@ def test_a_refusal_a_getter_finds_fails_it_and_then_initialization_is_refused(fm
         s.fmu.exitInitializationMode()
     assert info.value.status == 3
     errors = [m for status, m in s.log if status == 3]
-    assert len(errors) == 2 and "law = 9" in errors[0], s.log
+    assert len(errors) == 2 and "law = 99" in errors[0], s.log
     assert errors[1] == ("fmi2ExitInitializationMode is not allowed in state error (allowed in: initialization "
                          "mode); the call is refused and changes nothing (the instance failed before: "
                          f"{errors[0]})"), s.log

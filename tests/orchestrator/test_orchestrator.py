@@ -212,8 +212,8 @@ def test_reference_takes_the_law_by_name_or_code_alike(tmp_path, capsys):
         written.append((out / "result.csv").read_bytes())
         assert json.loads((out / "summary.json").read_text())["parameters"]["steering.law"] == 0
     assert written[0] == written[1]
-    assert main(["reference", "sim1", "--set", "steering.law=9", "--out", str(tmp_path / "9")]) == 2
-    assert "error: --set steering.law: steering.law = 9: unknown steering law 9; choose one of: 0 pseudoinverse" \
+    assert main(["reference", "sim1", "--set", "steering.law=99", "--out", str(tmp_path / "99")]) == 2
+    assert "error: --set steering.law: steering.law = 99: unknown steering law 99; choose one of: 0 pseudoinverse" \
         in capsys.readouterr().err
 
 

@@ -218,7 +218,7 @@ def test_a_run_refused_at_set_up_touches_nothing_in_its_folder(fmu_dir, tmp_path
     assert cmgsim(*args).returncode == 0
     before = files(tmp_path)
     assert {"result.csv", "summary.json", "sim1_constant_torque_scaled_null_motion.png"} <= set(before)
-    r = cmgsim(*args, "--set", "steering.law=9")
+    r = cmgsim(*args, "--set", "steering.law=99")
     assert r.returncode == 2 and "rejected its set-up" in r.stderr, r.stderr
     assert files(tmp_path) == before
 
@@ -337,9 +337,9 @@ CASES = [
     ("zero step", SIM1, ("step = 0.005", "step = 0.0"), (), ["step = 0.0 must be positive"]),
     ("zero step on the command line", SIM1, None, ("--step", "0"), ["error: --step 0.0 must be positive"]),
     # the FMU that refused first is named with its own message; the ones its NaN outputs upset come after
-    ("unknown law, closed loop", R2R, None, ("--set", "steering.law=9"),
+    ("unknown law, closed loop", R2R, None, ("--set", "steering.law=99"),
      ["scenario.toml: FMU steering (SteeringLaw) rejected its set-up: steering (SteeringLaw), evaluating outputs at "
-      "t = 0: law = 9: unknown steering law 9"]),
+      "t = 0: law = 99: unknown steering law 99"]),
     ("negative wheel momentum, open loop", SIM1, None, ("--set", "array.h_wheel=-1,-1,-1,-1"), [CMG_REFUSED]),
     ("negative wheel momentum, closed loop", R2R, None, ("--set", "array.h_wheel=-1,-1,-1,-1"), [CMG_REFUSED]),
     ("infinite stop", SIM1, None, ("--stop", "inf"), ["error: --stop inf must be finite"]),
