@@ -29,6 +29,30 @@ The thresholds are those of :mod:`cmgphysics.thresholds`.
   until 95 % of the envelope is reached; the approach to the envelope after it counts in the torque
   error until saturation (``time_err_gt``) only.  For a request that varies
   continuously (closed loop, more than MAX_REACH_DIRECTIONS directions) reach is not computed.
+* **A switching request** (:func:`switching_score`): a piecewise-constant request, split into its
+  segments k = 1..S, the maximal runs of consecutive points with the same request.  Segment k starts at
+  its first point a_k (where the request first appears) and ends at e_k = a_{k+1}, the first point of
+  the next segment (the momentum there is the one the request of segment k left; the last segment ends
+  at the run's last point); r_k is its unit request, rho(r_k) the envelope's distance from the origin
+  along r_k (radial_extent, as for reach).  Per segment:
+
+  - err_time_k = sum over the steps ending at the points j of segment k with e_j > TORQUE_LOST and
+    j before the first point of segment k inside a saturation encounter: each segment has its own
+    saturation cut, so a saturation reached in one segment does not excuse the next one's error;
+  - reach_k = (h(e_k) . r_k) / rho(r_k): the momentum at the segment's end along its request over
+    the largest momentum the array holds on that ray from the origin: the constant benchmark's
+    reach, judged where the segment ends;
+  - ideal_k = ((h(a_k) + integral over the segment of the request dt) . r_k) / rho(r_k): the reach an
+    exact torque would have given from where the segment actually started (the integral as the
+    sum of request x step over the steps a_k..e_k).
+
+  Summaries: err_time_total = sum_k err_time_k (equal to time_err_gt when no saturation encounter
+  occurs), err_time_worst = max_k err_time_k, reach_last = reach_S and shortfall = min(1, ideal_S)
+  - reach_S (how far the last segment fell short of where an exact torque, stopped at the envelope,
+  would have left it).  **The switching goal**: err_time_total <= GOAL_T_ERR and shortfall <=
+  1 - GOAL_REACH: the benchmark's error budget over the whole request, and the run ends within
+  1 - GOAL_REACH of the envelope's extent of the exact-torque end along the last request (>=
+  GOAL_REACH of the envelope where that end lies beyond it, as in the constant goal).
 """
 from __future__ import annotations
 
@@ -305,3 +329,92 @@ def score(t, sigma, requested, delivered, h, array: RotorArray, failed=None, ext
                  float(np.sqrt(np.mean(ew ** 2))) if ew.size else None,
                  float(np.max(ew)) if ew.size else None, time_gt,
                  None if k_lost is None else float(t[k_lost]), reach, reached, t_reach, t)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One constant segment of a switching request (module docstring)."""
+
+    start: float            #: time of its first point, s
+    end: float              #: time of its end point (the next segment's first point, or the run's last), s
+    direction: np.ndarray   #: the unit request r
+    err_time: float         #: time with e > TORQUE_LOST on it before its first saturated point, s
+    reach: float            #: (h(end) . r) / rho(r)
+    ideal: float            #: ((h(start) + integral of the request) . r) / rho(r)
+
+
+@dataclass(frozen=True)
+class SwitchingScore:
+    """The scores of a switching request (module docstring); times in s."""
+
+    segments: list[Segment]
+
+    @property
+    def err_time_total(self) -> float:
+        return float(sum(s.err_time for s in self.segments))
+
+    @property
+    def err_time_worst(self) -> float:
+        return float(max(s.err_time for s in self.segments))
+
+    @property
+    def reach_last(self) -> float:
+        return self.segments[-1].reach
+
+    @property
+    def shortfall(self) -> float:
+        last = self.segments[-1]
+        return float(min(1.0, last.ideal) - last.reach)
+
+    @property
+    def goal_met(self) -> bool:
+        return meets_switching_goal(self.err_time_total, self.shortfall)
+
+
+def meets_switching_goal(err_time_total: float, shortfall: float) -> bool:
+    """The switching goal (module docstring): at most GOAL_T_ERR s with e > TORQUE_LOST over the segments,
+    and the last segment at most 1 - GOAL_REACH of the envelope short of its exact-torque end."""
+    return err_time_total <= GOAL_T_ERR and shortfall <= 1.0 - GOAL_REACH
+
+
+def request_segments(requested) -> list[tuple[int, int]]:
+    """(first, last) index of each segment of a piecewise-constant request: the maximal runs of equal
+    consecutive requests (to 1e-12 of the largest |request| element)."""
+    requested = np.asarray(requested, float)
+    scale = max(float(np.max(np.abs(requested))), 1e-300) if requested.size else 1.0
+    change = np.flatnonzero(np.any(np.abs(np.diff(requested, axis=0)) > 1e-12 * scale, axis=1))
+    starts = [0, *(change + 1).tolist()]
+    return list(zip(starts, [*change.tolist(), len(requested) - 1]))
+
+
+def saturated_points(sc: Score) -> np.ndarray:
+    """Per point: inside an encounter classed saturation."""
+    out = np.zeros(len(sc.m_rel), bool)
+    for (a, b), enc in zip(singular_runs(sc.m_rel), sc.encounters):
+        if enc.kind == "saturation":
+            out[a:b + 1] = True
+    return out
+
+
+def switching_score(sc: Score, t, sigma, requested, h, array: RotorArray, failed=None,
+                    extent=radial_extent) -> SwitchingScore:
+    """The scores of a piecewise-constant request (module docstring) from a run's Score and its arrays
+    (as for :func:`score`); ``extent`` as in :func:`envelope_reach`."""
+    t, sigma, h, requested = (np.asarray(x, float) for x in (t, sigma, h, requested))
+    masks = _masks(sigma, failed)
+    sat = saturated_points(sc)
+    missed = sc.torque_err > TORQUE_LOST                 # NaN (not judged) is not missed
+    dt = np.concatenate([[0.0], np.diff(t)])            # the step ending at each point
+    out = []
+    for a, b in request_segments(requested):
+        e = min(b + 1, len(t) - 1)                        # the segment's end point
+        points = np.arange(a, b + 1)
+        cut = np.flatnonzero(sat[points])
+        window = points[:cut[0]] if cut.size else points
+        r = requested[a] / np.linalg.norm(requested[a])
+        sub, _, h_failed = working(array, sigma[e], masks[e])
+        rho = extent(sub, r, h_failed)
+        impulse = np.sum(requested[a:e] * np.diff(t[a:e + 1])[:, None], axis=0)
+        out.append(Segment(float(t[a]), float(t[e]), r, float(np.sum(dt[window][missed[window]])),
+                           float(h[e] @ r / rho), float((h[a] + impulse) @ r / rho)))
+    return SwitchingScore(out)
