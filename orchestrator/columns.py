@@ -110,14 +110,16 @@ OUTCOME = (
            "largest reach = (h . r) / rho(r) before t_lost_for_good (the whole run if empty), r the unit "
            "request, rho(r) the envelope's distance from the origin along r (the largest momentum the array "
            "holds on that ray; cmgphysics.envelope.radial_extent); empty for a "
-           "request of more than {MAX_REACH_DIRECTIONS} directions (closed loop)"),
-    Column("t_reach_95", "number", "s", "first time reach >= {GOAL_REACH} (empty if never)"),
+           "request of more than {MAX_REACH_DIRECTIONS} directions (closed loop) and for a switching request "
+           "(its switch_ columns score it)"),
+    Column("t_reach_95", "number", "s", "first time reach >= {GOAL_REACH} (empty if never, and for a switching "
+           "request)"),
     Column("time_err_to_95", "number", "s",
            "time with e > {TORQUE_LOST} on the way to t_reach_95 (the steps ending at or before it); "
-           "time_err_gt_10pct where the run never reaches {GOAL_REACH}"),
+           "time_err_gt_10pct where the run never reaches {GOAL_REACH}; empty for a switching request"),
     Column("goal_met", "number", "1",
            "1 if t_reach_95 <= {GOAL_T_REACH} s and time_err_to_95 <= {GOAL_T_ERR} s (the steering benchmark's "
-           "goal), else 0; empty where reach is not computed"),
+           "goal), else 0; empty where reach is not computed (a switching request: switch_goal_met)"),
     Column("max_h", "number", "N.m.s", "largest \\|h\\|"),
     Column("max_h_frac", "number", "1", "that \\|h\\| over the envelope's distance from the origin along h "
            "(the largest momentum the array holds on that ray)"),
@@ -131,12 +133,70 @@ OUTCOME = (
     Column("wall_time_s", "number", "s", "wall time of the run in its worker (FMU unpacking included)"),
 )
 
+#: the varied columns of a [vary] variable with distribution = "switching_unit_sphere" (in place of its
+#: elements), S_max = max(segments) wide whatever a run's S (orchestrator.run_list)
+SWITCH_DRAW = (
+    Column("<input>.segments", "number", "count",
+           "switching_unit_sphere: the number S of constant segments of this run's request"),
+    Column("<input>.t_switch[j]", "number", "s",
+           "the time segment j + 1 starts, j = 1 to max(segments) - 1 (empty for j >= S); the request "
+           "changes at the first communication point at or after it"),
+    Column("<input>.direction[k,i]", "number", "1",
+           "element i (1 to 3) of segment k's unit request, k = 1 to max(segments) (empty for k > S)"),
+)
+
+#: what the switch_ columns start with (SWITCH)
+SWITCH_PREFIX = "switch_"
+#: the scores a switching request adds after the outcome columns (cmgphysics.scoring.switching_score),
+#: in a sweep with a switching_unit_sphere variable only; the [k] ones S_max wide, empty for k > S
+SWITCH = (
+    Column("switch_err_time[k]", "number", "s",
+           "segment k (the points with its request): time with e > {TORQUE_LOST} (the steps ending at its "
+           "points) before its first point inside a saturation encounter"),
+    Column("switch_reach[k]", "number", "1",
+           "(h . r_k) / rho(r_k) at segment k's end (the next segment's first point; the run's last for the "
+           "last segment), r_k its unit request, rho(r_k) the envelope's distance from the origin along r_k "
+           "(as for envelope_reached)"),
+    Column("switch_reach_ideal[k]", "number", "1",
+           "the reach an exact torque would have given at that end from where the segment started: "
+           "((h(start) + the request x the segment's duration) . r_k) / rho(r_k)"),
+    Column("switch_err_time_total", "number", "s",
+           "the sum of switch_err_time[k] over the segments (time_err_gt_10pct where no saturation "
+           "encounter occurs)"),
+    Column("switch_err_time_worst", "number", "s", "the largest switch_err_time[k]"),
+    Column("switch_reach_last", "number", "1", "switch_reach of the last segment"),
+    Column("switch_shortfall", "number", "1",
+           "min(1, switch_reach_ideal) - switch_reach of the last segment: how far short of the exact "
+           "torque's end (stopped at the envelope) the run ended, in envelope extents"),
+    Column("switch_goal_met", "number", "1",
+           "1 if switch_err_time_total <= {GOAL_T_ERR} s and switch_shortfall <= 1 - {GOAL_REACH} (the "
+           "switching goal), else 0"),
+)
+
 #: every column defined here, in a row's order (VARIED stands for the varied values)
-COLUMNS = (*LEADING, VARIED, *SLEW, *OUTCOME)
+COLUMNS = (*LEADING, VARIED, *SWITCH_DRAW, *SLEW, *OUTCOME, *SWITCH)
 LEADING_COLUMNS = [c.name for c in LEADING]
 SLEW_COLUMNS = tuple(c.name for c in SLEW)
 OUTCOME_COLUMNS = [c.name for c in OUTCOME]
 NUMERIC = tuple(c.name for c in OUTCOME if c.kind == "number")
+
+
+def switch_draw_names(key: str, segments: int) -> list[str]:
+    """The SWITCH_DRAW columns of switching variable ``key`` (instance.input) up to ``segments`` segments."""
+    return ([f"{key}.segments"] + [f"{key}.t_switch[{j}]" for j in range(1, segments)]
+            + [f"{key}.direction[{k},{i}]" for k in range(1, segments + 1) for i in (1, 2, 3)])
+
+
+def switch_score_names(segments: int) -> list[str]:
+    """The SWITCH columns of a sweep whose request has up to ``segments`` segments, in a row's order."""
+    per = [c.name[:-3] for c in SWITCH if c.name.endswith("[k]")]
+    return ([f"{name}[{k}]" for name in per for k in range(1, segments + 1)]
+            + [c.name for c in SWITCH if not c.name.endswith("[k]")])
+
+
+def is_score(name: str) -> bool:
+    """A column of the run's outcome (OUTCOME or SWITCH), not of what it was given."""
+    return name in OUTCOME_COLUMNS or name.startswith(SWITCH_PREFIX)
 
 #: columns an earlier version wrote, by their present names (present_names reads them so)
 RENAMED = {"t_torque_lost": "t_first_err_gt_10pct", "torque_lost_time": "time_err_gt_10pct_total"}

@@ -14,7 +14,7 @@ import threading
 import time
 from pathlib import Path
 
-from .columns import OUTCOME_COLUMNS
+from .columns import OUTCOME_COLUMNS, switch_score_names
 
 
 #: one co-simulation per process at a time (FMU instance names are unique per process only, and
@@ -49,6 +49,8 @@ def _run_one(spec: dict, files: dict, stop, tmp_root) -> dict:
                            stop_time=spec["stop_time"], inputs=spec["inputs"], stop=stop, rebuild=False,
                            rows_in_file=False)
         row.update(outcome(res.columns, res.data, res.summary, res.score))
+        if spec.get("switch_segments"):
+            row.update(switching_outcome(res.columns, res.data, res.summary, res.score, spec["switch_segments"]))
         ideal = spec["values"].get("slew.ideal_settling_time")
         if ideal is not None and row["settling_time"] is not None:
             row["settling_delay"] = row["settling_time"] - ideal
@@ -65,6 +67,7 @@ def _run_one(spec: dict, files: dict, stop, tmp_root) -> dict:
 def _blank_row(spec: dict) -> dict:
     row = {"run_id": spec["run_id"], "draw": spec["draw"], "law": spec["law"], **spec["values"]}
     row.update({k: None for k in OUTCOME_COLUMNS})
+    row.update({k: None for k in switch_score_names(spec["switch_segments"])} if spec.get("switch_segments") else {})
     return row
 
 
@@ -134,4 +137,35 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict, score=None) -> 
         att = column(columns, data, f"{r['spacecraft']}.att_error")
         out["final_att_error"] = float(att[-1])
         out["settling_time"] = settling_time(t, att)
+    return out
+
+
+#: the outcome columns of the constant request's goal, empty for a switching request (the SWITCH columns
+#: score it: orchestrator.columns)
+CONSTANT_GOAL_COLUMNS = ("envelope_reached", "t_reach_95", "time_err_to_95", "goal_met")
+
+
+def switching_outcome(columns: list[str], data: np.ndarray, summary: dict, score, segments: int) -> dict:
+    """The SWITCH columns of a run whose request is piecewise constant (orchestrator.columns;
+    cmgphysics.scoring.switching_score), up to ``segments`` segments, and the constant request's goal
+    columns emptied."""
+    from cmgphysics.scoring import switching_score
+
+    from .reference import roles
+    from .results import column, envelope_array, score_run
+    r = roles(summary["fmus"])
+    sc = score if score is not None else score_run(columns, data, summary["parameters"], summary["fmus"])
+    cmg = r["cmg"]
+    sw = switching_score(sc, data[:, 0], column(columns, data, f"{cmg}.gimbal_angle"),
+                         column(columns, data, f"{r['steering']}.torque_cmd"), column(columns, data, f"{cmg}.h"),
+                         envelope_array(summary["parameters"], cmg, summary["fmus"][cmg]),
+                         column(columns, data, f"{cmg}.failed"))
+    if len(sw.segments) > segments:
+        raise ValueError(f"the request has {len(sw.segments)} constant segments, more than the {segments} drawn")
+    out = {k: None for k in (*CONSTANT_GOAL_COLUMNS, *switch_score_names(segments))}
+    for k, seg in enumerate(sw.segments, 1):
+        out.update({f"switch_err_time[{k}]": seg.err_time, f"switch_reach[{k}]": seg.reach,
+                    f"switch_reach_ideal[{k}]": seg.ideal})
+    out.update(switch_err_time_total=sw.err_time_total, switch_err_time_worst=sw.err_time_worst,
+               switch_reach_last=sw.reach_last, switch_shortfall=sw.shortfall, switch_goal_met=int(sw.goal_met))
     return out

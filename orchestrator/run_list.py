@@ -8,7 +8,7 @@ from __future__ import annotations
 import zlib
 from pathlib import Path
 
-from .sweep_file import ARRAY_KEY, SLEW_COLUMNS, Sweep, Variable, read_sweep
+from .sweep_file import ARRAY_KEY, SLEW_COLUMNS, SWITCHING, Sweep, Variable, read_sweep
 
 
 def load_sweep(path, fmu_dir="build/fmus", rebuild: bool = True) -> Sweep:
@@ -58,6 +58,41 @@ def _zero_momentum_draws(sw: Sweep, v: Variable) -> np.ndarray:
     return out
 
 
+def switching_request(rng, segments: list[int], duration: float, min_segment: float):
+    """One piecewise-constant unit request from ``rng``, in this order: the number of segments S (one of
+    ``segments``, each entry equally likely), the S - 1 switch times after the start (S - 1 uniforms on
+    [0, duration - S x min_segment], sorted, the j-th plus j x min_segment: the segment lengths are
+    min_segment plus (duration - S x min_segment) times a uniform point of the simplex), and the S
+    directions (standard normals, normalized: uniform on the sphere).  Returns (S, switch times (S - 1,),
+    directions (S, 3))."""
+    import numpy as np
+    S = int(segments[rng.integers(len(segments))])
+    free = max(duration - S * min_segment, 0.0)
+    times = np.sort(rng.uniform(0.0, free, size=S - 1)) + min_segment * np.arange(1, S)
+    dirs = rng.standard_normal(size=(S, 3))
+    return S, times, dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+
+
+def _switching_draws(sw: Sweep, v: Variable) -> list[tuple]:
+    """Per draw r, switching_request from its own stream default_rng([seed, crc32(key), r])."""
+    import numpy as np
+    s = v.spec
+    return [switching_request(np.random.default_rng([sw.seed, zlib.crc32(v.key.encode("utf-8")), r]),
+                              s["segments"], s["duration"], s["min_segment"]) for r in range(sw.runs)]
+
+
+def switching_values(v: Variable, draw: tuple) -> tuple[dict, dict]:
+    """({column: value} of the switching variable's SWITCH_DRAW columns, empty past the run's S; the
+    input's piecewise-constant table {time, values}) of one draw."""
+    S, times, dirs = draw
+    most = v.spec["max_segments"]
+    cells = [float(S)] + [float(x) for x in times] + [None] * (most - S)
+    cells += [float(x) for x in dirs.ravel()] + [None] * (3 * (most - S))
+    start = v.spec["start"]
+    return dict(zip(v.names, cells)), {"time": [start, *(start + float(x) for x in times)],
+                                      "values": dirs.tolist(), "interpolation": "previous"}
+
+
 def designed_slews(sw: Sweep) -> dict:
     """{"columns": (runs, 7) the SLEW_COLUMNS values, "overrides": per draw the Spacecraft settings}
     of [slews] (module docstring), designed once per Sweep."""
@@ -87,7 +122,8 @@ def designed_slews(sw: Sweep) -> dict:
 
 
 def _draws(sw: Sweep) -> dict[str, np.ndarray]:
-    """{variable key: array (runs, n)} of every random variable, fixed by (seed, key, draw index)."""
+    """{variable key: array (runs, n)} of every random variable, fixed by (seed, key, draw index); a
+    switching variable's: a list of switching_request per draw."""
     import numpy as np
     out = {}
     for v in sw.random:
@@ -105,6 +141,8 @@ def _draws(sw: Sweep) -> dict[str, np.ndarray]:
                 x *= np.where(x[:, :1] < 0, -1.0, 1.0)
         elif v.how == "zero_momentum":
             x = _zero_momentum_draws(sw, v)
+        elif v.how == SWITCHING:
+            x = _switching_draws(sw, v)
         else:   # choice
             x = np.array(s["values"], dtype=object)[rng.integers(len(s["values"]), size=sw.runs)]
             x = np.array([list(r) for r in x], dtype=object)
@@ -116,6 +154,10 @@ def _spec(sw: Sweep, g: int, point: tuple, r: int, draws: dict, content) -> dict
     values, overrides, inputs = {}, list(sw.parameters.items()), dict(sw.inputs)
     chosen = dict(zip((v.key for v in sw.grid), point))
     for v in sw.vary:
+        if v.how == SWITCHING:
+            cells, inputs[v.key] = switching_values(v, draws[v.key][r])
+            values.update(cells)
+            continue
         vals = v.typed(chosen[v.key] if v.how == "grid" else draws[v.key][r])
         values.update(zip(v.names, vals))
         value = vals[0] if len(vals) == 1 and "[" not in v.names[0] else vals
@@ -133,7 +175,8 @@ def _spec(sw: Sweep, g: int, point: tuple, r: int, draws: dict, content) -> dict
             "fmus": None if content is None else content.array_fmus.get(chosen.get(ARRAY_KEY), content.fmus),
             "overrides": overrides, "inputs": inputs,
             "step": sw.experiment.get("step"), "stop_time": sw.experiment.get("stop_time"),
-            "master": sw.experiment.get("master")}
+            "master": sw.experiment.get("master"),
+            **({"switch_segments": sw.switching.spec["max_segments"]} if sw.switching else {})}
 
 
 def run_specs(sw: Sweep, content) -> list[dict]:

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .columns import LEADING_COLUMNS, OUTCOME_COLUMNS, SLEW_COLUMNS
+from .columns import LEADING_COLUMNS, OUTCOME_COLUMNS, SLEW_COLUMNS, switch_draw_names, switch_score_names
 from .errors import UserError, did_you_mean
 
 DISTRIBUTIONS = {
@@ -20,7 +20,15 @@ DISTRIBUTIONS = {
     "random_attitude": (),
     "choice": ("values",),
     "zero_momentum": (),
+    "switching_unit_sphere": ("segments",),
 }
+#: the keys a distribution may be given besides those it needs
+OPTIONAL = {"switching_unit_sphere": ("duration", "min_segment")}
+#: a piecewise-constant unit request (run_list: the draw): its [vary] distribution name
+SWITCHING = "switching_unit_sphere"
+#: min_segment's default, s: the shortest segment a switching request is drawn with, long enough to
+#: score (its error time and the reach at its end; cmgphysics.scoring.switching_score)
+SWITCHING_MIN_SEGMENT = 0.5
 TOP_KEYS = ("description", "scenario", "runs", "seed", "experiment", "parameters", "inputs", "vary", "slews")
 SLEW_KEYS = ("angle_deg", "momentum_ratio")
 #: the Spacecraft parameters [slews] sets
@@ -89,6 +97,11 @@ class Sweep:
         return list(itertools.product(*[v.spec["grid"] for v in self.grid]))
 
     @property
+    def switching(self) -> Variable | None:
+        """The switching_unit_sphere variable (at most one), or None."""
+        return next((v for v in self.vary if v.how == SWITCHING), None)
+
+    @property
     def total(self) -> int:
         return len(self.grid_points) * self.runs
 
@@ -96,7 +109,8 @@ class Sweep:
     def columns(self) -> list[str]:
         """runs.csv's columns (orchestrator.columns): a varied law is not repeated after `law`."""
         return (LEADING_COLUMNS + [n for v in self.vary for n in v.names if n != self.law_key]
-                + (list(SLEW_COLUMNS) if self.slews else []) + OUTCOME_COLUMNS)
+                + (list(SLEW_COLUMNS) if self.slews else []) + OUTCOME_COLUMNS
+                + (switch_score_names(self.switching.spec["max_segments"]) if self.switching else []))
 
     @property
     def count_text(self) -> str:
@@ -257,15 +271,27 @@ def _parse_variable(sw: Sweep, key: str, spec) -> Variable:
     if dist not in DISTRIBUTIONS:
         raise sw.error(f"{where}: unknown distribution {dist!r}; choose one of {', '.join(DISTRIBUTIONS)}", key)
     needed = DISTRIBUTIONS[dist]
-    extra = set(spec) - {"distribution", *needed}
+    optional = OPTIONAL.get(dist, ())
+    extra = set(spec) - {"distribution", *needed, *optional}
     if extra:
         raise sw.error(f"{where}: unknown key(s) {sorted(extra)} for {dist} "
-                       f"({', '.join(needed) if needed else 'it takes none'})", key)
+                       f"({', '.join((*needed, *optional)) if needed or optional else 'it takes none'})", key)
     missing = [k for k in needed if k not in spec]
     if missing:
         raise sw.error(f"{where}: {dist} needs {', '.join(missing)}", key)
     if dist == "choice" and (not isinstance(spec["values"], list) or not spec["values"]):
         raise sw.error(f"{where}: values must be a non-empty list", key)
+    if dist == SWITCHING:
+        if any(v.how == SWITCHING for v in sw.vary):
+            raise sw.error(f"{where}: a sweep has at most one {SWITCHING} variable", key)
+        seg = spec["segments"]
+        if not (isinstance(seg, list) and seg and all(isinstance(x, int) and not isinstance(x, bool) and x >= 1
+                                                      for x in seg)):
+            raise sw.error(f"{where}: segments = {seg!r} must be a non-empty list of integers >= 1 (the numbers "
+                           f"of segments to draw from, e.g. [2, 3])", key)
+        for k in OPTIONAL[SWITCHING]:
+            if k in spec and (not _is_number(spec[k]) or spec[k] <= 0):
+                raise sw.error(f"{where}: {k} = {spec[k]!r} must be a positive number of seconds", key)
     return Variable(key, dist, spec)
 
 
@@ -361,6 +387,8 @@ def _resolve_variable(sw: Sweep, sim, v: Variable):
                        f"{v.n}", v.key)
     if v.how == "zero_momentum":
         _zero_momentum_geometry(sw, sim, v, inst_name, base)
+    if v.how == SWITCHING:
+        _switching(sw, sim, v)
     if v.how in ("uniform", "normal"):
         a, b = DISTRIBUTIONS[v.how]
         for k in (a, b):
@@ -373,6 +401,37 @@ def _resolve_variable(sw: Sweep, sim, v: Variable):
             raise sw.error(f"[vary] {v.key!r}: std = {s['std']} must be >= 0", v.key)
     if v.how == "choice":
         s["values"] = [_vector(sw, v, x, "choice value") for x in s["values"]]
+
+
+def _switching(sw: Sweep, sim, v: Variable):
+    """Check a switching_unit_sphere variable against the experiment; fill in its spec's defaults
+    (duration: the run's length, min_segment: SWITCHING_MIN_SEGMENT), its start time and its columns."""
+    from .reference import base_model
+    inst_name = v.key.split(".")[0]
+    where = f"[vary] {v.key!r}"
+    if v.target != "input" or v.n != 3 or base_model(sim.models.get(inst_name, "")) != "SteeringLaw" \
+            or v.key != f"{inst_name}.torque_cmd":
+        raise sw.error(f"{where}: {SWITCHING} draws a piecewise-constant unit torque request, the input "
+                       f"torque_cmd of a SteeringLaw (as \"steering.torque_cmd\")", v.key)
+    s = v.spec
+    start = float(sim.scen.start_time)
+    length = float(sw.experiment.get("stop_time", sim.scen.stop_time)) - start
+    step = float(sw.experiment.get("step", sim.scen.step))
+    duration = float(s.get("duration", length))
+    min_segment = float(s.get("min_segment", SWITCHING_MIN_SEGMENT))
+    if duration > length * (1 + 1e-12):
+        raise sw.error(f"{where}: duration = {duration:g} s is longer than the run ({length:g} s from the start "
+                       f"time to the stop time): its last segments would not be run", v.key)
+    if min_segment < step * (1 - 1e-12):
+        raise sw.error(f"{where}: min_segment = {min_segment:g} s is shorter than the step ({step:g} s): every "
+                       f"segment must hold a communication point to be scored", v.key)
+    most = max(s["segments"])
+    if most * min_segment > duration * (1 + 1e-12):
+        raise sw.error(f"{where}: {most} segments of at least min_segment = {min_segment:g} s do not fit in "
+                       f"duration = {duration:g} s (max(segments) x min_segment must be <= duration)", v.key)
+    s.update(duration=duration, min_segment=min_segment, start=start, max_segments=most)
+    v.spec["elements"] = v.names
+    v.names = switch_draw_names(v.key, most)
 
 
 def _zero_momentum_geometry(sw: Sweep, sim, v: Variable, inst_name: str, base: str):
