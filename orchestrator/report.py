@@ -49,7 +49,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from .columns import NUMERIC
+from .columns import NUMERIC, SWITCH_PREFIX
 from .errors import UserError
 
 #: the columns a runs.csv must have; the other outcome columns read as empty where an older sweep lacks them
@@ -75,9 +75,8 @@ def law_name(code: int) -> str:
 def grid_columns(rows: list[dict]) -> list[str]:
     """The varied columns that take more than one value within a draw (over the runs that did not fail):
     a grid besides the law's (a random draw is the same for every grid point of its draw)."""
-    from .columns import OUTCOME_COLUMNS
-    skip = {"run_id", "draw", "law", *OUTCOME_COLUMNS}
-    cols = [c for c in (rows[0] if rows else {}) if c not in skip]
+    from .columns import is_score
+    cols = [c for c in (rows[0] if rows else {}) if c not in ("run_id", "draw", "law") and not is_score(c)]
     first: dict = {}
     grid = set()
     for r in rows:
@@ -120,7 +119,7 @@ def load_runs(folder: Path) -> list[dict]:
     for k, r in enumerate(rows, start=2):
         try:
             row = dict(r, run_id=int(r["run_id"]), law=int(r["law"]))
-            for c in (*NUMERIC, *(c for c in header if c.startswith(SLEW_PREFIX))):
+            for c in (*NUMERIC, *(c for c in header if c.startswith((SLEW_PREFIX, SWITCH_PREFIX)))):
                 row[c] = float(r[c]) if r.get(c, "") != "" else None
         except ValueError as exc:
             raise ReportError(f"{path}:{k}: {exc}") from None
@@ -325,9 +324,9 @@ def scores_table(stats: list[ScoreStats]) -> str:
 def _pair_key(r: dict, grid: list[str]) -> tuple:
     """What a run shares with the runs of the other laws and settings on the same draw: the draw and
     every varied value but the law's and the grid's."""
-    from .columns import OUTCOME_COLUMNS
-    skip = {"run_id", "law", *OUTCOME_COLUMNS, *grid}
-    return tuple((k, v) for k, v in sorted(r.items()) if k not in skip)
+    from .columns import is_score
+    skip = {"run_id", "law", *grid}
+    return tuple((k, v) for k, v in sorted(r.items()) if k not in skip and not is_score(k))
 
 
 @dataclass
@@ -372,6 +371,34 @@ def paired_table(pairs: list[Paired]) -> str:
     return _markdown(["law A", "law B", "pairs", "A-only", "B-only", "p (exact McNemar)"],
                      [[q.label_a, q.label_b, str(q.pairs), str(q.a_only), str(q.b_only), f"{q.p:.3g}"]
                       for q in pairs])
+
+
+def switching_goal(r: dict) -> bool | None:
+    """The switching goal of a row (switch_goal_met), None where the request was not switching."""
+    return None if r.get("switch_goal_met") is None else r["switch_goal_met"] == 1
+
+
+def switching_table(rows: list[dict]) -> str:
+    """Per law (and setting), over the runs with a switching request that did not fail: the switching
+    goal's fraction, the time with error > 10 % over the segments and in the worst one, the last
+    segment's reach and shortfall (orchestrator.columns, SWITCH)."""
+    from cmgphysics.thresholds import GOAL_REACH, GOAL_T_ERR, TORQUE_LOST
+    head = ["law", f"switching goal met (error > {TORQUE_LOST * 100:g} % for <= {GOAL_T_ERR:g} s over the segments, "
+                   f"last segment short by <= {1 - GOAL_REACH:.2g})",
+            "time error > 10 % over the segments: median", "95th percentile", "worst segment's: median",
+            "last segment's reach: median", "last segment's shortfall: median"]
+    out = []
+    for _, label, mine in _groups(rows):
+        good = [r for r in mine if not r["outcome"].startswith("failed") and switching_goal(r) is not None]
+        if not good:
+            continue
+        total = [r["switch_err_time_total"] for r in good]
+        out.append([label, fraction_text(sum(map(switching_goal, good)), len(good)), _num(_median(total), ".3f", " s"),
+                    _num(_percentile(total, 95), ".3f", " s"),
+                    _num(_median(r["switch_err_time_worst"] for r in good), ".3f", " s"),
+                    _num(_median(r["switch_reach_last"] for r in good), ".3f"),
+                    _num(_median(r["switch_shortfall"] for r in good), ".3g")])
+    return _markdown(head, out)
 
 
 def slew_completed(r: dict) -> bool | None:
@@ -617,11 +644,19 @@ def write_report(folder: Path, fmt=None) -> tuple[str, list[Path]]:
                if scored else []) + [min_m_figure(rows, folder / "min_m_hist.png", fmt),
                                      h_envelope_figure(rows, folder / "h_vs_envelope.png", fmt)]
     slews = ""
+    if any(switching_goal(r) is not None for r in rows):
+        switching = paired(rows, switching_goal)
+        slews += ("\n## Switching requests\n\nThe request is piecewise constant (distribution = "
+                  "\"switching_unit_sphere\"); the constant request's goal is not judged (the Scores table's goal "
+                  "and reach are empty) and these scores take its place (docs/sweeps.md, the switch_ columns).\n\n"
+                  + switching_table(rows)
+                  + ("\n### Paired comparisons of the switching goal\n\n" + paired_table(switching)
+                     if switching else ""))
     if is_slew_sweep(rows):
         figures.insert(0, closed_loop_figure(rows, folder / "closed_loop.png", fmt))
         from cmgphysics.thresholds import ON_TIME_S
         completion, on_time = paired(rows, slew_completed), paired(rows, slew_on_time)
-        slews = ("\n## Closed-loop slews\n\nA slew is *completed* when its attitude error is within "
+        slews += ("\n## Closed-loop slews\n\nA slew is *completed* when its attitude error is within "
                  f"{SETTLE_DEG} deg from some time to the stop time; its *settling delay* is its settling time "
                  "minus the same slew's with an ideal torque actuator (slew.ideal_settling_time), over the completed "
                  f"slews; *on time*: completed with a delay of at most {ON_TIME_S:g} s; the ratio bins are of "
