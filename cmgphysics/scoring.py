@@ -36,9 +36,11 @@ The thresholds are those of :mod:`cmgphysics.thresholds`.
   at the run's last point); r_k is its unit request, rho(r_k) the envelope's distance from the origin
   along r_k (radial_extent, as for reach).  Per segment:
 
-  - err_time_k = sum over the steps ending at the points j of segment k with e_j > TORQUE_LOST and
-    j before the first point of segment k inside a saturation encounter: each segment has its own
-    saturation cut, so a saturation reached in one segment does not excuse the next one's error;
+  - err_time_k = sum over the steps ending at the points j of segment k with e_j > TORQUE_LOST, j
+    before the first saturation encounter that starts in segment k and not inside a saturation
+    encounter (one that began in an earlier segment): each segment has its own saturation cut, so a
+    saturation reached in one segment excuses the rest of that segment, and the next one only until
+    the array leaves it (for the first segment, the constant request's time_err_gt);
   - reach_k = (h(e_k) . r_k) / rho(r_k): the momentum at the segment's end along its request over
     the largest momentum the array holds on that ray from the origin: the constant benchmark's
     reach, judged where the segment ends;
@@ -338,7 +340,7 @@ class Segment:
     start: float            #: time of its first point, s
     end: float              #: time of its end point (the next segment's first point, or the run's last), s
     direction: np.ndarray   #: the unit request r
-    err_time: float         #: time with e > TORQUE_LOST on it before its first saturated point, s
+    err_time: float         #: time with e > TORQUE_LOST on it, saturation cut off (module docstring), s
     reach: float            #: (h(end) . r) / rho(r)
     ideal: float            #: ((h(start) + integral of the request) . r) / rho(r)
 
@@ -387,13 +389,9 @@ def request_segments(requested) -> list[tuple[int, int]]:
     return list(zip(starts, [*change.tolist(), len(requested) - 1]))
 
 
-def saturated_points(sc: Score) -> np.ndarray:
-    """Per point: inside an encounter classed saturation."""
-    out = np.zeros(len(sc.m_rel), bool)
-    for (a, b), enc in zip(singular_runs(sc.m_rel), sc.encounters):
-        if enc.kind == "saturation":
-            out[a:b + 1] = True
-    return out
+def saturation_runs(sc: Score) -> list[tuple[int, int]]:
+    """(first, last) index of each encounter classed saturation."""
+    return [ab for ab, enc in zip(singular_runs(sc.m_rel), sc.encounters) if enc.kind == "saturation"]
 
 
 def switching_score(sc: Score, t, sigma, requested, h, array: RotorArray, failed=None,
@@ -402,19 +400,22 @@ def switching_score(sc: Score, t, sigma, requested, h, array: RotorArray, failed
     (as for :func:`score`); ``extent`` as in :func:`envelope_reach`."""
     t, sigma, h, requested = (np.asarray(x, float) for x in (t, sigma, h, requested))
     masks = _masks(sigma, failed)
-    sat = saturated_points(sc)
+    runs = saturation_runs(sc)
+    inside = np.zeros(len(t), bool)
+    for a, b in runs:
+        inside[a:b + 1] = True
     missed = sc.torque_err > TORQUE_LOST                 # NaN (not judged) is not missed
     dt = np.concatenate([[0.0], np.diff(t)])            # the step ending at each point
     out = []
     for a, b in request_segments(requested):
         e = min(b + 1, len(t) - 1)                        # the segment's end point
-        points = np.arange(a, b + 1)
-        cut = np.flatnonzero(sat[points])
-        window = points[:cut[0]] if cut.size else points
+        cut = min([first for first, _ in runs if a <= first <= b], default=b + 1)
+        window = np.arange(a, cut)
+        lost = window[~inside[window] & missed[window]]
         r = requested[a] / np.linalg.norm(requested[a])
         sub, _, h_failed = working(array, sigma[e], masks[e])
         rho = extent(sub, r, h_failed)
         impulse = np.sum(requested[a:e] * np.diff(t[a:e + 1])[:, None], axis=0)
-        out.append(Segment(float(t[a]), float(t[e]), r, float(np.sum(dt[window][missed[window]])),
+        out.append(Segment(float(t[a]), float(t[e]), r, float(np.sum(dt[lost])),
                            float(h[e] @ r / rho), float((h[a] + impulse) @ r / rho)))
     return SwitchingScore(out)

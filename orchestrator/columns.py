@@ -152,7 +152,8 @@ SWITCH_PREFIX = "switch_"
 SWITCH = (
     Column("switch_err_time[k]", "number", "s",
            "segment k (the points with its request): time with e > {TORQUE_LOST} (the steps ending at its "
-           "points) before its first point inside a saturation encounter"),
+           "points) before the first saturation encounter that starts in it, leaving out the points inside one "
+           "that began earlier"),
     Column("switch_reach[k]", "number", "1",
            "(h . r_k) / rho(r_k) at segment k's end (the next segment's first point; the run's last for the "
            "last segment), r_k its unit request, rho(r_k) the envelope's distance from the origin along r_k "

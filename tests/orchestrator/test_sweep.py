@@ -160,6 +160,27 @@ BAD = [
     ('[vary]\n"steering.C" = {grid = [1.0], distribution = "uniform"}\n', "exactly one of grid or distribution", 2),
     ('[vary]\n"steering.C" = 1.0\n', "expected {grid = [...]}", 2),
 ]
+#: a switching_unit_sphere request on the 4 s of sim1 (step 5 ms)
+SWITCH = '[vary]\n"steering.torque_cmd" = {{distribution = "switching_unit_sphere", {}}}\n'
+BAD += [
+    (SWITCH.format("segments = 2"), "segments = 2 must be a non-empty list of integers >= 1", 2),
+    (SWITCH.format("segments = [0, 2]"), "segments = [0, 2] must be a non-empty list of integers >= 1", 2),
+    (SWITCH.format("segments = [2.5]"), "segments = [2.5] must be a non-empty list of integers >= 1", 2),
+    (SWITCH.format("segments = []"), "segments = [] must be a non-empty list", 2),
+    (SWITCH.format("segments = [true]"), "segments = [True] must be a non-empty list", 2),
+    (SWITCH.format("duration = 4.0"), "switching_unit_sphere needs segments", 2),
+    (SWITCH.format('segments = [2], duration = "4 s"'), "duration = '4 s' must be a positive number of seconds", 2),
+    (SWITCH.format("segments = [2], min_segment = -0.5"), "min_segment = -0.5 must be a positive number", 2),
+    (SWITCH.format("segments = [2], mean = 1"), "unknown key(s) ['mean'] for switching_unit_sphere (segments, "
+     "duration, min_segment)", 2),
+    (SWITCH.format("segments = [2, 5], min_segment = 1.0"), "5 segments of at least min_segment = 1 s do not fit in "
+     "duration = 4 s", 2),
+    (SWITCH.format("segments = [2], duration = 5.0"), "duration = 5 s is longer than the run (4 s", 2),
+    (SWITCH.format("segments = [2], min_segment = 0.001"), "min_segment = 0.001 s is shorter than the step (0.005 s)",
+     2),
+    ('[vary]\n"steering.C" = {distribution = "switching_unit_sphere", segments = [2]}\n',
+     "switching_unit_sphere draws a piecewise-constant unit torque request, the input torque_cmd of a SteeringLaw", 2),
+]
 
 
 @pytest.mark.parametrize("extra,message,line", BAD, ids=[b[1][:30] for b in BAD])
@@ -175,6 +196,127 @@ def test_sweep_file_mistakes_are_one_line_errors_naming_file_and_line(extra, mes
     assert message in text
     want = head.count("\n") + line
     assert text.startswith(f"{p}:{want}:"), text
+
+
+def _switching_draws(specs: list[dict], most: int = 3) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """(S, switch times, directions (S, 3)) of each spec, read back from its varied values."""
+    out = []
+    for s in specs:
+        v = s["values"]
+        S = int(v["steering.torque_cmd.segments"])
+        times = np.array([v[f"steering.torque_cmd.t_switch[{j}]"] for j in range(1, S)])
+        dirs = np.array([[v[f"steering.torque_cmd.direction[{k},{i}]"] for i in (1, 2, 3)] for k in range(1, S + 1)])
+        assert all(v[f"steering.torque_cmd.t_switch[{j}]"] is None for j in range(S, most))
+        assert all(v[f"steering.torque_cmd.direction[{k},{i}]"] is None for k in range(S + 1, most + 1) for i in (1, 2, 3))
+        out.append((S, times, dirs))
+    return out
+
+
+def test_switching_draws_are_reproducible_and_distributed_as_documented(fmu_dir, tmp_path):
+    """Two or three segments equally likely, each at least min_segment long and together the duration,
+    the segments' lengths uniform on that simplex (a single switch uniform in [0.5, 3.5] s), directions
+    uniform on the sphere; the run's input is the piecewise-constant table of the draw; a draw depends
+    on the seed, the variable and its index only."""
+    text = f"""scenario = "{SIM1}"
+runs = 600
+seed = 4
+[vary]
+"steering.torque_cmd" = {{distribution = "switching_unit_sphere", segments = [2, 3], duration = 4.0}}
+"""
+    sw = load_sweep(write(tmp_path, text), fmu_dir)
+    assert sw.switching.spec["min_segment"] == 0.5 and sw.switching.spec["max_segments"] == 3
+    specs, _ = sweep_runs(sw, fmu_dir)
+    draws = _switching_draws(specs)
+    counts = np.bincount([S for S, _, _ in draws], minlength=4)
+    assert counts[0] == counts[1] == 0 and abs(counts[2] - 300) < 4 * np.sqrt(150)      # 4 sigma of Binomial(600, 1/2)
+    for (S, times, dirs), spec in zip(draws, specs):
+        lengths = np.diff([0.0, *times, 4.0])
+        assert lengths.size == S and np.all(lengths >= 0.5 - 1e-12) and lengths.sum() == pytest.approx(4.0)
+        assert np.allclose(np.linalg.norm(dirs, axis=1), 1.0)
+        assert spec["inputs"]["steering.torque_cmd"] == {"time": [0.0, *times], "values": dirs.tolist(),
+                                                         "interpolation": "previous"}
+    one = np.array([times[0] for S, times, _ in draws if S == 2])                      # uniform in [0.5, 3.5]
+    assert one.min() >= 0.5 and one.max() <= 3.5
+    assert one.mean() == pytest.approx(2.0, abs=4 * 3.0 / np.sqrt(12 * one.size))
+    assert np.mean(one < 2.0) == pytest.approx(0.5, abs=4 * 0.5 / np.sqrt(one.size))
+    three = np.array([np.diff([0.0, *times, 4.0]) for S, times, _ in draws if S == 3])
+    # each length is 0.5 + 2.5 x Beta(1, 2): mean 0.5 + 2.5 / 3, standard deviation 2.5 / sqrt(18)
+    assert three.mean(axis=0) == pytest.approx([0.5 + 2.5 / 3] * 3, abs=4 * 2.5 / np.sqrt(18 * len(three)))
+    dirs = np.vstack([d for _, _, d in draws])
+    assert np.all(np.abs(dirs.mean(axis=0)) < 4 / np.sqrt(3 * len(dirs)))               # uniform: mean 0,
+    assert np.mean(dirs ** 2, axis=0) == pytest.approx([1 / 3] * 3, abs=0.05)          # E[x_i^2] = 1/3
+    # the same draws again, the first ones with fewer runs, and with another variable varying
+    again, _ = sweep_runs(load_sweep(write(tmp_path, text, "again.toml"), fmu_dir), fmu_dir)
+    assert [s["values"] for s in again] == [s["values"] for s in specs]
+    fewer = text.replace("runs = 600", "runs = 7") + '"steering.C" = {distribution = "uniform", low = 1.0, high = 2.0}\n'
+    fewer, _ = sweep_runs(load_sweep(write(tmp_path, fewer, "fewer.toml"), fmu_dir), fmu_dir)
+    assert [{k: x for k, x in s["values"].items() if k != "steering.C"} for s in fewer] == \
+        [s["values"] for s in specs[:7]]
+    other, _ = sweep_runs(load_sweep(write(tmp_path, text.replace("seed = 4", "seed = 5"), "other.toml"), fmu_dir),
+                          fmu_dir)
+    assert [s["values"] for s in other] != [s["values"] for s in specs]
+    # one segment: a constant unit request, no switch time
+    single = text.replace("segments = [2, 3]", "segments = [1]").replace("runs = 600", "runs = 3")
+    sw = load_sweep(write(tmp_path, single, "single.toml"), fmu_dir)
+    assert sw.switching.names == ["steering.torque_cmd.segments"] + [f"steering.torque_cmd.direction[1,{i}]"
+                                                                      for i in (1, 2, 3)]
+    assert all(s["inputs"]["steering.torque_cmd"]["time"] == [0.0] for s in sweep_runs(sw, fmu_dir)[0])
+
+
+def test_a_switching_sweep_runs_and_writes_its_columns(fmu_dir, tmp_path):
+    """Four runs of 1 s: the draw's columns after the law, the switch_ scores after the outcome
+    columns, consistent with each other and with the draw; the constant request's goal empty; the
+    report's switching section with its paired comparison."""
+    from cmgphysics.envelope import radial_extent
+    from cmgphysics.thresholds import GOAL_REACH, GOAL_T_ERR
+    from orchestrator.columns import OUTCOME_COLUMNS, switch_draw_names, switch_score_names
+    text = f"""scenario = "{SIM1}"
+runs = 2
+seed = 9
+[experiment]
+stop_time = 1.0
+step = 0.01
+[vary]
+"steering.law" = {{grid = [1, 8]}}
+"steering.torque_cmd" = {{distribution = "switching_unit_sphere", segments = [2, 3], min_segment = 0.2}}
+"""
+    path = write(tmp_path, text)
+    sw = load_sweep(path, fmu_dir)
+    assert sw.switching.spec["duration"] == 1.0                       # the run's length by default
+    names = switch_draw_names("steering.torque_cmd", 3)
+    assert sw.columns == ["run_id", "draw", "law", *names, *OUTCOME_COLUMNS, *switch_score_names(3)]
+    out = tmp_path / "out"
+    res = run_sweep(path, out, workers=1, fmu_dir=fmu_dir)
+    assert (res.total, res.ran, res.failed) == (4, 4, 0)
+    header, _ = read_rows(out / "runs.csv")
+    assert header == sw.columns
+    rows = load_runs(out)
+    for r in rows:
+        S = int(float(r["steering.torque_cmd.segments"]))
+        assert r["outcome"] != "" and not r["outcome"].startswith("failed")
+        assert all(r[c] is None for c in ("envelope_reached", "t_reach_95", "time_err_to_95", "goal_met"))
+        err = [r[f"switch_err_time[{k}]"] for k in range(1, S + 1)]
+        reach = [r[f"switch_reach[{k}]"] for k in range(1, S + 1)]
+        ideal = [r[f"switch_reach_ideal[{k}]"] for k in range(1, S + 1)]
+        assert None not in err + reach + ideal
+        assert all(r[f"switch_{c}[{k}]"] is None for c in ("err_time", "reach", "reach_ideal") for k in range(S + 1, 4))
+        assert r["switch_err_time_total"] == pytest.approx(sum(err)) and r["switch_err_time_worst"] == max(err)
+        assert r["switch_reach_last"] == reach[-1]
+        assert r["switch_shortfall"] == pytest.approx(min(1.0, ideal[-1]) - reach[-1])
+        assert r["switch_goal_met"] == int(r["switch_err_time_total"] <= GOAL_T_ERR
+                                           and r["switch_shortfall"] <= 1 - GOAL_REACH)
+        # the first segment starts from h = 0 and ends at the first communication point at or after
+        # the first switch: an exact torque reaches that time (x 1 N.m) over the envelope along it
+        t1 = math.ceil(round(float(r["steering.torque_cmd.t_switch[1]"]) / 0.01, 9)) * 0.01
+        d1 = [float(r[f"steering.torque_cmd.direction[1,{i}]"]) for i in (1, 2, 3)]
+        assert ideal[0] == pytest.approx(t1 / radial_extent(pyramid(1.0), d1), rel=1e-9)
+        assert reach[0] == pytest.approx(ideal[0], abs=0.01)          # no singularity in 1 s: the torque is delivered
+    assert {r["draw"] for r in rows} == {"0", "1"} and {r["law"] for r in rows} == {1, 8}
+    text, _ = write_report(out)
+    report = (out / "report.md").read_text()
+    assert "## Switching requests" in report and "### Paired comparisons of the switching goal" in report
+    assert "| 1 sr_inverse | 8 dsea | 2 |" in report
+    assert "switch_reach" not in text                                # scores are not grid settings
 
 
 def test_boolean_inputs_vary_by_grid_or_choice(fmu_dir, tmp_path):
@@ -856,7 +998,9 @@ def test_every_column_is_defined_once_with_its_thresholds(fmu_dir, tmp_path):
     from orchestrator.columns import (COLUMNS, LEADING_COLUMNS, OUTCOME_COLUMNS, RENAMED, SLEW_COLUMNS, VARIED,
                                       definitions, definitions_markdown)
     names = [c.name for c in COLUMNS]
-    assert len(set(names)) == len(names) == len(LEADING_COLUMNS) + 1 + len(SLEW_COLUMNS) + len(OUTCOME_COLUMNS)
+    from orchestrator.columns import SWITCH, SWITCH_DRAW
+    assert len(set(names)) == len(names) == (len(LEADING_COLUMNS) + 1 + len(SWITCH_DRAW) + len(SLEW_COLUMNS)
+                                             + len(OUTCOME_COLUMNS) + len(SWITCH))
     text = definitions()
     assert all("{" not in d and "}" not in d and u for u, d in text.values())
     assert "m_rel < 0.05" in text["n_encounters"][1] and "0.95" in text["t_reach_95"][1]

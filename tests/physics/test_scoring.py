@@ -155,3 +155,70 @@ def test_the_goals_error_budget_ends_where_the_run_reaches_95_percent():
     # a run that never gets there: its budget is the time before saturation, and it misses the goal
     s = score(t, np.zeros((301, 4)), req, out, 0.5 * h, ARR)
     assert s.t_reach is None and s.time_err_gt_to_reach == s.time_err_gt and not s.goal_met
+
+
+def _switching_run():
+    """A two-segment request scored by hand: 0.1 s steps, 0-3 s; segment 1 (points 0-9) asks for x, and
+    its gimbals go onto the saturated configuration (points 0-8) and stay there; segment 2 (points 10-30)
+    asks for 2 N.m along (0, 0.6, 0.8), and the gimbals come back to sigma = 0 (points 10-20).  Errors of
+    50 % at points 3, 9 (inside the saturation encounter), 10 (still inside it), 25 and 26."""
+    t = np.round(np.arange(31) * 0.1, 10)
+    sigma = np.vstack([_path(np.zeros(4), SATURATED, 9), np.tile(SATURATED, (1, 1)), _path(SATURATED, np.zeros(4), 11),
+                       np.zeros((10, 4))])
+    req = np.vstack([np.tile([1.0, 0.0, 0.0], (10, 1)), np.tile([0.0, 1.2, 1.6], (21, 1))])
+    out = req.copy()
+    out[[3, 9, 10, 25, 26]] *= 0.5
+    h = np.zeros((31, 3))
+    h[10] = [1.2, 0.4, 0.0]
+    h[30] = [0.2, 0.1, 0.9]
+    return t, sigma, req, out, h
+
+
+def test_a_switching_request_is_scored_per_segment():
+    from dataclasses import replace
+
+    from cmgphysics.scoring import request_segments, switching_score
+    t, sigma, req, out, h = _switching_run()
+    assert request_segments(req) == [(0, 9), (10, 30)]
+    s = score(t, sigma, req, out, h, ARR)
+    (enc,) = s.encounters                                  # the premise: one saturation encounter over 9 and 10
+    a, b = singular_runs(s.m_rel)[0]
+    assert enc.kind == "saturation" and 3 < a <= 9 and 10 <= b < 25
+    rho = lambda sub, r, offset: 2.0                         # noqa: E731  (an envelope 2 N.m.s out every way)
+    sw = switching_score(s, t, sigma, req, h, ARR, extent=rho)
+    one, two = sw.segments
+    assert (one.start, one.end, two.start, two.end) == (0.0, 1.0, 1.0, 3.0)
+    assert np.allclose(two.direction, [0.0, 0.6, 0.8])
+    # segment 1: point 3 counts, 9 is after the saturation encounter that starts in it; segment 2:
+    # point 10 is inside that encounter (begun in segment 1), 25 and 26 count
+    assert one.err_time == pytest.approx(0.1) and two.err_time == pytest.approx(0.2)
+    assert one.reach == pytest.approx(1.2 / 2.0)                              # h(1 s) . x / 2
+    assert one.ideal == pytest.approx(1.0 / 2.0)                              # (0 + x 1 s) . x / 2
+    assert two.reach == pytest.approx((0.1 * 0.6 + 0.9 * 0.8) / 2.0)          # 0.39
+    assert two.ideal == pytest.approx((0.4 * 0.6 + 2.0 * 2.0) / 2.0)          # (h(1 s) + 2 r 2 s) . r / 2 = 2.12
+    assert sw.err_time_total == pytest.approx(0.3) and sw.err_time_worst == pytest.approx(0.2)
+    assert sw.reach_last == two.reach and sw.shortfall == pytest.approx(1.0 - 0.39)
+    assert not sw.goal_met                                   # short of the envelope by 0.61
+    h[30] = 1.92 * np.array([0.0, 0.6, 0.8])                 # reach 0.96: 0.04 short, within 1 - GOAL_REACH
+    sw = switching_score(s, t, sigma, req, h, ARR, extent=rho)
+    assert sw.shortfall == pytest.approx(0.04) and sw.goal_met
+    # without the saturation encounter every point with 50 % error counts: 0.2 s in segment 1, 0.3 s in 2
+    clear = replace(s, m_rel=np.ones(31), encounters=[])
+    sw = switching_score(clear, t, sigma, req, h, ARR, extent=rho)
+    assert [x.err_time for x in sw.segments] == pytest.approx([0.2, 0.3])
+    assert sw.err_time_total == pytest.approx(0.5)
+    # 0.9 s over the budget: not met, whatever the reach
+    out[[11, 12, 13, 14]] *= 0.5
+    s = score(t, sigma, req, out, h, ARR)
+    sw = switching_score(replace(s, m_rel=np.ones(31), encounters=[]), t, sigma, req, h, ARR, extent=rho)
+    assert sw.err_time_total == pytest.approx(0.9) and sw.shortfall == pytest.approx(0.04) and not sw.goal_met
+
+
+def test_the_switching_reach_is_along_the_true_envelope_by_default():
+    from cmgphysics.scoring import switching_score
+    t, sigma, req, out, h = _switching_run()
+    s = score(t, sigma, req, out, h, ARR)
+    sw = switching_score(s, t, sigma, req, h, ARR)
+    r = np.array([0.0, 0.6, 0.8])
+    assert sw.segments[0].reach == pytest.approx(1.2 / radial_extent(ARR, [1.0, 0.0, 0.0]))
+    assert sw.reach_last == pytest.approx(h[30] @ r / radial_extent(ARR, r))
