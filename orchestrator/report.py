@@ -33,6 +33,12 @@ completed (settled within SETTLE_DEG by the stop time), the settling delay again
 the torque error and completion per momentum-ratio bin (RATIO_BINS; with its 95 % interval), the paired comparisons of
 completion, and the figure ``closed_loop.png`` (settling delay against the momentum ratio).
 
+A sweep of switching requests (distribution = "switching_unit_sphere"; docs/sweeps.md) gets a section
+*Switching requests*: per law the switching goal (switch_goal_met) with its interval, the time with
+more than 10 % torque error over the segments and in the worst one, the last segment's reach and
+shortfall, and the paired comparisons of the switching goal; the constant request's goal is empty for
+its runs, so the goal figures are not drawn.
+
 Figures (matplotlib, Agg): where runs are scored on the goal (open loop), ``goal.png`` (per law the
 fractions that met the goal and that were trapped at an internal singularity, with their intervals),
 ``error_time.png`` (the distribution of

@@ -24,6 +24,8 @@ A sweep file (TOML; see sweeps/*.toml) names a base scenario and what varies::
     "steering.C" = {distribution = "normal", mean = 1.0, std = 0.1}
     "steering.p" = {distribution = "choice", values = [1.0, 1.5, 2.0]}
     "cmg.gimbal_angle0" = {distribution = "zero_momentum"}   # random start of zero array momentum
+    "steering.torque_cmd" = {distribution = "switching_unit_sphere", segments = [2, 3], duration = 4.0,
+                             min_segment = 0.5}   # a unit request switching direction at random times
     "array.geometry" = {grid = ["pyramid4", "roof6"]}        # the array: each run on its FMUs (docs/arrays.md)
 
     [slews]                    # optional: closed-loop random slews (needs a Spacecraft and a CmgArray)
@@ -50,7 +52,10 @@ the scheduler, the number of workers, or which other variables vary.  ``zero_mom
 gimbal_angle0 only) draws row r from ``default_rng([seed, crc32(K), r])``: angles uniform in
 [-pi, pi), moved onto h(sigma) = 0 by Newton steps with the pseudoinverse
 (:func:`cmgphysics.kinematics.zero_momentum_angles`; a start where Newton fails is replaced by the
-next uniform draw of that row's stream).  The geometry is the base's: the CmgArray's h_wheel and
+next uniform draw of that row's stream).  ``switching_unit_sphere`` (a SteeringLaw's torque_cmd only)
+also draws row r from ``default_rng([seed, crc32(K), r])``: the number of segments, the switch times
+and the directions (:func:`orchestrator.run_list.switching_request`); the run's input is their
+piecewise-constant table, and its row has the switch_ scores (docs/sweeps.md, "A switching request").  The geometry is the base's: the CmgArray's h_wheel and
 skew_angle as the sweep's [parameters], else the scenario's, else the FMU's start values; they cannot
 vary in the same sweep.  The runs are
 ordered draw by draw (all grid points of draw 0, then of draw 1, ...) and

@@ -17,7 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from orchestrator.report import fraction_text, load_runs, mcnemar_exact
+from orchestrator.report import fraction_text, load_runs, mcnemar_exact, switching_goal
 
 #: the grid values that select a setting within a tuning sweep (read as numbers)
 SETTINGS = ("steering.sda_sv_min", "steering.dsea_d0", "steering.C", "steering.p", "steering.alpha0")
@@ -210,6 +210,17 @@ def main(argv=None) -> int:
         for b in (0, 1, 4, 7, 8):
             pair(f"tuned DSEA against {b}", tuned, s.runs(bench, law=b))
             pair(f"  on directions 100-999", later, [r for r in s.runs(bench, law=b) if r["draw"] >= 100])
+
+    print("Switching requests (benchmark_switching: the switching goal, docs/sweeps.md)")
+    switching = "benchmark_switching"
+    # the runs of draws 100-999: the predictive law may be tuned on the first 100 (issue 26)
+    later = lambda law: [r for r in s.runs(switching, law=law) if r["draw"] >= 100] or None  # noqa: E731
+    if s.runs(switching) is not None:
+        for law in (8, 9):
+            fraction(f"law {law}", s.runs(switching, law=law), switching_goal)
+            fraction(f"law {law}, draws 100-999", later(law), switching_goal)
+        pair("9 against 8", s.runs(switching, law=9), s.runs(switching, law=8), switching_goal)
+        pair("  on draws 100-999", later(9), later(8), switching_goal)
     return 0
 
 
