@@ -430,7 +430,6 @@ def _switching(sw: Sweep, sim, v: Variable):
         raise sw.error(f"{where}: {most} segments of at least min_segment = {min_segment:g} s do not fit in "
                        f"duration = {duration:g} s (max(segments) x min_segment must be <= duration)", v.key)
     s.update(duration=duration, min_segment=min_segment, start=start, max_segments=most)
-    v.spec["elements"] = v.names
     v.names = switch_draw_names(v.key, most)
 
 
