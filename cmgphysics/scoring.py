@@ -44,17 +44,18 @@ The thresholds are those of :mod:`cmgphysics.thresholds`.
   - reach_k = (h(e_k) . r_k) / rho(r_k): the momentum at the segment's end along its request over
     the largest momentum the array holds on that ray from the origin: the constant benchmark's
     reach, judged where the segment ends;
-  - ideal_k = ((h(a_k) + integral over the segment of the request dt) . r_k) / rho(r_k): the reach an
-    exact torque would have given from where the segment actually started (the integral as the
-    sum of request x step over the steps a_k..e_k).
+  - ideal_k = (h(a_k) . r_k + min(|request_k| (t(e_k) - t(a_k)), d_k)) / rho(r_k), d_k the envelope's
+    distance from h(a_k) along r_k (radial_extent of the set shifted by -h(a_k)): the reach an exact
+    torque would have given from where the segment actually started, stopped at the envelope (a
+    segment that starts off the ray meets the envelope short of rho(r_k) along it).
 
   Summaries: err_time_total = sum_k err_time_k (equal to time_err_gt when no saturation encounter
-  occurs), err_time_worst = max_k err_time_k, reach_last = reach_S and shortfall = min(1, ideal_S)
-  - reach_S (how far the last segment fell short of where an exact torque, stopped at the envelope,
-  would have left it).  **The switching goal**: err_time_total <= GOAL_T_ERR and shortfall <=
+  occurs), err_time_worst = max_k err_time_k, reach_last = reach_S and shortfall = ideal_S - reach_S
+  (how far the last segment fell short of where an exact torque, stopped at the envelope, would have
+  left it).  **The switching goal**: err_time_total <= GOAL_T_ERR and shortfall <=
   1 - GOAL_REACH: the benchmark's error budget over the whole request, and the run ends within
-  1 - GOAL_REACH of the envelope's extent of the exact-torque end along the last request (>=
-  GOAL_REACH of the envelope where that end lies beyond it, as in the constant goal).
+  1 - GOAL_REACH of the envelope's extent of the exact-torque end along the last request (for one
+  segment from the origin that saturates, reach >= GOAL_REACH: the constant goal's).
 """
 from __future__ import annotations
 
@@ -342,7 +343,7 @@ class Segment:
     direction: np.ndarray   #: the unit request r
     err_time: float         #: time with e > TORQUE_LOST on it, saturation cut off (module docstring), s
     reach: float            #: (h(end) . r) / rho(r)
-    ideal: float            #: ((h(start) + integral of the request) . r) / rho(r)
+    ideal: float            #: the reach of an exact torque from h(start), stopped at the envelope
 
 
 @dataclass(frozen=True)
@@ -366,7 +367,7 @@ class SwitchingScore:
     @property
     def shortfall(self) -> float:
         last = self.segments[-1]
-        return float(min(1.0, last.ideal) - last.reach)
+        return float(last.ideal - last.reach)
 
     @property
     def goal_met(self) -> bool:
@@ -412,10 +413,13 @@ def switching_score(sc: Score, t, sigma, requested, h, array: RotorArray, failed
         cut = min([first for first, _ in runs if a <= first <= b], default=b + 1)
         window = np.arange(a, cut)
         lost = window[~inside[window] & missed[window]]
-        r = requested[a] / np.linalg.norm(requested[a])
+        size = float(np.linalg.norm(requested[a]))
+        r = requested[a] / size
         sub, _, h_failed = working(array, sigma[e], masks[e])
         rho = extent(sub, r, h_failed)
-        impulse = np.sum(requested[a:e] * np.diff(t[a:e + 1])[:, None], axis=0)
+        start, _, start_failed = working(array, sigma[a], masks[a])
+        room = extent(start, r, start_failed - h[a])        # from h(a_k) to the envelope along r_k
+        travel = min(size * float(t[e] - t[a]), room)
         out.append(Segment(float(t[a]), float(t[e]), r, float(np.sum(dt[lost])),
-                           float(h[e] @ r / rho), float((h[a] + impulse) @ r / rho)))
+                           float(h[e] @ r / rho), float((h[a] @ r + travel) / rho)))
     return SwitchingScore(out)

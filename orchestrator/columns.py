@@ -159,16 +159,17 @@ SWITCH = (
            "last segment), r_k its unit request, rho(r_k) the envelope's distance from the origin along r_k "
            "(as for envelope_reached)"),
     Column("switch_reach_ideal[k]", "number", "1",
-           "the reach an exact torque would have given at that end from where the segment started: "
-           "((h(start) + the request x the segment's duration) . r_k) / rho(r_k)"),
+           "the reach an exact torque would have given at that end from where the segment started, stopped "
+           "at the envelope: (h(start) . r_k + min(\\|request\\| x the segment's duration, d_k)) / rho(r_k), d_k "
+           "the envelope's distance from h(start) along r_k"),
     Column("switch_err_time_total", "number", "s",
            "the sum of switch_err_time[k] over the segments (time_err_gt_10pct where no saturation "
            "encounter occurs)"),
     Column("switch_err_time_worst", "number", "s", "the largest switch_err_time[k]"),
     Column("switch_reach_last", "number", "1", "switch_reach of the last segment"),
     Column("switch_shortfall", "number", "1",
-           "min(1, switch_reach_ideal) - switch_reach of the last segment: how far short of the exact "
-           "torque's end (stopped at the envelope) the run ended, in envelope extents"),
+           "switch_reach_ideal - switch_reach of the last segment: how far short of the exact torque's end "
+           "(stopped at the envelope) the run ended, in envelope extents along the last request"),
     Column("switch_goal_met", "number", "1",
            "1 if switch_err_time_total <= {GOAL_T_ERR} s and switch_shortfall <= 1 - {GOAL_REACH} (the "
            "switching goal), else 0"),

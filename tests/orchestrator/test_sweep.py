@@ -302,7 +302,7 @@ step = 0.01
         assert all(r[f"switch_{c}[{k}]"] is None for c in ("err_time", "reach", "reach_ideal") for k in range(S + 1, 4))
         assert r["switch_err_time_total"] == pytest.approx(sum(err)) and r["switch_err_time_worst"] == max(err)
         assert r["switch_reach_last"] == reach[-1]
-        assert r["switch_shortfall"] == pytest.approx(min(1.0, ideal[-1]) - reach[-1])
+        assert r["switch_shortfall"] == pytest.approx(ideal[-1] - reach[-1])
         assert r["switch_goal_met"] == int(r["switch_err_time_total"] <= GOAL_T_ERR
                                            and r["switch_shortfall"] <= 1 - GOAL_REACH)
         # the first segment starts from h = 0 and ends at the first communication point at or after

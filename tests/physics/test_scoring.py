@@ -184,7 +184,10 @@ def test_a_switching_request_is_scored_per_segment():
     (enc,) = s.encounters                                  # the premise: one saturation encounter over 9 and 10
     a, b = singular_runs(s.m_rel)[0]
     assert enc.kind == "saturation" and 3 < a <= 9 and 10 <= b < 25
-    rho = lambda sub, r, offset: 2.0                         # noqa: E731  (an envelope 2 N.m.s out every way)
+    def rho(sub, r, offset):
+        """A ball of radius 2 N.m.s: from p = -offset along r, -p.r + sqrt((p.r)^2 - |p|^2 + 4)."""
+        p = -np.asarray(offset)
+        return -p @ r + np.sqrt((p @ r) ** 2 - p @ p + 4.0)
     sw = switching_score(s, t, sigma, req, h, ARR, extent=rho)
     one, two = sw.segments
     assert (one.start, one.end, two.start, two.end) == (0.0, 1.0, 1.0, 3.0)
@@ -193,13 +196,16 @@ def test_a_switching_request_is_scored_per_segment():
     # point 10 is inside that encounter (begun in segment 1), 25 and 26 count
     assert one.err_time == pytest.approx(0.1) and two.err_time == pytest.approx(0.2)
     assert one.reach == pytest.approx(1.2 / 2.0)                              # h(1 s) . x / 2
-    assert one.ideal == pytest.approx(1.0 / 2.0)                              # (0 + x 1 s) . x / 2
+    assert one.ideal == pytest.approx(1.0 / 2.0)              # (0 + min(1 N.m x 1 s, 2)) / 2: inside the ball
     assert two.reach == pytest.approx((0.1 * 0.6 + 0.9 * 0.8) / 2.0)          # 0.39
-    assert two.ideal == pytest.approx((0.4 * 0.6 + 2.0 * 2.0) / 2.0)          # (h(1 s) + 2 r 2 s) . r / 2 = 2.12
+    # from h(1 s) = (1.2, 0.4, 0), p.r = 0.24, |p|^2 = 1.6: the ball is d = -0.24 + sqrt(2.4576) away along r,
+    # less than the 2 N.m x 2 s asked for, so the exact torque stops there: (0.24 + d) / 2 = sqrt(2.4576) / 2
+    ideal = np.sqrt(2.4576) / 2.0
+    assert two.ideal == pytest.approx(ideal)
     assert sw.err_time_total == pytest.approx(0.3) and sw.err_time_worst == pytest.approx(0.2)
-    assert sw.reach_last == two.reach and sw.shortfall == pytest.approx(1.0 - 0.39)
-    assert not sw.goal_met                                   # short of the envelope by 0.61
-    h[30] = 1.92 * np.array([0.0, 0.6, 0.8])                 # reach 0.96: 0.04 short, within 1 - GOAL_REACH
+    assert sw.reach_last == two.reach and sw.shortfall == pytest.approx(ideal - 0.39)
+    assert not sw.goal_met                                   # 0.39 short
+    h[30] = 2.0 * (ideal - 0.04) * np.array([0.0, 0.6, 0.8])   # 0.04 short: within 1 - GOAL_REACH
     sw = switching_score(s, t, sigma, req, h, ARR, extent=rho)
     assert sw.shortfall == pytest.approx(0.04) and sw.goal_met
     # without the saturation encounter every point with 50 % error counts: 0.2 s in segment 1, 0.3 s in 2
