@@ -29,6 +29,33 @@ The thresholds are those of :mod:`cmgphysics.thresholds`.
   until 95 % of the envelope is reached; the approach to the envelope after it counts in the torque
   error until saturation (``time_err_gt``) only.  For a request that varies
   continuously (closed loop, more than MAX_REACH_DIRECTIONS directions) reach is not computed.
+* **A switching request** (:func:`switching_score`): a piecewise-constant request, split into its
+  segments k = 1..S, the maximal runs of consecutive points with the same request.  Segment k starts at
+  its first point a_k (where the request first appears) and ends at e_k = a_{k+1}, the first point of
+  the next segment (the momentum there is the one the request of segment k left; the last segment ends
+  at the run's last point); r_k is its unit request, rho(r_k) the envelope's distance from the origin
+  along r_k (radial_extent, as for reach).  Per segment:
+
+  - err_time_k = sum over the steps ending at the points j of segment k with e_j > TORQUE_LOST, j
+    before the first saturation encounter that starts in segment k and not inside a saturation
+    encounter (one that began in an earlier segment): each segment has its own saturation cut, so a
+    saturation reached in one segment excuses the rest of that segment, and the next one only until
+    the array leaves it (for the first segment, the constant request's time_err_gt);
+  - reach_k = (h(e_k) . r_k) / rho(r_k): the momentum at the segment's end along its request over
+    the largest momentum the array holds on that ray from the origin: the constant benchmark's
+    reach, judged where the segment ends;
+  - ideal_k = (h(a_k) . r_k + min(|request_k| (t(e_k) - t(a_k)), d_k)) / rho(r_k), d_k the envelope's
+    distance from h(a_k) along r_k (radial_extent of the set shifted by -h(a_k)): the reach an exact
+    torque would have given from where the segment actually started, stopped at the envelope (a
+    segment that starts off the ray meets the envelope short of rho(r_k) along it).
+
+  Summaries: err_time_total = sum_k err_time_k (equal to time_err_gt when no saturation encounter
+  occurs), err_time_worst = max_k err_time_k, reach_last = reach_S and shortfall = ideal_S - reach_S
+  (how far the last segment fell short of where an exact torque, stopped at the envelope, would have
+  left it).  **The switching goal**: err_time_total <= GOAL_T_ERR and shortfall <=
+  1 - GOAL_REACH: the benchmark's error budget over the whole request, and the run ends within
+  1 - GOAL_REACH of the envelope's extent of the exact-torque end along the last request (for one
+  segment from the origin that saturates, reach >= GOAL_REACH: the constant goal's).
 """
 from __future__ import annotations
 
@@ -305,3 +332,94 @@ def score(t, sigma, requested, delivered, h, array: RotorArray, failed=None, ext
                  float(np.sqrt(np.mean(ew ** 2))) if ew.size else None,
                  float(np.max(ew)) if ew.size else None, time_gt,
                  None if k_lost is None else float(t[k_lost]), reach, reached, t_reach, t)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One constant segment of a switching request (module docstring)."""
+
+    start: float            #: time of its first point, s
+    end: float              #: time of its end point (the next segment's first point, or the run's last), s
+    direction: np.ndarray   #: the unit request r
+    err_time: float         #: time with e > TORQUE_LOST on it, saturation cut off (module docstring), s
+    reach: float            #: (h(end) . r) / rho(r)
+    ideal: float            #: the reach of an exact torque from h(start), stopped at the envelope
+
+
+@dataclass(frozen=True)
+class SwitchingScore:
+    """The scores of a switching request (module docstring); times in s."""
+
+    segments: list[Segment]
+
+    @property
+    def err_time_total(self) -> float:
+        return float(sum(s.err_time for s in self.segments))
+
+    @property
+    def err_time_worst(self) -> float:
+        return float(max(s.err_time for s in self.segments))
+
+    @property
+    def reach_last(self) -> float:
+        return self.segments[-1].reach
+
+    @property
+    def shortfall(self) -> float:
+        last = self.segments[-1]
+        return float(last.ideal - last.reach)
+
+    @property
+    def goal_met(self) -> bool:
+        return meets_switching_goal(self.err_time_total, self.shortfall)
+
+
+def meets_switching_goal(err_time_total: float, shortfall: float) -> bool:
+    """The switching goal (module docstring): at most GOAL_T_ERR s with e > TORQUE_LOST over the segments,
+    and the last segment at most 1 - GOAL_REACH of the envelope short of its exact-torque end."""
+    return err_time_total <= GOAL_T_ERR and shortfall <= 1.0 - GOAL_REACH
+
+
+def request_segments(requested) -> list[tuple[int, int]]:
+    """(first, last) index of each segment of a piecewise-constant request: the maximal runs of equal
+    consecutive requests (to 1e-12 of the largest |request| element)."""
+    requested = np.asarray(requested, float)
+    scale = max(float(np.max(np.abs(requested))), 1e-300) if requested.size else 1.0
+    change = np.flatnonzero(np.any(np.abs(np.diff(requested, axis=0)) > 1e-12 * scale, axis=1))
+    starts = [0, *(change + 1).tolist()]
+    return list(zip(starts, [*change.tolist(), len(requested) - 1]))
+
+
+def saturation_runs(sc: Score) -> list[tuple[int, int]]:
+    """(first, last) index of each encounter classed saturation."""
+    return [ab for ab, enc in zip(singular_runs(sc.m_rel), sc.encounters) if enc.kind == "saturation"]
+
+
+def switching_score(sc: Score, t, sigma, requested, h, array: RotorArray, failed=None,
+                    extent=radial_extent) -> SwitchingScore:
+    """The scores of a piecewise-constant request (module docstring) from a run's Score and its arrays
+    (as for :func:`score`); ``extent`` as in :func:`envelope_reach`."""
+    t, sigma, h, requested = (np.asarray(x, float) for x in (t, sigma, h, requested))
+    masks = _masks(sigma, failed)
+    runs = saturation_runs(sc)
+    inside = np.zeros(len(t), bool)
+    for a, b in runs:
+        inside[a:b + 1] = True
+    missed = sc.torque_err > TORQUE_LOST                 # NaN (not judged) is not missed
+    dt = np.concatenate([[0.0], np.diff(t)])            # the step ending at each point
+    out = []
+    for a, b in request_segments(requested):
+        e = min(b + 1, len(t) - 1)                        # the segment's end point
+        cut = min([first for first, _ in runs if a <= first <= b], default=b + 1)
+        window = np.arange(a, cut)
+        lost = window[~inside[window] & missed[window]]
+        size = float(np.linalg.norm(requested[a]))
+        r = requested[a] / size
+        sub, _, h_failed = working(array, sigma[e], masks[e])
+        rho = extent(sub, r, h_failed)
+        start, _, start_failed = working(array, sigma[a], masks[a])
+        room = extent(start, r, start_failed - h[a])        # from h(a_k) to the envelope along r_k
+        travel = min(size * float(t[e] - t[a]), room)
+        out.append(Segment(float(t[a]), float(t[e]), r, float(np.sum(dt[lost])),
+                           float(h[e] @ r / rho), float((h[a] @ r + travel) / rho)))
+    return SwitchingScore(out)
