@@ -109,21 +109,22 @@ def in_process_compiled(kernels_library, step=STEP, stop=STOP):
     from fmus.spacecraft.spacecraft_fmu import Spacecraft
     from fmus.steering.steering_fmu import SteeringLaw
     from orchestrator.scenario import load_scenario
+    from orchestrator.wiring import Wiring
     scen = load_scenario(SCENARIO)
     os.environ["CMGSIM_KERNELS"] = str(kernels_library)
     try:
         slaves = {"cmg": CmgArray(instance_name="cmg"), "steering": SteeringLaw(instance_name="steering"),
                   "spacecraft": Spacecraft(instance_name="spacecraft")}
         vr = {(i, v.name): k for i, s in slaves.items() for k, v in s.vars.items()}
-        for key, value in scen.parameters.items():
-            inst, name = key.split(".", 1)
+        # the parameters as the master applies them, element by element: the scenario's [parameters] and
+        # what its [array] gives both the CmgArray and the SteeringLaw
+        for (inst, name), value in Wiring(scen, ROOT / "build" / "fmus").params.items():
             s = slaves[inst]
-            values = np.ravel(value).tolist()
-            names = [e for e, _ in s._vars_by_name[name].elements()]
-            setter = s.set_integer if s._vars_by_name[name].kind == "Integer" else s.set_real
-            setter([vr[(inst, n)] for n in names], [type(x)(x) for x in values])
+            setter = s.set_integer if s._vars_by_name[name.split("[")[0]].kind == "Integer" else s.set_real
+            setter([vr[(inst, name)]], [value])
         for s in slaves.values():
             s.setup_experiment(0.0)
+            s.enter_initialization_mode()     # the FMI state machine: exit below only from initialization mode
         links = []          # (destination, its input vrs, source, its output vrs), in the scenario's order
         for source, destination, _ in scen.connections:
             (si, so), (di, dn) = source.split(".", 1), destination.split(".", 1)
