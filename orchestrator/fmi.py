@@ -12,6 +12,7 @@ Instance names must therefore be unique among the instances alive at a time.
 from __future__ import annotations
 
 import atexit
+import functools
 import itertools
 import shutil
 import sys
@@ -112,6 +113,45 @@ def unzipped(path: Path | str) -> str:
 def _remove_unzipped():
     for d in _unzipped.values():
         shutil.rmtree(d, ignore_errors=True)
+
+
+def shipped_kernels(fmu: Path | str):
+    """The compiled kernels (fmus.kernels) the FMU of cmgsim's at ``fmu`` ships, loaded into this process
+    once per version of the file, or those ``CMGSIM_KERNELS`` names (the slaves' own rule,
+    fmus.kernels.library); None where the Python forms run: CMGSIM_KERNELS=python, not linux64, an FMU
+    without them (another tool's, or built without a C compiler) or with kernels laid out otherwise.
+    The monolithic reference's loops and result.csv's text (orchestrator.recorder) come from here."""
+    import os
+
+    from fmus import kernels
+    if os.environ.get(kernels.SWITCH, "").strip():     # python, or a library
+        return kernels.library()
+    if not kernels.compiled_platform():
+        return None
+    st = Path(fmu).stat()
+    return _kernels_in(str(fmu), st.st_size, st.st_mtime_ns)
+
+
+@functools.cache
+def _kernels_in(fmu: str, size: int, mtime: int):
+    """The kernels library inside an FMU (resources/<package>/cmgsim_kernels_linux64.so), loaded once per
+    version of the file (a library may be unlinked once loaded)."""
+    import os
+    import tempfile
+    import zipfile
+
+    from fmus import kernels
+    with zipfile.ZipFile(fmu) as z:
+        names = [n for n in z.namelist() if n.startswith("resources/") and n.endswith("/" + kernels.LIBRARY_NAME)]
+        if not names:
+            return None
+        data = z.read(names[0])
+    with tempfile.NamedTemporaryFile(prefix="cmgsim_kernels_", suffix=".so", delete=False) as f:
+        f.write(data)
+    try:
+        return kernels.load(f.name)
+    finally:
+        os.unlink(f.name)
 
 
 def _logger(component, instance_name, status, category, message):

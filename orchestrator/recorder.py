@@ -17,7 +17,10 @@ chooses (``writes``): the first, every interval after it and the last.
 """
 from __future__ import annotations
 
+import operator
 from fnmatch import fnmatchcase
+
+import numpy as np
 
 from .master import CoSimulation
 from .scenario import ScenarioError, rows_every
@@ -54,7 +57,8 @@ def chosen_columns(sim: CoSimulation, columns: list[str]) -> list[int]:
 
 class Recorder:
     """Rows of a CoSimulation: ``columns`` (every one) and, at each communication point, ``row()``;
-    result.csv's ``header`` (the chosen columns) and the points it holds (``writes``)."""
+    result.csv's ``header`` (the chosen columns), the points it holds (``writes``) and their text
+    (``text``, a RowText)."""
 
     def __init__(self, sim: CoSimulation):
         self.sim = sim
@@ -65,20 +69,13 @@ class Recorder:
         self.header = [self.columns[k] for k in self.recorded]
         self.every = rows_every(sim.scen)           #: communication steps from one row of result.csv to the next
         self._plan = self._row_plan()
-        src = self._plan[0]
-        #: the distinct values that result.csv's columns show, and where each column's is among them
-        self._shown = list(dict.fromkeys(src[k] for k in self.recorded))
-        at = {v: j for j, v in enumerate(self._shown)}
-        self._shown_at = [at[src[k]] for k in self.recorded]
+        self._pick = operator.itemgetter(*self._plan[0])     # a row's numbers from its distinct values
+        self.text = RowText(self.recorded, len(self.columns), self._plan[0], _row_kernels(sim))
 
     def writes(self, k: int, last: int) -> bool:
         """Whether communication point k of 0..last is a row of result.csv: the first, the last and every
         ``every``-th."""
         return k % self.every == 0 or k == last
-
-    def line(self, numbers: list[float]) -> str:
-        """The CSV line of a row given as numbers (all columns, as row() returns them)."""
-        return ",".join([repr(numbers[k]) for k in self.recorded]) + "\n"
 
     def _row_plan(self):
         """The distinct values of a row (time, the latest outputs, the constant and the varying input
@@ -107,21 +104,81 @@ class Recorder:
         offset["applied"] = offset["held"] + len(held)
         return [0] + [offset[kind] + i for kind, i in cols], consts, varying, held
 
-    def row(self, write: bool = True) -> tuple[list[float], str | None]:
-        """Now as a row: its numbers (in the order of ``columns``) and, if ``write``, its line of
-        result.csv (the ``header`` columns; None otherwise).
-
-        Each distinct value is formatted once (repr: an exact round trip): a connected input
-        repeats its source output, so formatting each output once and reusing the text
-        nearly halves the cost of the recorder, the largest part of the master.
-        """
+    def row(self) -> tuple[float, ...]:
+        """Now as a row: its numbers, in the order of ``columns`` (``text`` makes result.csv's lines)."""
         sim = self.sim
-        src, consts, varying, held = self._plan
+        _, consts, varying, held = self._plan
         t = float(sim.t)
-        values = [t, *sim.latest, *consts, *(float(sig.at(t)) for sig in varying),
-                  *(float(inst.sent[i]) for inst, i in held), *sim.stepped_with]
-        numbers = [values[k] for k in src]
-        if not write:
-            return numbers, None
-        text = [repr(values[k]) for k in self._shown]
-        return numbers, ",".join([text[j] for j in self._shown_at]) + "\n"
+        values = [t, *sim.latest, *consts, *[float(sig.at(t)) for sig in varying],
+                  *[float(inst.sent[i]) for inst, i in held], *sim.stepped_with]
+        return self._pick(values)
+
+
+def _row_kernels(sim: CoSimulation):
+    """The compiled kernels that format result.csv's numbers (kernels.c's cmgsim_format_rows) from the first
+    FMU of the run that ships them (orchestrator.fmi.shipped_kernels), or None."""
+    from .fmi import shipped_kernels
+    for inst in sim.instances.values():
+        try:
+            lib = shipped_kernels(inst.path)
+        except (OSError, ValueError):       # not a zip cmgsim can read: its FMU loading says why, elsewhere
+            lib = None
+        if lib is not None and hasattr(lib, "cmgsim_format_rows"):
+            return lib
+    return None
+
+
+class RowText:
+    """The lines of result.csv for rows of numbers: the ``recorded`` columns, each number as Python's repr
+    writes it (the shortest decimal that reads back as the same double: an exact round trip), comma
+    separated, one line per row.
+
+    Compiled where the run's FMUs ship cmgsim's kernels (kernels.c's cmgsim_format_rows, which writes
+    repr's text, tests/orchestrator/test_output.py): a batch of rows in one call, each value formatted
+    once and copied where it comes again (a constant input, a held input that was its source's output
+    the row before).  Else in Python, formatting each distinct value of a row once (``distinct``: the
+    position of each column's value among a row's distinct values; a connected input repeats its source
+    output).
+    """
+
+    def __init__(self, recorded: list[int], width: int, distinct: list[int], lib=None):
+        self.recorded, self.width, self.lib = recorded, width, lib
+        shown = list(dict.fromkeys(distinct[k] for k in recorded))
+        first = {}
+        for k in recorded:
+            first.setdefault(distinct[k], k)
+        self._shown = [first[v] for v in shown]          # a column that shows each distinct value
+        at = {v: j for j, v in enumerate(shown)}
+        self._shown_at = [at[distinct[k]] for k in recorded]
+        if lib is not None:
+            import ctypes
+            lib.cmgsim_format_rows.restype = ctypes.c_long
+            self._cache = ctypes.create_string_buffer(lib.cmgsim_format_setup())
+            self._chosen = (ctypes.c_long * len(recorded))(*recorded)
+            self._out = ctypes.create_string_buffer(0)
+
+    @property
+    def compiled(self) -> bool:
+        return self.lib is not None
+
+    def lines(self, rows) -> bytes:
+        """The lines of result.csv of rows of numbers (all columns, as Recorder.row gives them), as bytes."""
+        if self.lib is None:
+            shown, at = self._shown, self._shown_at
+            out = []
+            for row in rows:
+                text = [repr(row[k]) for k in shown]
+                out.append(",".join([text[j] for j in at]) + "\n")
+            return "".join(out).encode()
+        import ctypes
+        batch = np.array(rows, dtype=np.float64).reshape(len(rows), self.width)
+        n = len(batch)
+        need = n * len(self.recorded) * 25           # kernels.c: NUMBER_CHARS + 1 per number
+        if len(self._out) < need:
+            self._out = ctypes.create_string_buffer(need)
+        size = self.lib.cmgsim_format_rows(
+            batch.ctypes.data_as(ctypes.c_void_p), ctypes.c_long(n), ctypes.c_long(self.width), self._chosen,
+            ctypes.c_long(len(self.recorded)), self._out, ctypes.c_long(len(self._out)), self._cache)
+        if size < 0:
+            raise RuntimeError("cmgsim_format_rows: the output buffer is too small")
+        return ctypes.string_at(self._out, size)

@@ -6,11 +6,7 @@ geometry, law and spacecraft, so the mapping exists once.
 """
 from __future__ import annotations
 
-import functools
 import math
-import os
-import tempfile
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -145,37 +141,14 @@ def reference_step(step: float, dt: float | None, closed_loop: bool) -> float:
 
 def compiled_reference(fmu: Path):
     """The compiled loops of the reference (fmus.kernels.ReferenceKernels) from the kernels a built FMU
-    ships (or those ``CMGSIM_KERNELS`` names), loaded into this process; None where the Python loops run:
-    CMGSIM_KERNELS=python, not linux64, an FMU without them or with kernels laid out otherwise."""
+    ships (or those ``CMGSIM_KERNELS`` names; orchestrator.fmi.shipped_kernels), loaded into this process;
+    None where the Python loops run: CMGSIM_KERNELS=python, not linux64, an FMU without them or with
+    kernels laid out otherwise."""
     from fmus import kernels
-    if os.environ.get(kernels.SWITCH, "").strip():     # python, or a library: the slaves' own rule
-        lib = kernels.library()
-    else:
-        lib = _shipped_kernels(str(fmu), *_stamp(fmu)) if kernels.compiled_platform() else None
+
+    from .fmi import shipped_kernels
+    lib = shipped_kernels(fmu)
     return None if lib is None else kernels.ReferenceKernels(lib)
-
-
-def _stamp(path: Path) -> tuple:
-    st = path.stat()
-    return st.st_size, st.st_mtime_ns
-
-
-@functools.cache
-def _shipped_kernels(fmu: str, size: int, mtime: int):
-    """The kernels library inside an FMU (resources/<package>/cmgsim_kernels_linux64.so), loaded once per
-    version of the file (a library may be unlinked once loaded)."""
-    from fmus import kernels
-    with zipfile.ZipFile(fmu) as z:
-        names = [n for n in z.namelist() if n.startswith("resources/") and n.endswith("/" + kernels.LIBRARY_NAME)]
-        if not names:
-            return None
-        data = z.read(names[0])
-    with tempfile.NamedTemporaryFile(prefix="cmgsim_kernels_", suffix=".so", delete=False) as f:
-        f.write(data)
-    try:
-        return kernels.load(f.name)
-    finally:
-        os.unlink(f.name)
 
 
 def reference_run(sim, dt: float | None = None) -> tuple[Trajectory | None, str]:

@@ -194,34 +194,34 @@ def clear_run_files(out: Path):
 class _Rows:
     """result.csv rows, written whole lines at a time (a killed run never leaves half a row).
 
-    Rows are passed to the file in batches of ROWS_PER_WRITE, one write call each, and at
-    every checkpoint and at the end, so a kill loses at most the rows of one batch.  Every row
-    is kept as numbers (``numbers``), and, for a checkpointed run, in ``binary`` (CHECKPOINT_ROWS).
+    Rows are passed to the file in batches of ROWS_PER_WRITE, one write call each (their text made in one
+    call, recorder.RowText), and at every checkpoint and at the end, so a kill loses at most the rows of
+    one batch.  Every row is kept as numbers (``numbers``), and, for a checkpointed run, in ``binary``
+    (CHECKPOINT_ROWS).
     """
 
     ROWS_PER_WRITE = 50
 
-    def __init__(self, fh, numbers: list, binary=None):
-        self.fh, self.pending = fh, []
+    def __init__(self, fh, numbers: list, text, binary=None):
+        self.fh, self.text, self.pending = fh, text, []
         self.numbers = numbers          # each row also as numbers, appended as it is added
         self.binary, self.pending_binary = binary, []
         self.written = True             # whether the last row added is in result.csv
 
-    def add(self, row: tuple[list[float], str | None]):
-        """One row: its numbers and its line of result.csv, or None if the file leaves it out."""
-        numbers, line = row
+    def add(self, numbers, write: bool = True):
+        """One row, as numbers; ``write``: whether result.csv holds it."""
         self.numbers.append(numbers)
         if self.binary is not None:
             self.pending_binary.append(numbers)
-        self.written = line is not None
-        if line is not None:
-            self.pending.append(line.encode())
+        self.written = write
+        if write:
+            self.pending.append(numbers)
         if len(self.pending_binary) >= self.ROWS_PER_WRITE or len(self.pending) >= self.ROWS_PER_WRITE:
             self.flush()
 
     def flush(self):
         if self.pending:
-            self.fh.write(b"".join(self.pending))
+            self.fh.write(self.text.lines(self.pending))
             self.pending = []
         if self.pending_binary:
             self.binary.write(np.asarray(self.pending_binary, dtype="<f8").tobytes())
@@ -246,7 +246,8 @@ def _write_checkpoint(out: Path, plan: dict, sim: CoSimulation, k: int, csv_byte
 def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, warn, resume: dict | None) -> RunResult:
     """The run of ``plan`` in ``out`` (None: default_out_dir, once the set-up says which law runs)."""
     scen = sim.scen
-    points = communication_points(scen.start_time, scen.stop_time, scen.step)
+    # as floats: numpy scalars cost more per step, for the same doubles
+    points = communication_points(scen.start_time, scen.stop_time, scen.step).tolist()
     every = plan.get("checkpoint_every")
     progress = progress or (lambda stage, done, total: None)
     warn = warn or (lambda text: None)
@@ -271,7 +272,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
         last = len(points) - 1
         with open(work / "result.csv", "r+b", buffering=0) as fh, \
                 _binary_rows(work, every, resume, len(rec.columns)) as (binary, before):
-            rows = _Rows(fh, numbers, binary)
+            rows = _Rows(fh, numbers, rec.text, binary)
             try:
                 if resume is None:
                     fh.seek(0, os.SEEK_END)
@@ -295,10 +296,10 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
                         sim.step(points[k] - points[k - 1])
                     except SimulationError:
                         if not rows.written:        # result.csv ends with the last point computed
-                            rows.pending.append(rec.line(numbers[-1]).encode())
+                            rows.pending.append(numbers[-1])
                         raise
                     sim.t = points[k]
-                    rows.add(rec.row(rec.writes(k, last)))
+                    rows.add(rec.row(), rec.writes(k, last))
                     progress("steps", k, len(points) - 1)
                     if every and points[k] >= next_ck - 1e-9 * scen.step:
                         _write_checkpoint(work, plan, sim, k, rows.tell(), time.perf_counter() - t_wall)

@@ -1512,3 +1512,378 @@ void cmgsim_kernels_layout(long *sizes, long count)
     for (long i = 0; i < count; i++)
         sizes[i] = i < (long)(sizeof(mine) / sizeof(mine[0])) ? mine[i] : -1;
 }
+
+/* ================================================================== result.csv's numbers (orchestrator)
+ *
+ * Not a slave's kernel: the text of result.csv's rows, which the orchestrator's recorder formats with
+ * these when the run's FMUs ship them (orchestrator/recorder.py; Python's repr otherwise).  Each number
+ * is written as Python's repr writes it: the shortest decimal that reads back as the same double (the
+ * closest such one when several are as short), in repr's layout (fixed for decimal exponents -4 to 15
+ * with ".0" on an integer, else d.ddde+XX; "inf", "-inf", "nan", "-0.0").  Digits come from glibc's
+ * correctly rounded printf and are checked by its correctly rounded strtod, in a form no locale changes:
+ * tests/orchestrator/test_output.py holds the text to repr's.  Kept apart from the kernels above, at the
+ * end of the file, so that it merges with their changes.
+ */
+#include <float.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* the longest text of a double: -1.2345678901234567e-308 */
+#define NUMBER_CHARS 24
+#define NUMBER_CACHE 1024
+
+/* the text of the numbers formatted last, by their bits (direct mapped): a value met again (a constant
+ * input, a held input that was its source's output a row before) is copied, not formatted again */
+typedef struct {
+    uint64_t bits[NUMBER_CACHE];
+    unsigned char len[NUMBER_CACHE];          /* 0: empty */
+    char text[NUMBER_CACHE][NUMBER_CHARS];
+} NumberCache;
+
+
+/* the significant digits of |x| (finite, nonzero) rounded to p <= 17 of them, with the decimal exponent
+ * of the first; trailing zeros stripped; returns how many digits */
+static int decimal_digits(double x, int p, char *digits, int *exponent)
+{
+    char buf[40];
+    snprintf(buf, sizeof buf, "%.*e", p - 1, fabs(x));       /* d.ddd...e+XX */
+    int n = 0;
+    const char *s = buf;
+    for (; *s && *s != 'e'; s++)
+        if (*s >= '0' && *s <= '9')           /* whatever the locale's decimal point */
+            digits[n++] = *s;
+    *exponent = atoi(s + 1);
+    while (n > 1 && digits[n - 1] == '0')
+        n--;
+    return n;
+}
+
+/* digits (n of them, exponent e) rounded half up to p < n places, as decimal_digits gives them; returns
+ * how many digits, or 0 where this rounding may differ from the rounding of x itself (a tail of exactly
+ * 5 or 50 after the 17 digits of a rounded x: decimal_digits decides) */
+static int rounded_digits(const char *from, int n, int e, int p, char *digits, int *exponent)
+{
+    if (n <= p) {
+        memcpy(digits, from, (size_t)n);
+        *exponent = e;
+        return n;
+    }
+    /* from holds 17 digits at most; the tail beyond p, against half a unit of the p-th */
+    int tail_first = from[p] - '0';
+    int rest_zero = 1;
+    for (int i = p + 1; i < n; i++)
+        if (from[i] != '0')
+            rest_zero = 0;
+    if (tail_first == 5 && rest_zero)
+        return 0;
+    memcpy(digits, from, (size_t)p);
+    int k = p;
+    if (tail_first >= 5) {                     /* round up, carrying */
+        int i = p - 1;
+        while (i >= 0 && digits[i] == '9')
+            digits[i--] = '0';
+        if (i < 0) {
+            digits[0] = '1';
+            for (int j = 1; j < p; j++)
+                digits[j] = '0';
+            e++;
+        } else {
+            digits[i]++;
+        }
+    }
+    while (k > 1 && digits[k - 1] == '0')
+        k--;
+    *exponent = e;
+    return k;
+}
+
+/* "e" and the exponent e, with its sign always and two digits at least (repr's), or as few as it
+ * takes (min_digits 1); returns its length */
+static int exponent_text(int e, int min_digits, char *out)
+{
+    int k = 0;
+    out[k++] = 'e';
+    out[k++] = e < 0 ? '-' : '+';
+    unsigned u = (unsigned)(e < 0 ? -e : e);
+    char rev[8];
+    int n = 0;
+    do {
+        rev[n++] = (char)('0' + u % 10);
+        u /= 10;
+    } while (u);
+    while (n < min_digits)
+        rev[n++] = '0';
+    while (n)
+        out[k++] = rev[--n];
+    return k;
+}
+
+/* digits and exponent of x as text in repr's layout; returns its length */
+static int layout(int negative, const char *digits, int n, int e, char *out)
+{
+    int k = 0;
+    if (negative)
+        out[k++] = '-';
+    if (e >= -4 && e < 16) {
+        if (e >= 0) {
+            for (int i = 0; i <= e; i++)
+                out[k++] = i < n ? digits[i] : '0';
+            out[k++] = '.';
+            if (n > e + 1)
+                for (int i = e + 1; i < n; i++)
+                    out[k++] = digits[i];
+            else
+                out[k++] = '0';
+        } else {
+            out[k++] = '0';
+            out[k++] = '.';
+            for (int i = 0; i < -e - 1; i++)
+                out[k++] = '0';
+            for (int i = 0; i < n; i++)
+                out[k++] = digits[i];
+        }
+    } else {
+        out[k++] = digits[0];
+        if (n > 1) {
+            out[k++] = '.';
+            for (int i = 1; i < n; i++)
+                out[k++] = digits[i];
+        }
+        k += exponent_text(e, 2, out + k);
+    }
+    return k;
+}
+
+/* whether digits (n, exponent e) read back as x (of sign negative); the text given to strtod has no
+ * decimal point, so that the locale cannot change how it reads */
+static int reads_back(int negative, const char *digits, int n, int e, double x)
+{
+    char buf[48];
+    int k = 0;
+    if (negative)
+        buf[k++] = '-';
+    memcpy(buf + k, digits, (size_t)n);
+    k += n;
+    k += exponent_text(e - (n - 1), 1, buf + k);
+    buf[k] = '\0';
+    return strtod(buf, NULL) == x;
+}
+
+/* x as repr writes it, into out (NUMBER_CHARS at least); returns its length: printf's digits, strtod's
+ * check (number_text's path where its quicker one cannot decide) */
+static int exact_number_text(double x, char *out)
+{
+    if (isnan(x)) {
+        memcpy(out, "nan", 3);
+        return 3;
+    }
+    int negative = signbit(x) != 0;
+    if (isinf(x)) {
+        memcpy(out, negative ? "-inf" : "inf", negative ? 4 : 3);
+        return negative ? 4 : 3;
+    }
+    if (x == 0.0) {
+        memcpy(out, negative ? "-0.0" : "0.0", negative ? 4 : 3);
+        return negative ? 4 : 3;
+    }
+    char d17[20], d[20];
+    int e17, e;
+    if (fabs(x) < DBL_MIN) {        /* subnormal: fewer bits, so fewer digits may do; every length tried */
+        for (int p = 1; p < 17; p++) {
+            int n = decimal_digits(x, p, d, &e);
+            if (reads_back(negative, d, n, e, x))
+                return layout(negative, d, n, e, out);
+        }
+    }
+    int n17 = decimal_digits(x, 17, d17, &e17);
+    /* the shortest of 15, 16 and 17 digits that reads back: any decimal of at most 15 digits that reads
+     * back is x rounded to 15 (so it is the shortest, its zeros stripped), one of 16 the closest such
+     * (x rounded to 16; only next to a power of two, whose lower neighbour is nearer, may the one above
+     * it read back instead), and x rounded to 17 always reads back */
+    for (int p = 15; p <= 16; p++) {
+        int n = rounded_digits(d17, n17, e17, p, d, &e);
+        if (n == 0)
+            n = decimal_digits(x, p, d, &e);
+        if (reads_back(negative, d, n, e, x))
+            return layout(negative, d, n, e, out);
+    }
+    {   /* a power of two: the 16 digits above x rounded to 16 may read back although those do not */
+        int ex;
+        double m = frexp(fabs(x), &ex);
+        if (m == 0.5) {
+            char up[20];
+            int eu;
+            int n = decimal_digits(x, 16, up, &eu);
+            /* pad to 16 digits and add one unit of the 16th */
+            for (int i = n; i < 16; i++)
+                up[i] = '0';
+            int i = 15;
+            while (i >= 0 && up[i] == '9')
+                up[i--] = '0';
+            if (i < 0) {
+                up[0] = '1';
+                eu++;
+            } else {
+                up[i]++;
+            }
+            int nu = 16;
+            while (nu > 1 && up[nu - 1] == '0')
+                nu--;
+            if (reads_back(negative, up, nu, eu, x))
+                return layout(negative, up, nu, eu, out);
+        }
+    }
+    return layout(negative, d17, n17, e17, out);
+}
+
+/* 10^k in long double (x87's 64-bit significand), k = -POW10_LOW ..., each read by strtold, so correctly
+ * rounded: a relative error of 2^-64 at most */
+#define POW10_LOW 360
+#define POW10_COUNT 720
+static long double pow10_table[POW10_COUNT];
+static int pow10_ready = 0;
+
+/* prepares the tables (once; call before formatting from more than one thread) and returns the size of a
+ * NumberCache, the block cmgsim_format_rows is given */
+long cmgsim_format_setup(void)
+{
+    if (!pow10_ready) {
+        for (int k = 0; k < POW10_COUNT; k++) {
+            char text[16];
+            snprintf(text, sizeof text, "1e%d", k - POW10_LOW);
+            pow10_table[k] = strtold(text, NULL);
+        }
+        pow10_ready = 1;
+    }
+    return (long)sizeof(NumberCache);
+}
+
+/* the decimal digits of d (no trailing zeros; d > 0) into digits; returns how many */
+static int integer_digits(uint64_t d, char *digits)
+{
+    char rev[24];
+    int n = 0;
+    while (d % 10 == 0)
+        d /= 10;
+    while (d) {
+        rev[n++] = (char)('0' + d % 10);
+        d /= 10;
+    }
+    for (int i = 0; i < n; i++)
+        digits[i] = rev[n - 1 - i];
+    return n;
+}
+
+/* how decided a quantity is: DECIDED_BY units (of the 17th digit) from any boundary.  |x| 10^(16 - e) in
+ * long double is within 2^-63 (relative) of the truth, 0.011 units at most: 0.03 is a margin for that
+ * and for the roundings of the few operations after it */
+#define DECIDED_BY 0.03L
+
+/* digits of |x| rounded to p = 15, 16 or 17 from u = |x| 10^(16 - e) (17 - p digits to drop): 1 and the
+ * rounded integer in *d, or 0 where u is too close to the midpoint to tell */
+static int rounded_at(long double u, int drop, uint64_t *d)
+{
+    long double scale = drop == 2 ? 100.0L : drop == 1 ? 10.0L : 1.0L;
+    long double v = u / scale;
+    uint64_t f = (uint64_t)v;
+    long double frac = v - (long double)f;
+    if (fabsl(frac - 0.5L) * scale < DECIDED_BY)
+        return 0;
+    *d = f + (frac > 0.5L);
+    return 1;
+}
+
+/* x as repr writes it (see exact_number_text) into out; returns its length.  Quickly, for a normal x: with
+ * u = |x| 10^(16 - e) in long double, x rounded to 15, 16, 17 digits and whether it reads back (is
+ * within half x's spacing of x, that spacing also scaled) are decided with a margin for u's error, and
+ * exact_number_text decides what that margin leaves open (a few numbers in a hundred) */
+static int number_text(double x, char *out)
+{
+    double ax = fabs(x);
+    if (!(ax >= DBL_MIN && ax <= DBL_MAX) || !pow10_ready)
+        return exact_number_text(x, out);
+    int E;
+    frexp(ax, &E);                                   /* ax = f 2^E, f in [0.5, 1) */
+    int e = (int)floor((E - 1) * 0.30102999566398120);      /* log10(ax), or one less */
+    long double u = (long double)ax * pow10_table[16 - e + POW10_LOW];
+    if (u >= 1e17L) {
+        e++;
+        u = (long double)ax * pow10_table[16 - e + POW10_LOW];
+    }
+    if (u < 1e16L)
+        return exact_number_text(x, out);
+    /* half the spacing of the doubles around x, in u's units: above x, and below (half that at a power
+     * of two); x's significand even: a decimal on the boundary reads back as x */
+    long double half = ldexpl(pow10_table[16 - e + POW10_LOW], E - 54);
+    uint64_t bits;
+    memcpy(&bits, &x, sizeof bits);
+    int power_of_two = (bits & 0xFFFFFFFFFFFFFull) == 0, even = (bits & 1) == 0;
+    long double below = power_of_two ? half / 2 : half;
+    char digits[24];
+    for (int drop = 2; drop >= 1; drop--) {
+        uint64_t d;
+        if (!rounded_at(u, drop, &d))
+            return exact_number_text(x, out);
+        long double scale = drop == 2 ? 100.0L : 10.0L;
+        long double delta = (long double)d * scale - u;    /* the candidate less x, in u's units */
+        long double bound = delta < 0 ? below : half;
+        long double distance = fabsl(delta);
+        if (fabsl(distance - bound) < DECIDED_BY)
+            return exact_number_text(x, out);
+        if (distance < bound || (distance == bound && even)) {
+            int ee = e;
+            uint64_t top = drop == 2 ? 1000000000000000ull : 10000000000000000ull;
+            if (d >= top) {                          /* 99..9.5 rounded up: one digit more, in front */
+                d /= 10;
+                ee++;
+            }
+            int n = integer_digits(d, digits);
+            return layout(x < 0, digits, n, ee, out);
+        }
+        if (power_of_two)          /* the decimal above may read back where the nearest does not */
+            return exact_number_text(x, out);
+    }
+    uint64_t d;
+    if (!rounded_at(u, 0, &d))
+        return exact_number_text(x, out);
+    if (d >= 100000000000000000ull) {
+        d /= 10;
+        e++;
+    }
+    return layout(x < 0, digits, integer_digits(d, digits), e, out);
+}
+
+/* rows (nrows x ncols, row-major) as lines of result.csv: the columns listed (nchosen of them), comma
+ * separated, each line ending in a newline, into out (capacity bytes: nrows x (nchosen x
+ * (NUMBER_CHARS + 1)) always suffices).  cache: a zeroed block of cmgsim_format_setup() bytes, kept
+ * from call to call.  Returns the bytes written, or -1 (nothing usable) if capacity is short. */
+long cmgsim_format_rows(const double *rows, long nrows, long ncols, const long *chosen, long nchosen,
+                        char *out, long capacity, NumberCache *cache)
+{
+    if (capacity < nrows * nchosen * (NUMBER_CHARS + 1))
+        return -1;
+    long k = 0;
+    for (long r = 0; r < nrows; r++) {
+        const double *row = rows + r * ncols;
+        for (long j = 0; j < nchosen; j++) {
+            double x = row[chosen[j]];
+            uint64_t bits;
+            memcpy(&bits, &x, sizeof bits);
+            size_t slot = (size_t)((bits ^ (bits >> 29) ^ (bits >> 43)) * 0x9E3779B97F4A7C15ull >> 54) % NUMBER_CACHE;
+            int len;
+            if (cache->len[slot] && cache->bits[slot] == bits) {
+                len = cache->len[slot];
+            } else {
+                len = number_text(x, cache->text[slot]);
+                cache->bits[slot] = bits;
+                cache->len[slot] = (unsigned char)len;
+            }
+            memcpy(out + k, cache->text[slot], (size_t)len);
+            k += len;
+            out[k++] = j + 1 < nchosen ? ',' : '\n';
+        }
+    }
+    return k;
+}

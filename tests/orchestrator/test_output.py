@@ -1,6 +1,7 @@
 """What result.csv holds ([output] interval and variables, --output-interval, --variables) and what the
 command line sets (--set of an unconnected input), issue 15."""
 import json
+import math
 import re
 from pathlib import Path
 
@@ -146,3 +147,64 @@ def test_the_sizes_the_command_line_page_gives_for_result_csv_are_those_of_the_r
         digits = len(mb.split(".")[1])
         assert (len(body), len(header), round((out / "result.csv").stat().st_size / 1e6, digits)) == \
             (int(rows), int(cols), float(mb))
+
+
+def _powers_and_neighbours():
+    """Every power of two, a double's neighbours of each, and decimals next to the midpoints where a
+    rounding to 15, 16 or 17 digits is closest to a tie (numbers a quick path could get wrong)."""
+    import random
+    powers = [math.ldexp(1.0, k) for k in range(-1074, 1024)]
+    out = powers + [float(np.nextafter(p, 0.0)) for p in powers] + [float(np.nextafter(p, np.inf)) for p in powers[:-1]]
+    rng = random.Random(28)
+    for _ in range(20000):
+        k, digits = rng.randint(-300, 300), str(rng.randint(10 ** 15, 10 ** 16 - 1))
+        out += [float(f"{digits[0]}.{digits[1:]}5e{k}"), float(f"{digits[0]}.{digits[1:-1]}5e{k}")]
+        short = float(f"{digits[0]}.{digits[1:8]}e{k}")
+        out += [short, float(np.nextafter(short, np.inf)), float(np.nextafter(short, -np.inf))]
+    return out
+
+
+def test_compiled_text_of_numbers_is_repr(fmu_paths, monkeypatch):
+    """result.csv's numbers as the kernels a built FMU ships write them (kernels.c's cmgsim_format_rows,
+    what a run on cmgsim's FMUs writes) are Python's repr of each: the shortest decimal that reads back
+    as the same double.  Over special values, every power of two and its neighbours, numbers next to
+    rounding ties, and random bit patterns of every exponent, signs both ways."""
+    from orchestrator.fmi import shipped_kernels
+    from orchestrator.recorder import RowText
+    monkeypatch.delenv("CMGSIM_KERNELS", raising=False)
+    lib = shipped_kernels(fmu_paths["CmgArray"])
+    assert lib is not None and hasattr(lib, "cmgsim_format_rows")
+    bits = np.random.default_rng(28).integers(0, 2 ** 64, size=200_000, dtype=np.uint64)
+    values = [0.0, -0.0, np.inf, -np.inf, np.nan, -np.nan, 0.1, 1 / 3, 1e15, 1e16, 1e-4, 1e-5, 5e-324,
+              2.2250738585072014e-308, 1.7976931348623157e308, 9007199254740993.0]
+    values += _powers_and_neighbours() + bits.view(np.float64).tolist()
+    values += [-x for x in values]
+    width = 3             # three columns a row, the middle one left out of the file, as a column not chosen
+    padded = values + [0.0] * (-len(values) % 2)
+    rows = [(padded[i], 12345.678, padded[i + 1]) for i in range(0, len(padded), 2)]
+    text = RowText([0, 2], width, [0, 1, 2], lib)
+    assert text.compiled
+    for start in range(0, len(rows), 5000):       # in batches, as a run passes them, with the same cache
+        batch = rows[start:start + 5000]
+        lines = text.lines(batch).decode().splitlines()
+        assert lines == [f"{a!r},{b!r}" for a, _, b in batch]
+        for line, (a, _, b) in zip(lines, batch):
+            for s, x in zip(line.split(","), (a, b)):
+                back = float(s)        # an exact round trip: the same double, its sign, NaN as NaN
+                if math.isnan(x):
+                    assert math.isnan(back)
+                else:
+                    assert back == x and math.copysign(1, back) == math.copysign(1, x)
+
+
+def test_runs_on_cmgsims_fmus_write_the_compiled_text(fmu_dir, monkeypatch):
+    """A run's recorder formats with the kernels its FMUs ship (so the tests of result.csv's text above
+    check the compiled form), and with repr when CMGSIM_KERNELS=python chooses the Python forms
+    (tests/fmus/test_kernels.py compares the two runs' result.csv byte for byte)."""
+    from orchestrator.master import CoSimulation
+    from orchestrator.recorder import Recorder
+    from orchestrator.scenario import load_scenario
+    monkeypatch.delenv("CMGSIM_KERNELS", raising=False)
+    assert Recorder(CoSimulation(load_scenario(SCEN / "rest_to_rest.toml"), fmu_dir)).text.compiled
+    monkeypatch.setenv("CMGSIM_KERNELS", "python")
+    assert not Recorder(CoSimulation(load_scenario(SCEN / "rest_to_rest.toml"), fmu_dir)).text.compiled
