@@ -378,8 +378,10 @@ def main():
     print(f"FMI calls over 200 steps, ours / null: Jacobi {calls['jacobi', fmu_dir]} / {calls['jacobi', null_dir]}, "
           f"Gauss-Seidel {calls['gauss-seidel', fmu_dir]} / {calls['gauss-seidel', null_dir]}")
     print(f"goals: b/f = {tb / tf:.2f} (<= 1.5)   b'/f' Gauss-Seidel = {tg / tfg:.2f} (<= 2)   "
-          f"`cmgsim run` real-time factor {STOP / tr:.0f} Jacobi (>= 100), {STOP / trg:.0f} Gauss-Seidel (>= 60)   "
-          f"(a) real-time factor {STOP / ta:.0f}, (a') {STOP / tac:.0f} (>= 1000)   b/c = {tb / tc:.2f} (<= 1)")
+          f"`cmgsim run` real-time factor {STOP / tr:.0f} Jacobi, {STOP / trg:.0f} Gauss-Seidel   "
+          f"(a) real-time factor {STOP / ta:.0f}, (a') {STOP / tac:.0f}   b/c = {tb / tc:.2f} (<= 1)")
+    print(f"goals (issue 28): all of `cmgsim run` / its stepping: Jacobi {tr / tb:.2f} (<= 1.5), "
+          f"Gauss-Seidel {trg / tg:.2f} (<= 1.5)")
     print(f"(a) and (b) agree to {agree:.1e} in gimbal angles and attitude (the recorded run to "
           f"{float(np.max(np.abs(xr - xb))):.1e}); Ecos q[1] at {STOP:g} s differs from (b) by "
           f"{abs(q1c - xb[-1, 4]):.1e}")
