@@ -384,7 +384,8 @@ def write_summary(out: Path, summary: dict):
 
 
 def _read_rows(path: Path) -> list[list[float]]:
-    """The rows of result.csv as numbers (they are written with repr, so they round-trip exactly)."""
+    """The rows of result.csv as numbers (they are written as repr writes them, recorder.RowText, so they
+    round-trip exactly)."""
     with open(path) as fh:
         lines = fh.read().splitlines()[1:]
     return [[float(x) for x in line.split(",")] for line in lines if line]
