@@ -169,8 +169,23 @@ CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
 CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
 
 
-def instantiate(path: Path | str, instance_name: str, md=None, logging_on: bool = True):
-    """An instantiated FMU2Slave and the list its log messages (status, text) are filed in."""
+#: instances kept for reuse (keep), each reset by fmi2Reset, so in the state of a fresh instantiation:
+#: {(the FMU file's _file_key, instance name, logging_on): FMU2Slave}
+_kept: dict[tuple, object] = {}
+
+
+def instantiate(path: Path | str, instance_name: str, md=None, logging_on: bool = True, reuse: bool = False):
+    """An instantiated FMU2Slave and the list its log messages (status, text) are filed in.
+
+    ``reuse``: an instance of this FMU file (and version) and name that :func:`keep` kept, if there is one,
+    in place of a new one: it was reset (fmi2Reset), so it is in the state of a fresh instantiation, and
+    the FMU's loading and fmi2Instantiate are saved (a sweep's worker runs thousands of runs)."""
+    if reuse:
+        fmu = _kept.pop((_file_key(path), instance_name, logging_on), None)
+        if fmu is not None:
+            log = _logs[instance_name] = []
+            _first_error.pop(instance_name, None)
+            return fmu, log
     path = str(path)
     md = md or read_model_description(path)
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped(path),
@@ -188,6 +203,39 @@ def instantiate(path: Path | str, instance_name: str, md=None, logging_on: bool 
         seen = set()
         sys.path[:] = [p for p in sys.path if not (p in seen or seen.add(p))]
     return fmu, log
+
+
+def keep(path: Path | str, instance_name: str, fmu, logging_on: bool = True) -> bool:
+    """Reset an instance the caller is done with (fmi2Reset) and keep it for the next
+    ``instantiate(path, instance_name, reuse=True)``; False, and nothing kept, if one is kept for that
+    file and name already or the reset fails: the caller then frees it.  A kept instance stays alive
+    under its name until it is taken or the process exits (instance names are unique among the live
+    instances: module docstring)."""
+    key = (_file_key(path), instance_name, logging_on)
+    if key in _kept:
+        return False
+    try:
+        fmu.reset()
+    except Exception:       # noqa: BLE001 -- fmpy's FMICallException, or a broken instance: not kept
+        return False
+    _kept[key] = fmu
+    return True
+
+
+def kept() -> dict:
+    """{(file key, instance name, logging_on): FMU2Slave} of the instances kept now (a copy)."""
+    return dict(_kept)
+
+
+@atexit.register
+def free_kept():
+    """Free every kept instance (at exit, before the unzipped FMUs go)."""
+    while _kept:
+        _, fmu = _kept.popitem()
+        try:
+            fmu.freeInstance()
+        except Exception:   # noqa: BLE001 -- freeing at exit: nothing to report it to
+            pass
 
 
 def messages(instance_name: str) -> list[tuple[int, str]]:

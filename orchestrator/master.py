@@ -39,8 +39,12 @@ TYPES = ("Real", "Integer", "Boolean")
 class CoSimulation(Wiring):
     """A wired set of FMU instances for one scenario, run through FMI."""
 
-    def __init__(self, scen: Scenario, fmu_dir: Path, overrides: list[tuple[str, object]] = ()):
+    def __init__(self, scen: Scenario, fmu_dir: Path, overrides: list[tuple[str, object]] = (),
+                 reuse: bool = False):
         super().__init__(scen, fmu_dir, overrides)
+        #: whether setup takes instances kept by an earlier CoSimulation of the same FMU files and instance
+        #: names, and close keeps them, reset (orchestrator.fmi.keep): a sweep's runs in one worker
+        self.reuse = reuse
         #: Gauss-Seidel: the connected inputs whose value over the step that ended now is kept as
         #: well (the recorder's columns applied:<instance.input>)
         self.applied_inputs = [] if scen.master == "jacobi" else [
@@ -153,7 +157,8 @@ class CoSimulation(Wiring):
         from .fmi import instantiate
         self.t = self.scen.start_time
         for inst in self.instances.values():
-            inst.fmu, inst.log = self._call(inst, "instantiate", instantiate, inst.path, inst.name, inst.md)
+            inst.fmu, inst.log = self._call(inst, "instantiate", instantiate, inst.path, inst.name, inst.md, True,
+                                            self.reuse)
             inst.forget_inputs()
             with self._refusals():
                 self._call(inst, "setupExperiment", inst.fmu.setupExperiment, None, self.scen.start_time,
@@ -291,7 +296,9 @@ class CoSimulation(Wiring):
             inst.forget_inputs()
 
     def close(self):
-        from .fmi import release
+        """Terminate and free the instances; with ``reuse``, keep those that terminated normally, reset,
+        for the next CoSimulation (an instance that failed is freed)."""
+        from .fmi import keep, release
         self._ops.clear()       # they call into the instances freed below
         self._plans.clear()
         for inst in self.instances.values():
@@ -299,12 +306,14 @@ class CoSimulation(Wiring):
             if inst.fmu is not None:
                 try:
                     inst.fmu.terminate()
+                    ended = True
                 except Exception:
-                    pass
-                try:
-                    inst.fmu.freeInstance()
-                except Exception:
-                    pass
+                    ended = False
+                if not (ended and self.reuse and keep(inst.path, inst.name, inst.fmu)):
+                    try:
+                        inst.fmu.freeInstance()
+                    except Exception:
+                        pass
                 inst.fmu = None
 
 

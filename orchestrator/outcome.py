@@ -24,6 +24,8 @@ _ONE_AT_A_TIME = threading.Lock()
 
 def run_one(spec: dict, files: dict, stop=None, tmp_root=None) -> dict:
     """One run of a sweep: co-simulate in a temporary folder (deleted afterwards) and return its row.
+    The run's FMU instances are those the process's last run kept, reset (run_scenario's
+    ``reuse_instances``), and are kept for its next.
 
     ``files``: {digest: path} of the files the spec names by digest (its scenario and the FMU of each
     instance; :mod:`orchestrator.content`).  ``tmp_root``: the folder to make the temporary one in
@@ -47,7 +49,7 @@ def _run_one(spec: dict, files: dict, stop, tmp_root) -> dict:
         res = run_scenario(files[spec["scenario"]], spec["overrides"], out_dir=Path(tmp) / "run", step=spec["step"],
                            master=spec["master"], fmu_dir=tmp, fmus=fmus, figures=False, compare_reference=False,
                            stop_time=spec["stop_time"], inputs=spec["inputs"], stop=stop, rebuild=False,
-                           rows_in_file=False)
+                           rows_in_file=False, reuse_instances=True)
         row.update(outcome(res.columns, res.data, res.summary, res.score))
         ideal = spec["values"].get("slew.ideal_settling_time")
         if ideal is not None and row["settling_time"] is not None:

@@ -37,7 +37,7 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
                  inputs: dict | None = None, checkpoint_every: float | None = None,
                  rebuild: bool = True, stop=None, output_interval: float | None = None,
                  variables: list[str] | None = None, fmus: dict[str, str] | None = None,
-                 rows_in_file: bool = True, warn=None) -> RunResult:
+                 rows_in_file: bool = True, warn=None, reuse_instances: bool = False) -> RunResult:
     """Co-simulate a scenario file; see `cmgsim run --help`.
 
     ``overrides``: (instance.variable, value) settings on top of the scenario's: a parameter's value,
@@ -51,7 +51,10 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     a missing one is a ScenarioError naming it);
     ``fmus``: {instance: absolute .fmu path} replacing the scenario's [fmus] entries;
     ``rows_in_file``: False writes only the first and last rows to result.csv (a sweep's run, whose rows
-    are read from the RunResult and whose folder is removed: formatting the others is wasted).
+    are read from the RunResult and whose folder is removed: formatting the others is wasted);
+    ``reuse_instances``: set up on the FMU instances an earlier run of this process kept, reset by
+    fmi2Reset (a fresh instance's state), and keep them for the next (CoSimulation's ``reuse``: a sweep's
+    runs in one worker).
 
     Reports and stops through callbacks (the caller presents and decides; the run installs no signal
     handler):
@@ -87,7 +90,7 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
                 missing_and_stale(fmu_dir, [spec.model for spec in FMUS] + list(models))):
             progress("building", 0, 1)      # (a file is refused by ensure_fmus, naming it)
         fmu_dir = ensure_fmus(Path(fmu_dir), models)
-    sim = CoSimulation(scen, Path(fmu_dir), list(overrides))
+    sim = CoSimulation(scen, Path(fmu_dir), list(overrides), reuse=reuse_instances)
     plan = {"scenario": str(Path(path).resolve()), "overrides": list(overrides), "step": scen.step,
             "master": scen.master, "stop_time": scen.stop_time, "inputs": inputs or {},
             "fmu_dir": str(Path(fmu_dir).resolve()), "fmus": dict(fmus or {}), "checkpoint_every": checkpoint_every,

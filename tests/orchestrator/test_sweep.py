@@ -20,6 +20,7 @@ from cmgphysics.scoring import settling_time
 from cmgphysics.thresholds import INTERNAL_FRACTION
 from orchestrator.outcome import run_one
 from orchestrator.run_list import load_sweep
+from orchestrator.run import run_scenario
 from orchestrator.runs_csv import read_rows
 from orchestrator.sweep import run_sweep
 from orchestrator.sweep_file import SweepError
@@ -1015,7 +1016,6 @@ def test_outcome_after_a_failure_uses_the_working_gimbals_envelope(fmu_dir, tmp_
     (test_reliability): the support value there must be that of the three working gimbals shifted by
     the failed one's momentum, checked here against a brute-force maximum over their angles."""
     from orchestrator.results import column
-    from orchestrator.run import run_scenario
     from orchestrator.outcome import outcome
     sig = {"time": [0.0, 5.0], "values": [[False] * 4, [True, False, False, False]]}
     res = run_scenario(ROOT / "scenarios" / "cmg_failure.toml", [], tmp_path / "run", fmu_dir=fmu_dir,
@@ -1062,3 +1062,53 @@ def test_report_groups_a_tuning_sweep_by_its_grid_setting(tmp_path):
     write_report(tmp_path)
     assert (tmp_path / "goal.png").stat().st_size > 0 and (tmp_path / "error_time.png").stat().st_size > 0
     assert "| 4 scaled_null_motion (C = 2.0) | 1.000 (5/5; 0.566-1.000) |" in (tmp_path / "report.md").read_text()
+
+
+SLEW = ROOT / "scenarios" / "closed_loop_singular_slew.toml"      # DSEA (law 8), closed loop
+
+
+def test_a_reset_instance_runs_as_a_fresh_one_rows_checkpoints_and_dsea_memory(fmu_dir, tmp_path):
+    """A sweep's worker runs on instances its last run kept, reset by fmi2Reset (run_one:
+    run_scenario(reuse_instances=True)).  A DSEA slew on instances that ran another (other DSEA settings,
+    another spacecraft) gives exactly what it gives on fresh instances: every row, result.csv, and at a
+    checkpoint the FMUs' serialized states (DSEA's memory among the SteeringLaw's), the master's values
+    and the rows kept beside it."""
+    import json
+
+    from orchestrator import fmi
+    from orchestrator.run import Interrupted
+    other = [("steering.dsea_d0", 2.0), ("steering.sda_sv_min", 0.1), ("spacecraft.k", 3.0)]
+
+    def run(name, overrides, reuse, stop=None):
+        return run_scenario(SLEW, overrides, tmp_path / name, fmu_dir=fmu_dir, figures=False,
+                            compare_reference=False, stop_time=3.0, checkpoint_every=0.5, stop=stop,
+                            reuse_instances=reuse)
+
+    def checkpointed(name, reuse):
+        calls = iter(range(10 ** 6))
+        with pytest.raises(Interrupted):
+            run(name, [], reuse, stop=lambda: "a test's stop" if next(calls) >= 230 else None)
+        work = tmp_path / name / "unfinished"
+        ck = json.loads((work / "checkpoint.json").read_text())
+        ck.pop("wall_time_s")
+        return ck, (work / "result.csv").read_bytes(), (work / "checkpoint_rows.f64").read_bytes()
+
+    fmi.free_kept()
+    run("dirty", other, True)
+    used = {key: id(fmu) for key, fmu in fmi.kept().items()}
+    assert {name for _, name, _ in used} == {"spacecraft", "steering", "cmg"}
+    reused_ck = checkpointed("reused_ck", True)
+    assert {key: id(fmu) for key, fmu in fmi.kept().items()} == used       # the same instances, kept again
+    run("dirty_again", other, True)
+    reused = run("reused", [], True)
+    assert {key: id(fmu) for key, fmu in fmi.kept().items()} == used
+    fmi.free_kept()
+    fresh_ck = checkpointed("fresh_ck", False)
+    fresh = run("fresh", [], False)
+    assert fmi.kept() == {}
+    assert reused_ck[0]["index"] == 230 and reused_ck == fresh_ck
+    assert np.array_equal(reused.data, fresh.data, equal_nan=True) and len(fresh.data) == 301
+    assert (reused.out_dir / "result.csv").read_bytes() == (fresh.out_dir / "result.csv").read_bytes()
+    same = lambda s: {k: v for k, v in s.items() if k not in ("wall_time_s", "figures")}   # noqa: E731
+    assert same(reused.summary) == same(fresh.summary)
+    assert not np.array_equal(run("dirty_fresh", other, False).data, fresh.data)   # the dirtying run differs
