@@ -7,6 +7,7 @@ under "Outcome of a run".
 """
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
 import tempfile
@@ -23,12 +24,12 @@ _ONE_AT_A_TIME = threading.Lock()
 
 
 def run_one(spec: dict, files: dict, stop=None, tmp_root=None) -> dict:
-    """One run of a sweep: co-simulate in a temporary folder (deleted afterwards) and return its row.
-    The run's FMU instances are those the process's last run kept, reset (run_scenario's
-    ``reuse_instances``), and are kept for its next.
+    """One run of a sweep: co-simulate in this process's folder of runs (its files replace the last
+    run's there; the folder is removed at exit) and return its row.  The run's FMU instances are those
+    the process's last run kept, reset (run_scenario's ``reuse_instances``), and are kept for its next.
 
     ``files``: {digest: path} of the files the spec names by digest (its scenario and the FMU of each
-    instance; :mod:`orchestrator.content`).  ``tmp_root``: the folder to make the temporary one in
+    instance; :mod:`orchestrator.content`).  ``tmp_root``: the folder to make the folder of runs in
     (the local pool's scratch folder, which the sweep removes at its end; else the system's).
     Never raises for a failing run: its outcome is ``failed: <message>``.  ``stop``: as for
     run_scenario, polled between steps; a stopped run raises run.Interrupted (not a finished run, no row).
@@ -37,19 +38,40 @@ def run_one(spec: dict, files: dict, stop=None, tmp_root=None) -> dict:
         return _run_one(spec, files, stop, tmp_root)
 
 
+#: {the folder asked for (None: the system's temporary one): the folder of this process's runs in it}
+_folders: dict = {}
+
+
+def _run_folder(tmp_root) -> str:
+    """The folder this process's runs write in (each run's files replace the last's), made once in
+    tmp_root (else the system's temporary folder) and removed at exit."""
+    root = tmp_root if tmp_root and os.path.isdir(tmp_root) else None
+    folder = _folders.get(root)
+    if folder is None or not os.path.isdir(folder):
+        folder = _folders[root] = tempfile.mkdtemp(prefix="cmgsim-run-", dir=root)
+    return folder
+
+
+@atexit.register
+def _remove_run_folders():
+    for folder in _folders.values():
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def _run_one(spec: dict, files: dict, stop, tmp_root) -> dict:
     from .run import Interrupted, run_scenario
     row = _blank_row(spec)
     t0 = time.perf_counter()
     fmus = {inst: str(files[h]) for inst, h in spec["fmus"].items()}
-    tmp = tempfile.mkdtemp(prefix="cmgsim-run-", dir=tmp_root if tmp_root and os.path.isdir(tmp_root) else None)
+    tmp = _run_folder(tmp_root)
     try:
         # every instance is given its FMU file (the sweep's snapshot as it is: never rebuilt under the
-        # runs), so no FMU is looked for in fmu_dir, the run's own empty folder
+        # runs), so no FMU is looked for in fmu_dir, the process's folder of runs; the run's files stay in
+        # its unfinished/ folder until the next run empties it (publish_files=False)
         res = run_scenario(files[spec["scenario"]], spec["overrides"], out_dir=Path(tmp) / "run", step=spec["step"],
                            master=spec["master"], fmu_dir=tmp, fmus=fmus, figures=False, compare_reference=False,
                            stop_time=spec["stop_time"], inputs=spec["inputs"], stop=stop, rebuild=False,
-                           rows_in_file=False, reuse_instances=True)
+                           rows_in_file=False, reuse_instances=True, publish_files=False)
         row.update(outcome(res.columns, res.data, res.summary, res.score))
         ideal = spec["values"].get("slew.ideal_settling_time")
         if ideal is not None and row["settling_time"] is not None:
@@ -58,8 +80,6 @@ def _run_one(spec: dict, files: dict, stop, tmp_root) -> dict:
         raise
     except Exception as exc:     # a failed run is a row
         row = failed_row(spec, " ".join(str(exc).split()) or type(exc).__name__)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     row["wall_time_s"] = round(time.perf_counter() - t0, 4)
     return row
 

@@ -37,7 +37,8 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
                  inputs: dict | None = None, checkpoint_every: float | None = None,
                  rebuild: bool = True, stop=None, output_interval: float | None = None,
                  variables: list[str] | None = None, fmus: dict[str, str] | None = None,
-                 rows_in_file: bool = True, warn=None, reuse_instances: bool = False) -> RunResult:
+                 rows_in_file: bool = True, warn=None, reuse_instances: bool = False,
+                 publish_files: bool = True) -> RunResult:
     """Co-simulate a scenario file; see `cmgsim run --help`.
 
     ``overrides``: (instance.variable, value) settings on top of the scenario's: a parameter's value,
@@ -54,7 +55,10 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     are read from the RunResult and whose folder is removed: formatting the others is wasted);
     ``reuse_instances``: set up on the FMU instances an earlier run of this process kept, reset by
     fmi2Reset (a fresh instance's state), and keep them for the next (CoSimulation's ``reuse``: a sweep's
-    runs in one worker).
+    runs in one worker);
+    ``publish_files``: False leaves a finished run's files in out_dir/unfinished/ (RunResult.out_dir),
+    for a caller that reads only the RunResult and runs again in the same folder (a sweep's worker):
+    no folder is then made or removed per run.
 
     Reports and stops through callbacks (the caller presents and decides; the run installs no signal
     handler):
@@ -95,7 +99,8 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
             "master": scen.master, "stop_time": scen.stop_time, "inputs": inputs or {},
             "fmu_dir": str(Path(fmu_dir).resolve()), "fmus": dict(fmus or {}), "checkpoint_every": checkpoint_every,
             "figures": figures, "compare_reference": compare_reference,
-            "output_interval": output_interval, "variables": variables, "rows_in_file": rows_in_file}
+            "output_interval": output_interval, "variables": variables, "rows_in_file": rows_in_file,
+            "publish_files": publish_files}
     return _execute(sim, None if out_dir is None else Path(out_dir), plan, progress, stop, warn, resume=None)
 
 
@@ -160,10 +165,18 @@ def _line(values) -> bytes:
 
 def start_folder(out: Path) -> Path:
     """The folder a new run in out writes in until it is done (out/UNFINISHED), made empty: an earlier
-    unfinished run's files there go."""
+    unfinished run's files there go (the folder itself stays: removing a folder can cost milliseconds
+    on a disk mounted with online discard, and a sweep's worker starts thousands of runs in one)."""
     work = out / UNFINISHED
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir(parents=True)
+    if work.is_dir() and not work.is_symlink():
+        for p in work.iterdir():
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+    else:
+        work.unlink(missing_ok=True)
+        work.mkdir(parents=True)
     return work
 
 
@@ -345,7 +358,8 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
     if failure is not None:
         failure.folder = work
         raise failure
-    result.out_dir, result.replaced = out, publish(work, out)
+    if plan.get("publish_files", True):
+        result.out_dir, result.replaced = out, publish(work, out)
     return result
 
 
