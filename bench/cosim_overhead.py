@@ -16,7 +16,8 @@
     That is what a user of pythonfmu cannot avoid, the limit (b) is measured against.
 
 Per-step figures time the stepping loop alone: (a) its loop, (b) and (f) CoSimulation.step, (c)
-Ecos's step call, each after the set-up and initialization.  (a) and (b) compute the same numbers (checked
+Ecos's step call, each after the set-up and initialization; (b), (b') and the two whole runs take turns,
+so that their ratios (issue 28's goals) are side by side.  (a) and (b) compute the same numbers (checked
 here), so b/a is the price of FMI plus pythonfmu.  The calibration line times a fixed pure-Python
 loop, so that runs on a loaded machine can be compared.  Each way is timed `REPEATS` times; the
 median is reported.  Run: .venv/bin/python bench/cosim_overhead.py [--quick]
@@ -44,7 +45,7 @@ from orchestrator.results import column  # noqa: E402
 from orchestrator.run import run_scenario  # noqa: E402
 
 SCENARIO = ROOT / "scenarios" / "rest_to_rest.toml"
-STEP, STOP, REPEATS = 0.01, 60.0, 3
+STEP, STOP, REPEATS = 0.01, 60.0, 5
 if "--quick" in sys.argv:
     STOP, REPEATS = 5.0, 1
 MAX_SUBSTEP = 0.005          # the Spacecraft FMU's internal RK4 step bound
@@ -331,6 +332,16 @@ def timed(fn, *args):
     return statistics.median(w for w, _ in runs), runs[-1][1]
 
 
+def interleaved(*ways):
+    """[(median seconds, result of the last run)] of REPEATS runs of each way, (fn, *args) returning
+    (seconds, result), the ways taking turns."""
+    runs = [[] for _ in ways]
+    for _ in range(REPEATS):
+        for done, (fn, *args) in zip(runs, ways):
+            done.append(fn(*args))
+    return [(statistics.median(w for w, _ in done), done[-1][1]) for done in runs]
+
+
 def calibration() -> float:
     """ms for a fixed pure-Python loop (min of 5): how fast this machine runs Python right now."""
     def spin():
@@ -353,12 +364,12 @@ def main():
         ssp = export_ssp(Wiring(load_scenario(SCENARIO), fmu_dir), Path(tmp) / "r2r.ssp")
         ta, xa = timed(in_process)
         tac, xac = timed(in_process_compiled, shipped_kernels(fmu_dir / "CmgArray.fmu", Path(tmp) / "kernels.so"))
-        tb, xb = timed(master_loop, "jacobi", fmu_dir)
+        # (b), (b') and the two whole runs take turns, so that the machine's drift falls on all four
+        (tb, xb), (tg, _), (tr, xr), (trg, _) = interleaved(
+            (master_loop, "jacobi", fmu_dir), (master_loop, "gauss-seidel", fmu_dir),
+            (through_run, "jacobi", fmu_dir, Path(tmp) / "b"), (through_run, "gauss-seidel", fmu_dir, Path(tmp) / "bg"))
         tf, _ = timed(master_loop, "jacobi", null_dir)
-        tg, _ = timed(master_loop, "gauss-seidel", fmu_dir)
         tfg, _ = timed(master_loop, "gauss-seidel", null_dir)
-        tr, xr = timed(through_run, "jacobi", fmu_dir, Path(tmp) / "b")
-        trg, _ = timed(through_run, "gauss-seidel", fmu_dir, Path(tmp) / "bg")
         tc, q1c = timed(in_ecos, ssp)
         calls = {(m, d): sum(fmi_calls(m, d).values()) for m in ("jacobi", "gauss-seidel") for d in (fmu_dir, null_dir)}
     cal1 = calibration()
