@@ -56,8 +56,9 @@ vary in the same sweep.  The runs are
 ordered draw by draw (all grid points of draw 0, then of draw 1, ...) and
 ``run_id = draw * (number of grid points) + grid index``.
 
-Each run is one call of :func:`orchestrator.outcome.run_one` (a co-simulation with its own FMU
-instances in a temporary folder, removed afterwards) in a worker process: a local
+Each run is one call of :func:`orchestrator.outcome.run_one` (a co-simulation on FMU instances that
+the worker's last run kept, reset by fmi2Reset, so as fresh ones, in a folder the worker's runs share
+and its exit removes) in a worker process: a local
 process pool (default: one worker per core) or, with ``scheduler``, an existing Dask
 distributed cluster.  A run's spec names the scenario and the FMUs by content (their sha256,
 :mod:`orchestrator.content`), so a Dask worker needs only cmgsim installed and no disk shared
@@ -127,8 +128,8 @@ class SweepResult:
 def _worker_main(conn, files: dict, scratch: str | None):
     """A worker process: run the specs that arrive on conn, one at a time, and send back each row.
 
-    ``files``: {digest: path} of the sweep's files on this disk; ``scratch``: the folder for the runs'
-    temporary folders."""
+    ``files``: {digest: path} of the sweep's files on this disk; ``scratch``: the folder for the worker's
+    folder of runs."""
     # one worker per core: BLAS threads inside a worker would only compete with the other workers
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
@@ -198,7 +199,7 @@ def _run_pool(specs: list[dict], workers: int, emit, files: dict, scratch: str):
     """Run specs in `workers` worker processes (spawned), one run each at a time; emit(row) as each ends.
 
     The workers share this disk: they find the files the specs name by digest at ``files``, {digest:
-    path}, and make the runs' temporary folders in ``scratch``.
+    path}, and make their folders of runs in ``scratch``.
 
     A run whose worker dies (a crash inside an FMU, or killed) is run once more in a fresh worker;
     if that one dies too, the run becomes a failed row, unless a fresh worker cannot even answer a
@@ -441,7 +442,7 @@ def run_sweep(sweep_path, out_dir=None, workers: int | None = None, scheduler=No
     todo = [s for s in run_specs(sw, content) if s["run_id"] not in done]
     if limit is not None:
         todo = todo[:max(limit, 0)]
-    # the local pool's runs make their temporary folders in here, so that one left by a killed worker
+    # the local pool's workers make their folders of runs in here, so that one left by a killed worker
     # goes too (a Dask worker uses its own disk)
     scratch = tempfile.mkdtemp(prefix="cmgsim-sweep-") if scheduler is None else None
     writer = RowWriter(csv_path, sw.columns)
