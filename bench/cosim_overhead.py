@@ -16,7 +16,8 @@
     That is what a user of pythonfmu cannot avoid, the limit (b) is measured against.
 
 Per-step figures time the stepping loop alone: (a) its loop, (b) and (f) CoSimulation.step, (c)
-Ecos's step call, each after the set-up and initialization.  (a) and (b) compute the same numbers (checked
+Ecos's step call, each after the set-up and initialization; (b), (b') and the two whole runs take turns,
+so that their ratios (issue 28's goals) are side by side.  (a) and (b) compute the same numbers (checked
 here), so b/a is the price of FMI plus pythonfmu.  The calibration line times a fixed pure-Python
 loop, so that runs on a loaded machine can be compared.  Each way is timed `REPEATS` times; the
 median is reported.  Run: .venv/bin/python bench/cosim_overhead.py [--quick]
@@ -44,7 +45,7 @@ from orchestrator.results import column  # noqa: E402
 from orchestrator.run import run_scenario  # noqa: E402
 
 SCENARIO = ROOT / "scenarios" / "rest_to_rest.toml"
-STEP, STOP, REPEATS = 0.01, 60.0, 3
+STEP, STOP, REPEATS = 0.01, 60.0, 5
 if "--quick" in sys.argv:
     STOP, REPEATS = 5.0, 1
 MAX_SUBSTEP = 0.005          # the Spacecraft FMU's internal RK4 step bound
@@ -109,21 +110,22 @@ def in_process_compiled(kernels_library, step=STEP, stop=STOP):
     from fmus.spacecraft.spacecraft_fmu import Spacecraft
     from fmus.steering.steering_fmu import SteeringLaw
     from orchestrator.scenario import load_scenario
+    from orchestrator.wiring import Wiring
     scen = load_scenario(SCENARIO)
     os.environ["CMGSIM_KERNELS"] = str(kernels_library)
     try:
         slaves = {"cmg": CmgArray(instance_name="cmg"), "steering": SteeringLaw(instance_name="steering"),
                   "spacecraft": Spacecraft(instance_name="spacecraft")}
         vr = {(i, v.name): k for i, s in slaves.items() for k, v in s.vars.items()}
-        for key, value in scen.parameters.items():
-            inst, name = key.split(".", 1)
+        # the parameters as the master applies them, element by element: the scenario's [parameters] and
+        # what its [array] gives both the CmgArray and the SteeringLaw
+        for (inst, name), value in Wiring(scen, ROOT / "build" / "fmus").params.items():
             s = slaves[inst]
-            values = np.ravel(value).tolist()
-            names = [e for e, _ in s._vars_by_name[name].elements()]
-            setter = s.set_integer if s._vars_by_name[name].kind == "Integer" else s.set_real
-            setter([vr[(inst, n)] for n in names], [type(x)(x) for x in values])
+            setter = s.set_integer if s._vars_by_name[name.split("[")[0]].kind == "Integer" else s.set_real
+            setter([vr[(inst, name)]], [value])
         for s in slaves.values():
             s.setup_experiment(0.0)
+            s.enter_initialization_mode()     # the FMI state machine: exit below only from initialization mode
         links = []          # (destination, its input vrs, source, its output vrs), in the scenario's order
         for source, destination, _ in scen.connections:
             (si, so), (di, dn) = source.split(".", 1), destination.split(".", 1)
@@ -330,6 +332,16 @@ def timed(fn, *args):
     return statistics.median(w for w, _ in runs), runs[-1][1]
 
 
+def interleaved(*ways):
+    """[(median seconds, result of the last run)] of REPEATS runs of each way, (fn, *args) returning
+    (seconds, result), the ways taking turns."""
+    runs = [[] for _ in ways]
+    for _ in range(REPEATS):
+        for done, (fn, *args) in zip(runs, ways):
+            done.append(fn(*args))
+    return [(statistics.median(w for w, _ in done), done[-1][1]) for done in runs]
+
+
 def calibration() -> float:
     """ms for a fixed pure-Python loop (min of 5): how fast this machine runs Python right now."""
     def spin():
@@ -352,12 +364,12 @@ def main():
         ssp = export_ssp(Wiring(load_scenario(SCENARIO), fmu_dir), Path(tmp) / "r2r.ssp")
         ta, xa = timed(in_process)
         tac, xac = timed(in_process_compiled, shipped_kernels(fmu_dir / "CmgArray.fmu", Path(tmp) / "kernels.so"))
-        tb, xb = timed(master_loop, "jacobi", fmu_dir)
+        # (b), (b') and the two whole runs take turns, so that the machine's drift falls on all four
+        (tb, xb), (tg, _), (tr, xr), (trg, _) = interleaved(
+            (master_loop, "jacobi", fmu_dir), (master_loop, "gauss-seidel", fmu_dir),
+            (through_run, "jacobi", fmu_dir, Path(tmp) / "b"), (through_run, "gauss-seidel", fmu_dir, Path(tmp) / "bg"))
         tf, _ = timed(master_loop, "jacobi", null_dir)
-        tg, _ = timed(master_loop, "gauss-seidel", fmu_dir)
         tfg, _ = timed(master_loop, "gauss-seidel", null_dir)
-        tr, xr = timed(through_run, "jacobi", fmu_dir, Path(tmp) / "b")
-        trg, _ = timed(through_run, "gauss-seidel", fmu_dir, Path(tmp) / "bg")
         tc, q1c = timed(in_ecos, ssp)
         calls = {(m, d): sum(fmi_calls(m, d).values()) for m in ("jacobi", "gauss-seidel") for d in (fmu_dir, null_dir)}
     cal1 = calibration()
@@ -377,8 +389,10 @@ def main():
     print(f"FMI calls over 200 steps, ours / null: Jacobi {calls['jacobi', fmu_dir]} / {calls['jacobi', null_dir]}, "
           f"Gauss-Seidel {calls['gauss-seidel', fmu_dir]} / {calls['gauss-seidel', null_dir]}")
     print(f"goals: b/f = {tb / tf:.2f} (<= 1.5)   b'/f' Gauss-Seidel = {tg / tfg:.2f} (<= 2)   "
-          f"`cmgsim run` real-time factor {STOP / tr:.0f} Jacobi (>= 100), {STOP / trg:.0f} Gauss-Seidel (>= 60)   "
-          f"(a) real-time factor {STOP / ta:.0f}, (a') {STOP / tac:.0f} (>= 1000)   b/c = {tb / tc:.2f} (<= 1)")
+          f"`cmgsim run` real-time factor {STOP / tr:.0f} Jacobi, {STOP / trg:.0f} Gauss-Seidel   "
+          f"(a) real-time factor {STOP / ta:.0f}, (a') {STOP / tac:.0f}   b/c = {tb / tc:.2f} (<= 1)")
+    print(f"goals (issue 28): all of `cmgsim run` / its stepping: Jacobi {tr / tb:.2f} (<= 1.5), "
+          f"Gauss-Seidel {trg / tg:.2f} (<= 1.5)")
     print(f"(a) and (b) agree to {agree:.1e} in gimbal angles and attitude (the recorded run to "
           f"{float(np.max(np.abs(xr - xb))):.1e}); Ecos q[1] at {STOP:g} s differs from (b) by "
           f"{abs(q1c - xb[-1, 4]):.1e}")

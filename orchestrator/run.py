@@ -37,7 +37,8 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
                  inputs: dict | None = None, checkpoint_every: float | None = None,
                  rebuild: bool = True, stop=None, output_interval: float | None = None,
                  variables: list[str] | None = None, fmus: dict[str, str] | None = None,
-                 rows_in_file: bool = True, warn=None) -> RunResult:
+                 rows_in_file: bool = True, warn=None, reuse_instances: bool = False,
+                 publish_files: bool = True) -> RunResult:
     """Co-simulate a scenario file; see `cmgsim run --help`.
 
     ``overrides``: (instance.variable, value) settings on top of the scenario's: a parameter's value,
@@ -51,7 +52,13 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
     a missing one is a ScenarioError naming it);
     ``fmus``: {instance: absolute .fmu path} replacing the scenario's [fmus] entries;
     ``rows_in_file``: False writes only the first and last rows to result.csv (a sweep's run, whose rows
-    are read from the RunResult and whose folder is removed: formatting the others is wasted).
+    are read from the RunResult and whose folder is removed: formatting the others is wasted);
+    ``reuse_instances``: set up on the FMU instances an earlier run of this process kept, reset by
+    fmi2Reset (a fresh instance's state), and keep them for the next (CoSimulation's ``reuse``: a sweep's
+    runs in one worker);
+    ``publish_files``: False leaves a finished run's files in out_dir/unfinished/ (RunResult.out_dir),
+    for a caller that reads only the RunResult and runs again in the same folder (a sweep's worker):
+    no folder is then made or removed per run.
 
     Reports and stops through callbacks (the caller presents and decides; the run installs no signal
     handler):
@@ -87,12 +94,13 @@ def run_scenario(path, overrides=(), out_dir=None, step=None, master=None, fmu_d
                 missing_and_stale(fmu_dir, [spec.model for spec in FMUS] + list(models))):
             progress("building", 0, 1)      # (a file is refused by ensure_fmus, naming it)
         fmu_dir = ensure_fmus(Path(fmu_dir), models)
-    sim = CoSimulation(scen, Path(fmu_dir), list(overrides))
+    sim = CoSimulation(scen, Path(fmu_dir), list(overrides), reuse=reuse_instances)
     plan = {"scenario": str(Path(path).resolve()), "overrides": list(overrides), "step": scen.step,
             "master": scen.master, "stop_time": scen.stop_time, "inputs": inputs or {},
             "fmu_dir": str(Path(fmu_dir).resolve()), "fmus": dict(fmus or {}), "checkpoint_every": checkpoint_every,
             "figures": figures, "compare_reference": compare_reference,
-            "output_interval": output_interval, "variables": variables, "rows_in_file": rows_in_file}
+            "output_interval": output_interval, "variables": variables, "rows_in_file": rows_in_file,
+            "publish_files": publish_files}
     return _execute(sim, None if out_dir is None else Path(out_dir), plan, progress, stop, warn, resume=None)
 
 
@@ -157,10 +165,18 @@ def _line(values) -> bytes:
 
 def start_folder(out: Path) -> Path:
     """The folder a new run in out writes in until it is done (out/UNFINISHED), made empty: an earlier
-    unfinished run's files there go."""
+    unfinished run's files there go (the folder itself stays: removing a folder can cost milliseconds
+    on a disk mounted with online discard, and a sweep's worker starts thousands of runs in one)."""
     work = out / UNFINISHED
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir(parents=True)
+    if work.is_dir() and not work.is_symlink():
+        for p in work.iterdir():
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+    else:
+        work.unlink(missing_ok=True)
+        work.mkdir(parents=True)
     return work
 
 
@@ -194,34 +210,34 @@ def clear_run_files(out: Path):
 class _Rows:
     """result.csv rows, written whole lines at a time (a killed run never leaves half a row).
 
-    Rows are passed to the file in batches of ROWS_PER_WRITE, one write call each, and at
-    every checkpoint and at the end, so a kill loses at most the rows of one batch.  Every row
-    is kept as numbers (``numbers``), and, for a checkpointed run, in ``binary`` (CHECKPOINT_ROWS).
+    Rows are passed to the file in batches of ROWS_PER_WRITE, one write call each (their text made in one
+    call, recorder.RowText), and at every checkpoint and at the end, so a kill loses at most the rows of
+    one batch.  Every row is kept as numbers (``numbers``), and, for a checkpointed run, in ``binary``
+    (CHECKPOINT_ROWS).
     """
 
     ROWS_PER_WRITE = 50
 
-    def __init__(self, fh, numbers: list, binary=None):
-        self.fh, self.pending = fh, []
+    def __init__(self, fh, numbers: list, text, binary=None):
+        self.fh, self.text, self.pending = fh, text, []
         self.numbers = numbers          # each row also as numbers, appended as it is added
         self.binary, self.pending_binary = binary, []
         self.written = True             # whether the last row added is in result.csv
 
-    def add(self, row: tuple[list[float], str | None]):
-        """One row: its numbers and its line of result.csv, or None if the file leaves it out."""
-        numbers, line = row
+    def add(self, numbers, write: bool = True):
+        """One row, as numbers; ``write``: whether result.csv holds it."""
         self.numbers.append(numbers)
         if self.binary is not None:
             self.pending_binary.append(numbers)
-        self.written = line is not None
-        if line is not None:
-            self.pending.append(line.encode())
+        self.written = write
+        if write:
+            self.pending.append(numbers)
         if len(self.pending_binary) >= self.ROWS_PER_WRITE or len(self.pending) >= self.ROWS_PER_WRITE:
             self.flush()
 
     def flush(self):
         if self.pending:
-            self.fh.write(b"".join(self.pending))
+            self.fh.write(self.text.lines(self.pending))
             self.pending = []
         if self.pending_binary:
             self.binary.write(np.asarray(self.pending_binary, dtype="<f8").tobytes())
@@ -246,7 +262,8 @@ def _write_checkpoint(out: Path, plan: dict, sim: CoSimulation, k: int, csv_byte
 def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, warn, resume: dict | None) -> RunResult:
     """The run of ``plan`` in ``out`` (None: default_out_dir, once the set-up says which law runs)."""
     scen = sim.scen
-    points = communication_points(scen.start_time, scen.stop_time, scen.step)
+    # as floats: numpy scalars cost more per step, for the same doubles
+    points = communication_points(scen.start_time, scen.stop_time, scen.step).tolist()
     every = plan.get("checkpoint_every")
     progress = progress or (lambda stage, done, total: None)
     warn = warn or (lambda text: None)
@@ -271,7 +288,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
         last = len(points) - 1
         with open(work / "result.csv", "r+b", buffering=0) as fh, \
                 _binary_rows(work, every, resume, len(rec.columns)) as (binary, before):
-            rows = _Rows(fh, numbers, binary)
+            rows = _Rows(fh, numbers, rec.text, binary)
             try:
                 if resume is None:
                     fh.seek(0, os.SEEK_END)
@@ -295,10 +312,10 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
                         sim.step(points[k] - points[k - 1])
                     except SimulationError:
                         if not rows.written:        # result.csv ends with the last point computed
-                            rows.pending.append(rec.line(numbers[-1]).encode())
+                            rows.pending.append(numbers[-1])
                         raise
                     sim.t = points[k]
-                    rows.add(rec.row(rec.writes(k, last)))
+                    rows.add(rec.row(), rec.writes(k, last))
                     progress("steps", k, len(points) - 1)
                     if every and points[k] >= next_ck - 1e-9 * scen.step:
                         _write_checkpoint(work, plan, sim, k, rows.tell(), time.perf_counter() - t_wall)
@@ -341,7 +358,8 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
     if failure is not None:
         failure.folder = work
         raise failure
-    result.out_dir, result.replaced = out, publish(work, out)
+    if plan.get("publish_files", True):
+        result.out_dir, result.replaced = out, publish(work, out)
     return result
 
 
@@ -383,7 +401,8 @@ def write_summary(out: Path, summary: dict):
 
 
 def _read_rows(path: Path) -> list[list[float]]:
-    """The rows of result.csv as numbers (they are written with repr, so they round-trip exactly)."""
+    """The rows of result.csv as numbers (they are written as repr writes them, recorder.RowText, so they
+    round-trip exactly)."""
     with open(path) as fh:
         lines = fh.read().splitlines()[1:]
     return [[float(x) for x in line.split(",")] for line in lines if line]
