@@ -39,10 +39,10 @@ def snm_numpy(J, tau, C=1.0, p=1.0):
     return rate_mp + C * det_je * np.linalg.norm(rate_mp) ** p * N / norm
 
 
-def compiled_outputs(sigma, tau) -> dict:
+def compiled_outputs(sigma, tau, laws=tuple(LAWS), changes: dict | None = None) -> dict:
     """{law code: a call of the compiled SteeringLaw outputs kernel at (sigma, tau)}: the library the built
-    SteeringLaw.fmu ships, bound to an in-process slave of each law (kept alive with its call: the kernel
-    points into the slave's arrays)."""
+    SteeringLaw.fmu ships, bound to an in-process slave of each law of ``laws`` with the parameter values
+    ``changes`` (kept alive with its call: the kernel points into the slave's arrays)."""
     import os
     import tempfile
     import zipfile
@@ -57,10 +57,12 @@ def compiled_outputs(sigma, tau) -> dict:
     os.environ[SWITCH] = str(library)
     from fmus.steering.steering_fmu import SteeringLaw
     out = {}
-    for code in LAWS:
+    for code in laws:
         slave = SteeringLaw(instance_name=f"bench-{code}")
         vr = {v.name: k for k, v in slave.vars.items()}
         slave.set_integer([vr["law"]], [code])
+        for name, value in (changes or {}).items():
+            slave.set_real([vr[name]], [value])
         slave.setup_experiment(0.0)
         slave.enter_initialization_mode()
         slave.exit_initialization_mode()
