@@ -438,7 +438,7 @@ vr = {{v.name: v.valueReference for v in md.modelVariables}}
 fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=md.coSimulation.modelIdentifier)
 fmu.instantiate()                     # fmpy's default callbacks, loggingOn false
 fmu.setupExperiment(startTime=0.0)
-fmu.setInteger([vr["law"]], [9])
+fmu.setInteger([vr["law"]], [99])
 fmu.enterInitializationMode()
 try:
     fmu.exitInitializationMode()
