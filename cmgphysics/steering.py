@@ -569,22 +569,21 @@ def _with_null_motion(J, rate, speed: float) -> list:
     return [x + k * y for x, y in zip(rate, N)]
 
 
-def _tracking_rate(J, tau, params: SteeringParams, h: float) -> list:
+def _tracking_rate(J, tau, params: SteeringParams, array: RotorArray) -> list:
     """The predictive law's tracking rate: the SR inverse (eq. 4.5) on the dimensionless A = J / h,
     (1/h) A^T (A A^T + alpha I)^-1 tau with alpha = alpha0 exp(-mu det(A A^T)), h the mean wheel momentum
     (:func:`normalized_jacobian`): law 1's rate with its weight scaled by h^2, the same for h = 1 N.m.s."""
-    A = [[x / h for x in row] for row in J]
+    A, h = normalized_jacobian(J, array)
     M = linalg.gram(A)
     return [x / h for x in linalg.tmatvec(A, linalg.solve(_shifted(M, sr_weight(M, params)), tau))]
 
 
-def _predicted_step(array: RotorArray, sigma, tau, tn: float, params: SteeringParams, null_sign: float,
-                    h: float):
+def _predicted_step(array: RotorArray, sigma, tau, tn: float, params: SteeringParams, null_sign: float):
     """One Euler step of the predictive law's prediction: (sigma after pred_step, the relative torque error
     e = |J r - tau| / |tau| of the step), r the tracking rate (:func:`_tracking_rate`) plus null_sign
     pred_null_rate N/|N| (null_sign 0: none), limited as :func:`limit_rate` limits it."""
     J = array.momentum_jacobian(sigma)[1]
-    r = _tracking_rate(J, tau, params, h)
+    r = _tracking_rate(J, tau, params, array)
     if null_sign != 0.0:
         r = _with_null_motion(J, r, null_sign * params.pred_null_rate)
     r = limit_rate(r, params.rate_norm_max)[0]
@@ -600,23 +599,22 @@ def prediction_costs(array: RotorArray, sigma, tau, params: SteeringParams) -> l
     K, commits = prediction_plan(params)
     tau = [float(x) for x in tau]
     tn = linalg.norm(tau)
-    h = reference_momentum(array)
     dt = params.pred_step
     s, cost = list(sigma), 0.0
     for _ in range(K):
-        s, e = _predicted_step(array, s, tau, tn, params, 0.0, h)
+        s, e = _predicted_step(array, s, tau, tn, params, 0.0)
         cost += dt * e
     out = [(0.0, 0, cost)]
     tails = {}
     for sign in (1.0, -1.0):
         s, cost = list(sigma), 0.0
         for k in range(max(commits)):
-            s, e = _predicted_step(array, s, tau, tn, params, sign, h)
+            s, e = _predicted_step(array, s, tau, tn, params, sign)
             cost += dt * e
             if k + 1 in commits:            # this length's null motion ends: track the rest of the horizon
                 ts, tc = s, cost
                 for _ in range(K - k - 1):
-                    ts, e = _predicted_step(array, ts, tau, tn, params, 0.0, h)
+                    ts, e = _predicted_step(array, ts, tau, tn, params, 0.0)
                     tc += dt * e
                 tails[sign, k + 1] = tc
     return out + [(sign, c, tails[sign, c]) for c in commits for sign in (1.0, -1.0)]
@@ -632,12 +630,11 @@ def predictive_null_motion(J, tau, state: SteeringState):
     then pure tracking.  Each is predicted by Euler steps of pred_step through the same rate limit, and
     costed by its relative torque error integrated over the horizon; the cheapest wins (ties: the first
     in :func:`prediction_costs`' order) if it saves more than pred_margin + pred_margin_rel c_0 over pure
-    tracking's cost c_0.  The rate
-    returned is the winner's first step: the whole search is repeated at the next call (receding horizon),
-    so the law keeps no memory.  Needs at most one degree of redundancy; with none (n = m) it is the SR
+    tracking's cost c_0.  The rate returned is the winner's first step: the whole search is repeated at
+    the next call (receding horizon), so the law keeps no memory.  Needs at most one degree of redundancy; with none (n = m) it is the SR
     inverse.
     """
-    rate = _tracking_rate(J, tau, state.params, reference_momentum(state.array))
+    rate = _tracking_rate(J, tau, state.params, state.array)
     n, m = len(J[0]), len(J)
     if n != m + 1 or linalg.norm(tau) == 0.0:
         return rate
