@@ -1231,7 +1231,10 @@ static long prediction_plan(const Law *c, long *commits, long *count)
 /* steering._tracking_rate: the SR inverse on A = J / h, (1/h) A^T (A A^T + alpha I)^-1 tau */
 static int tracking_rate(const Law *c, const double *J, long n, const double *w, const double *tau, double *out)
 {
-    double A[3 * MAX_GIMBALS], M[9], h = normalized_jacobian(J, n, w, A);
+    double A[3 * MAX_GIMBALS], M[9], h;
+    if (n < 1 || n > MAX_GIMBALS)
+        return DECLINED;            /* not reached: steer_outputs takes 3 to MAX_GIMBALS gimbals */
+    h = normalized_jacobian(J, n, w, A);
     gram(A, n, M);
     if (sr_inverse(c, A, n, M, tau, NULL, out) != OK)
         return DECLINED;
