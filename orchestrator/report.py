@@ -287,6 +287,11 @@ class ScoreStats:
     median_time_err_to_95: float | None = None
 
 
+def trapped_internal(row: dict) -> bool:
+    """The run ends in an internal encounter: its ``trapped`` class is one other than saturation."""
+    return row.get("trapped") not in (None, "", "saturation")
+
+
 def score_stats(rows: list[dict]) -> list[ScoreStats]:
     """One ScoreStats per law, in law order."""
     from cmgphysics.scoring import CLASSES
@@ -299,7 +304,7 @@ def score_stats(rows: list[dict]) -> list[ScoreStats]:
         out.append(ScoreStats(
             law, len(good), len(scored), sum(r["goal_met"] == 1 for r in scored),
             sum((r.get("n_internal") or 0) > 0 for r in good),
-            sum(r.get("trapped") not in (None, "", "saturation") for r in good),
+            sum(map(trapped_internal, good)),
             {k: int(sum(r.get(f"n_{k}") or 0 for r in good)) for k in CLASSES},
             _median(terr), _percentile(terr, 95), _median(r.get("torque_err_rms") for r in good),
             _median(r.get("envelope_reached") for r in good), _median(r["t_reach_95"] for r in reach), len(reach),

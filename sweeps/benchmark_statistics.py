@@ -17,7 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from orchestrator.report import fraction_text, load_runs, mcnemar_exact, switching_goal
+from orchestrator.report import fraction_text, load_runs, mcnemar_exact, switching_goal, trapped_internal
 
 #: the grid values that select a setting within a tuning sweep (read as numbers)
 SETTINGS = ("steering.sda_sv_min", "steering.dsea_d0", "steering.C", "steering.p", "steering.alpha0")
@@ -137,17 +137,12 @@ def dimples_against_the_hull(rows, ratio) -> None:
               f"the true envelope (the sampled loop's goal agrees with runs.csv in {agree})")
 
 
-def trapped(r: dict) -> bool:
-    """The run ends in an internal encounter (orchestrator.report's count)."""
-    return r.get("trapped") not in (None, "", "saturation")
-
-
 def failure_class(r: dict) -> str:
     """How a run missed the goal, as the benchmark classes it: not at 95 % of the envelope by 4 s (trapped
     at an internal singularity, or not), or there but with more than 0.8 s of error above 10 % on the way
     (the class of the encounter that cost it: its first)."""
     if not reached(r):
-        return f"not reached: trapped at an internal {r['trapped']} singularity" if trapped(r) else "not reached"
+        return f"not reached: trapped at an internal {r['trapped']} singularity" if trapped_internal(r) else "not reached"
     return f"reached, error time {r['time_err_to_95']:.2f} s on the way (first encounter {r['first_encounter_class']})"
 
 
@@ -182,7 +177,7 @@ def predictive(s: Sweeps) -> None:
             fraction(f"law {law} goal, all", rows)
             fraction(f"law {law} goal, draws 0-99", [r for r in rows if r["draw"] < 100])
             fraction(f"law {law} goal, draws 100-999", [r for r in rows if r["draw"] >= 100])
-            fraction(f"law {law} trapped at an internal singularity", rows, trapped)
+            fraction(f"law {law} trapped at an internal singularity", rows, trapped_internal)
         pair("9 against 8", pred, dsea)
         pair("9 against 8, draws 100-999", [r for r in pred if r["draw"] >= 100], [r for r in dsea if r["draw"] >= 100])
         for law, rows in ((9, pred), (8, dsea)):
