@@ -3,7 +3,7 @@ SteeringLaw FMU through fmpy, at its defaults and at other horizons, steps and n
 
 Four rounds; each prints the machine's calibration (bench/cosim_overhead.py's pure-Python loop) and every
 setting's cost, DSEA (8) beside it; the last lines give run 1 and the median of the four.  The law's cost is
-its predicted steps, K + 2 sum(K - k_j) + 2 max k_j (docs/theory.md), printed with each setting.
+its predicted steps (cmgphysics.steering.prediction_steps, docs/theory.md), printed with each setting.
 Run: .venv/bin/python bench/predictive_cost.py
 """
 import statistics
@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from cmgphysics.steering import SteeringParams, prediction_plan  # noqa: E402
+from cmgphysics.steering import SteeringParams, prediction_plan, prediction_steps  # noqa: E402
 from cosim_overhead import calibration  # noqa: E402
 from fmu_profile import profile  # noqa: E402
 from kernels import compiled_outputs  # noqa: E402
@@ -36,8 +36,7 @@ SIGMA, TAU = [0.3, -0.2, 0.5, 0.1], [0.2, -0.1, 0.3]
 
 
 def steps(changes: dict) -> int:
-    K, commits = prediction_plan(SteeringParams(**changes))
-    return K + 2 * sum(K - c for c in commits) + 2 * max(commits)
+    return prediction_steps(*prediction_plan(SteeringParams(**changes)))
 
 
 def one_round(fmu: Path) -> dict:

@@ -526,6 +526,12 @@ PREDICTION_STEPS_MAX = 20000
 PREDICTION_COMMITS_MAX = 64
 
 
+def prediction_steps(K: int, commits: list[int]) -> int:
+    """The predicted steps of one evaluation of the predictive law, its cost: K of pure tracking, then for
+    each sign the longest null motion once and, from each length's end, tracking to the horizon."""
+    return K + 2 * sum(K - c for c in commits) + 2 * max(commits)
+
+
 def prediction_plan(params: SteeringParams) -> tuple[int, list[int]]:
     """(K, commits): the predictive law's horizon in steps, K = round(pred_horizon / pred_step), and its
     candidates' null-motion lengths in steps, round(k pred_commit_step / pred_step) for k = 1, 2, ... while
@@ -550,7 +556,7 @@ def prediction_plan(params: SteeringParams) -> tuple[int, list[int]]:
     if not commits:
         raise ValueError(f"pred_commit_step = {p.pred_commit_step!r} s with pred_commit_max = "
                          f"{p.pred_commit_max!r} s gives no candidate null motion")
-    steps = K + 2 * sum(K - c for c in commits) + 2 * max(commits)
+    steps = prediction_steps(K, commits)
     if steps > PREDICTION_STEPS_MAX:
         raise ValueError(f"the predictive law's parameters ask for {steps} predicted steps a call "
                          f"(pred_horizon / pred_step = {K} steps, {len(commits)} null-motion lengths up to "

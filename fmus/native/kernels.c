@@ -1196,12 +1196,12 @@ static int dsea_law(const Law *c, const double *J, long n, const double *w, cons
 
 /* ------------------------------------------------------------------ steering.predictive_null_motion */
 
-/* steering.prediction_plan: K (returned; 0 where the Python raises ValueError) and the commit lengths in
- * steps (*count of them, in order) */
-static long prediction_plan(const Law *c, long *commits, long *count)
+/* steering.prediction_plan: K (returned; 0 where the Python raises ValueError), the commit lengths in
+ * steps (*count of them, in order) and the longest of them */
+static long prediction_plan(const Law *c, long *commits, long *count, long *longest)
 {
     double K = c->pred_step > 0.0 ? nearbyint(c->pred_horizon / c->pred_step) : 0.0;
-    long k, steps, longest = 0;
+    long k, steps;
     if (!(K >= 1.0 && K <= PREDICTION_STEPS_MAX))
         return 0;
     *count = 0;
@@ -1217,13 +1217,14 @@ static long prediction_plan(const Law *c, long *commits, long *count)
     }
     if (*count == 0)
         return 0;
-    steps = (long)K;
+    steps = (long)K;          /* steering.prediction_steps */
+    *longest = 0;
     for (long j = 0; j < *count; j++) {
         steps += 2 * ((long)K - commits[j]);
-        if (commits[j] > longest)
-            longest = commits[j];
+        if (commits[j] > *longest)
+            *longest = commits[j];
     }
-    if (steps + 2 * longest > PREDICTION_STEPS_MAX)
+    if (steps + 2 * *longest > PREDICTION_STEPS_MAX)
         return 0;
     return (long)K;
 }
@@ -1302,23 +1303,20 @@ static int predict(const Law *c, const double *w, const double *a, const double 
 static int predictive_null_motion(const Law *c, const double *J, long n, const double *w, const double *a,
                                   const double *b, const double *sigma, const double *tau, double *out)
 {
-    long commits[PREDICTION_COMMITS_MAX], count, K, longest = 0;
+    long commits[PREDICTION_COMMITS_MAX], count, K, longest;
     double s[4], ts[4], tn, cost0 = 0.0, best, best_sign = 0.0, tails[2][PREDICTION_COMMITS_MAX];
     if (tracking_rate(c, J, n, w, tau, out) != OK)
         return DECLINED;
     tn = norm(tau, 3);
     if (n != 4 || tn == 0.0)
         return n == 4 || n == 3 ? OK : DECLINED;    /* n > 4: refused when the parameters are applied */
-    K = prediction_plan(c, commits, &count);
+    K = prediction_plan(c, commits, &count, &longest);
     if (K == 0)
         return DECLINED;            /* ValueError */
     for (int i = 0; i < 4; i++)
         s[i] = sigma[i];
     if (predict(c, w, a, b, s, tau, tn, 0.0, K, &cost0) != OK)
         return DECLINED;
-    for (long j = 0; j < count; j++)
-        if (commits[j] > longest)
-            longest = commits[j];
     for (int side = 0; side < 2; side++) {
         double sign = side == 0 ? 1.0 : -1.0, cost = 0.0, e;
         for (int i = 0; i < 4; i++)

@@ -6,7 +6,7 @@ import pytest
 from cmgphysics import measures
 from cmgphysics.kinematics import GEOMETRIES, pyramid
 from cmgphysics.steering import (LAW_NAMES, PREDICTION_COMMITS_MAX, PREDICTION_STEPS_MAX, SteeringParams,
-                                 prediction_costs, prediction_plan, steer)
+                                 prediction_costs, prediction_plan, prediction_steps, steer)
 from cmgphysics import steering
 
 PRED, SR = LAW_NAMES["predictive"], LAW_NAMES["sr_inverse"]
@@ -65,7 +65,7 @@ def test_the_predicted_steps_are_the_documented_count(monkeypatch):
     p = SteeringParams()
     K, commits = prediction_plan(p)
     steer(PRED, ARRAY, np.zeros(4), [1.0, 0.0, 0.0], params=p)
-    assert len(calls) == K + 2 * sum(K - c for c in commits) + 2 * max(commits) == 1000
+    assert len(calls) == K + 2 * sum(K - c for c in commits) + 2 * max(commits) == prediction_steps(K, commits) == 1000
 
 
 def test_null_motion_adds_no_torque_and_has_the_set_speed():
