@@ -44,16 +44,13 @@ def compiled_outputs(sigma, tau, laws=tuple(LAWS), changes: dict | None = None) 
     SteeringLaw.fmu ships, bound to an in-process slave of each law of ``laws`` with the parameter values
     ``changes`` (kept alive with its call: the kernel points into the slave's arrays)."""
     import os
-    import tempfile
-    import zipfile
     from pathlib import Path
 
     from fmus.kernels import LIBRARY_NAME, SWITCH
     from orchestrator.build import ensure_fmus
+    from orchestrator.fmi import unzipped
     fmu = ensure_fmus(Path(__file__).resolve().parent.parent / "build" / "fmus") / "SteeringLaw.fmu"
-    library = Path(tempfile.mkdtemp()) / LIBRARY_NAME
-    with zipfile.ZipFile(fmu) as z:
-        library.write_bytes(z.read(next(x for x in z.namelist() if x.endswith("/" + LIBRARY_NAME))))
+    library = next(Path(unzipped(fmu), "resources").rglob(LIBRARY_NAME))
     os.environ[SWITCH] = str(library)
     from fmus.steering.steering_fmu import SteeringLaw
     out = {}
