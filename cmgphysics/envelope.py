@@ -40,6 +40,7 @@ Results are cached per (array, direction, offset): scoring asks once per run and
 """
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -47,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .kinematics import RotorArray
+from .singularity import hull_basis, hull_radial_extent
 
 #: a surface crossing is kept when |the momentum's component normal to d| < ROOT_TOL x sum_i h_i
 ROOT_TOL = 1e-11
@@ -124,6 +126,7 @@ def _normal_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.cross(d, e1)
 
 
+@functools.cache
 def _hemisphere() -> np.ndarray:
     """Start directions (k, 3): a Fibonacci lattice on the hemisphere z >= 0."""
     k = np.arange(HEMISPHERE_STARTS) + 0.5
@@ -146,7 +149,7 @@ class _Sphere:
         self.G, self.offset, self.E = G, offset, E
 
     def starts(self) -> np.ndarray:
-        return _hemisphere()
+        return _hemisphere().copy()
 
     def evaluate(self, X, C, jacobian=True):
         U = X / _norm(X)[:, None]
@@ -392,29 +395,39 @@ def ray_point(array: RotorArray, direction, offset=None) -> RayPoint:
     the working units).  ValueError if the ray meets no point of the set.  Cached per (array,
     direction, offset).
     """
+    d, shift, key = _ray(array, direction, offset)
+    hit = _CACHE.get(key)
+    if hit is None:
+        hit = _kept(_CACHE, key, _ray_point(array, d, shift))
+    return hit
+
+
+#: ray points (and compiled distances) kept, each cache (the oldest dropped first)
+CACHE_SIZE = 8192
+_CACHE: dict = {}
+_COMPILED: dict = {}
+
+
+def _ray(array: RotorArray, direction, offset) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """(d, the offset, the caches' key) of a ray; ValueError for an array without gimbal axes in 3-D."""
     if array.axes is None or array.dim != 3:
         raise ValueError(f"{array.name}: the envelope along a ray needs a 3-D array with gimbal axes")
     d = _unit(direction)
     shift = np.zeros(3) if offset is None else np.asarray(offset, dtype=float) + 0.0
-    key = (array.a.tobytes(), array.b.tobytes(), array.w.tobytes(), array.axes.tobytes(),
-           d.tobytes(), shift.tobytes())
-    hit = _CACHE.get(key)
-    if hit is None:
-        if len(_CACHE) >= CACHE_SIZE:
-            _CACHE.pop(next(iter(_CACHE)))
-        hit = _CACHE[key] = _ray_point(array, d, shift)
-    return hit
+    return d, shift, (array.a.tobytes(), array.b.tobytes(), array.w.tobytes(), array.axes.tobytes(),
+                      d.tobytes(), shift.tobytes())
 
 
-#: ray points kept (the oldest dropped first)
-CACHE_SIZE = 8192
-_CACHE: dict = {}
+def _kept(cache: dict, key, value):
+    if len(cache) >= CACHE_SIZE:
+        cache.pop(next(iter(cache)))
+    cache[key] = value
+    return value
 
 
 def _ray_point(array: RotorArray, d: np.ndarray, offset: np.ndarray) -> RayPoint:
     """The search of the module docstring, the faces and the saturation surface first: a point of them
     at the hull's distance (to HULL_RTOL) is the answer, as the hull bounds the set."""
-    from .singularity import hull_radial_extent
     scale = float(np.sum(array.w))
     found = [(x, face) for x, face in ((_surface_crossings(array, d, offset, scale, True), False),
                                        (_face_crossings(array, d, offset, scale), True)) if x is not None]
@@ -426,10 +439,32 @@ def _ray_point(array: RotorArray, d: np.ndarray, offset: np.ndarray) -> RayPoint
     return RayPoint(t, sigma, u, face)
 
 
-def radial_extent(array: RotorArray, direction, offset=None) -> float:
+def radial_extent(array: RotorArray, direction, offset=None, compiled=None) -> float:
     """The envelope's true distance from the origin along ``direction``: the largest t with
-    offset + h(sigma) = t d (:func:`ray_point`), N.m.s."""
-    return ray_point(array, direction, offset).t
+    offset + h(sigma) = t d (:func:`ray_point`), N.m.s.
+
+    ``compiled``: the same search compiled (fmus.kernels.EnvelopeKernels, kernels.c's envelope_ray: the
+    Python's operations in its order, so the same t), used where it does not decline; None: in Python.
+    Cached as ray_point is."""
+    if compiled is None:
+        return ray_point(array, direction, offset).t
+    d, shift, key = _ray(array, direction, offset)
+    if key in _CACHE:
+        return _CACHE[key].t
+    t = _COMPILED.get(key)
+    if t is None:
+        ray = compiled.ray(array.w, array.axes.T, d, shift, np.stack(_normal_basis(d)), _hemisphere(),
+                           *_polar_starts(array, shift), *hull_basis(d))
+        if ray is None:                 # declined: more units than it takes, or no crossing (ray_point says)
+            return ray_point(array, direction, offset).t
+        t = _kept(_COMPILED, key, ray[0])
+    return t
+
+
+def _polar_starts(array: RotorArray, shift) -> tuple[np.ndarray, np.ndarray]:
+    """The polar charts' axes and their starts (rows r, a, index of the axis), as :class:`_Polar` has them."""
+    polar = _Polar(array.axes.T, shift, None)
+    return polar.axes, polar.starts()
 
 
 def hull_ratio(array: RotorArray, direction, offset=None) -> float:
@@ -437,5 +472,4 @@ def hull_ratio(array: RotorArray, direction, offset=None) -> float:
     (:func:`cmgphysics.singularity.hull_radial_extent`); 1 where the set is convex along the ray, below
     1 in the dimples.  A request held exactly stays on its ray and so reaches at most this fraction of
     the hull's distance."""
-    from .singularity import hull_radial_extent
     return radial_extent(array, direction, offset) / hull_radial_extent(array, direction, offset)

@@ -80,6 +80,14 @@ class RefCtx(ctypes.Structure):
                                           "q", "omega", "V", "att_error"))]
 
 
+class RayCtx(ctypes.Structure):
+    _fields_ = [("n", ctypes.c_long), ("w", _D), ("G", _D), ("d", ctypes.c_double * 3),
+                ("offset", ctypes.c_double * 3), ("E", ctypes.c_double * 6), ("nsphere", ctypes.c_long), ("sphere", _D),
+                ("naxes", ctypes.c_long), ("axes", _D), ("npolar", ctypes.c_long), ("polar", _D),
+                ("hull_d", ctypes.c_double * 3), ("hull_e", ctypes.c_double * 6),
+                ("t", ctypes.c_double), ("u", ctypes.c_double * 3), ("face", ctypes.c_long)]
+
+
 #: the laws kernels.c compiles, by their codes in cmgphysics.steering.LAWS (pseudoinverse, sr_inverse,
 #: gsr_inverse, extended_jacobian, scaled_null_motion, local_gradient, sda, odsr, dsea, predictive: every law), which
 #: kernels.c's LAW_ names repeat (a test holds the three to one another; the Spacecraft's FMU does not import
@@ -90,7 +98,7 @@ ODSR = 7
 #: the kernels of each context: <slave>_outputs(ctx) and <slave>_step(ctx) (kernels.c)
 _CONTEXTS = {"cmg_array": ArrayCtx, "spacecraft": SpacecraftCtx, "steer": SteerCtx}
 #: the structures whose sizes the library reports (kernels.c's cmgsim_kernels_layout), in its order
-_LAYOUT = (ArrayCtx, SpacecraftCtx, Law, SteerCtx, RefCtx)
+_LAYOUT = (ArrayCtx, SpacecraftCtx, Law, SteerCtx, RefCtx, RayCtx)
 
 
 def compiled_platform() -> bool:
@@ -117,7 +125,7 @@ def load(path: str):
         return None
     # sum() of floats compensates its rounding from CPython 3.12 on (Neumaier), as py_sum then does
     lib.cmgsim_kernels_set_summation(ctypes.c_int(sys.version_info >= (3, 12)))
-    for name in ("reference_open_loop", "reference_closed_loop"):
+    for name in ("reference_open_loop", "reference_closed_loop", "envelope_ray"):
         getattr(lib, name).restype = ctypes.c_int
     for prefix in _CONTEXTS:
         for name in ("outputs", "step"):
@@ -254,3 +262,23 @@ class ReferenceKernels:
     def closed_loop(self, array, code, params, body, inertia_inv, y, dt, nsteps, every):
         return self._run("reference_closed_loop", array, code, params, y, dt, nsteps, every, True,
                          inertia=body.inertia, inertia_inv=inertia_inv, K=body.K, k=body.k, q_target=body.q_target)
+
+
+class EnvelopeKernels:
+    """kernels.c's envelope_ray, the search of cmgphysics.envelope for the envelope's distance along a
+    ray, for cmgphysics.envelope.radial_extent's ``compiled`` argument (the orchestrator's scores)."""
+
+    def __init__(self, lib):
+        self.lib = lib
+
+    def ray(self, w, G, d, offset, E, sphere, axes, polar, hull_d, hull_e):
+        """(t, u, face) along the unit d from the search's inputs (envelope._compiled_ray), or None where
+        the kernel declined (the Python search then runs)."""
+        w, G, sphere, axes, polar = (floats(x) for x in (w, G, sphere, axes, polar))
+        vec = lambda x, k: (ctypes.c_double * k)(*np.ravel(x).tolist())          # noqa: E731
+        ctx = RayCtx(n=w.size, w=pointer(w), G=pointer(G), d=vec(d, 3), offset=vec(offset, 3), E=vec(E, 6),
+                     nsphere=len(sphere), sphere=pointer(sphere), naxes=len(axes), axes=pointer(axes),
+                     npolar=len(polar), polar=pointer(polar), hull_d=vec(hull_d, 3), hull_e=vec(hull_e, 6))
+        if self.lib.envelope_ray(ctypes.byref(ctx)) != OK:
+            return None
+        return ctx.t, list(ctx.u), bool(ctx.face)

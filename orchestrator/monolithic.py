@@ -19,7 +19,7 @@ from .build import ensure_fmus
 from .master import communication_points
 from .plots import FigureFormat, scenario_figures
 from .reference import given_parameters, reference_run, reference_step, roles
-from .run import RunResult, default_out_dir, publish, start_folder, summarize, write_summary
+from .run import RunResult, default_out_dir, publish, run_extent, start_folder, summarize, write_summary
 from .scenario import ScenarioError, prepare_scenario
 from .wiring import Wiring, builtin_models
 
@@ -114,12 +114,13 @@ def reference_scenario(path, overrides=(), out_dir=None, fmu_dir="build/fmus", s
                            "communication points")
     traj.t = points         # the run's times, exactly
     cols, data = reference_rows(wiring, traj)
-    summary, score = summarize(wiring, cols, data, time.perf_counter() - t_wall)
+    extent = run_extent(wiring)
+    summary, score = summarize(wiring, cols, data, time.perf_counter() - t_wall, extent)
     summary.update(master="monolithic", reference_dt=dt, failed=None)
     work = start_folder(out)
     (work / "result.csv").write_text(",".join(cols) + "\n" + "".join(",".join(map(repr, row)) + "\n"
                                                                       for row in data.tolist()))
-    result = RunResult(summary, cols, data, work, score)
+    result = RunResult(summary, cols, data, work, score, extent)
     if figures:
         summary["figures"] = [str(out / p.name) for p in scenario_figures(
             result, Path(path).stem, list(overrides), FigureFormat.of(figures),

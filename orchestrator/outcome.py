@@ -72,9 +72,10 @@ def _run_one(spec: dict, files: dict, stop, tmp_root) -> dict:
                            master=spec["master"], fmu_dir=tmp, fmus=fmus, figures=False, compare_reference=False,
                            stop_time=spec["stop_time"], inputs=spec["inputs"], stop=stop, rebuild=False,
                            rows_in_file=False, reuse_instances=True, publish_files=False)
-        row.update(outcome(res.columns, res.data, res.summary, res.score))
+        row.update(outcome(res.columns, res.data, res.summary, res.score, res.extent))
         if spec.get("switch_segments"):
-            row.update(switching_outcome(res.columns, res.data, res.summary, res.score, spec["switch_segments"]))
+            row.update(switching_outcome(res.columns, res.data, res.summary, res.score, spec["switch_segments"],
+                                         res.extent))
         ideal = spec["values"].get("slew.ideal_settling_time")
         if ideal is not None and row["settling_time"] is not None:
             row["settling_delay"] = row["settling_time"] - ideal
@@ -100,10 +101,11 @@ def failed_row(spec: dict, message: str) -> dict:
     return row
 
 
-def outcome(columns: list[str], data: np.ndarray, summary: dict, score=None) -> dict:
+def outcome(columns: list[str], data: np.ndarray, summary: dict, score=None, extent=None) -> dict:
     """The outcome columns of a run from its result (defined in orchestrator.columns).
 
-    ``score``: the run's cmgphysics.scoring.Score if it was computed already (RunResult.score).
+    ``score``: the run's cmgphysics.scoring.Score if it was computed already (RunResult.score);
+    ``extent``: the envelope's distance along a ray (RunResult.extent), None: radial_extent.
     Where gimbals have failed (the CmgArray's ``failed`` inputs in the result), the envelope and
     the singular direction are those of the working gimbals, shifted by the momentum of the failed
     ones, which hold their angles.
@@ -116,7 +118,8 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict, score=None) -> 
     from .reference import roles
     from .results import column, envelope_array, score_run
     r = roles(summary["fmus"])
-    sc = score if score is not None else score_run(columns, data, summary["parameters"], summary["fmus"])
+    extent = extent or radial_extent
+    sc = score if score is not None else score_run(columns, data, summary["parameters"], summary["fmus"], extent)
     t = data[:, 0]
     h = column(columns, data, f"{r['cmg']}.h")
     array = envelope_array(summary["parameters"], r["cmg"], summary["fmus"][r["cmg"]])
@@ -142,7 +145,7 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict, score=None) -> 
     k = int(np.argmax(hn))
     if hn[k] > 1e-12:
         sub, _, h_failed = working(array, sigma[k], mask(k))
-        out["max_h_frac"] = float(hn[k] / radial_extent(sub, h[k], h_failed))
+        out["max_h_frac"] = float(hn[k] / extent(sub, h[k], h_failed))
     missed = sc.torque_err > TORQUE_LOST
     out["time_err_gt_10pct_total"] = float(np.sum(np.diff(t)[missed[1:]]))
     if missed.any():
@@ -167,21 +170,24 @@ def outcome(columns: list[str], data: np.ndarray, summary: dict, score=None) -> 
 CONSTANT_GOAL_COLUMNS = ("envelope_reached", "t_reach_95", "time_err_to_95", "goal_met")
 
 
-def switching_outcome(columns: list[str], data: np.ndarray, summary: dict, score, segments: int) -> dict:
+def switching_outcome(columns: list[str], data: np.ndarray, summary: dict, score, segments: int,
+                      extent=None) -> dict:
     """The SWITCH columns of a run whose request is piecewise constant (orchestrator.columns;
     cmgphysics.scoring.switching_score), up to ``segments`` segments, and the constant request's goal
-    columns emptied."""
+    columns emptied; ``extent`` as for :func:`outcome`."""
+    from cmgphysics.envelope import radial_extent
     from cmgphysics.scoring import switching_score
 
     from .reference import roles
     from .results import column, envelope_array, score_run
     r = roles(summary["fmus"])
-    sc = score if score is not None else score_run(columns, data, summary["parameters"], summary["fmus"])
+    extent = extent or radial_extent
+    sc = score if score is not None else score_run(columns, data, summary["parameters"], summary["fmus"], extent)
     cmg = r["cmg"]
     sw = switching_score(sc, data[:, 0], column(columns, data, f"{cmg}.gimbal_angle"),
                          column(columns, data, f"{r['steering']}.torque_cmd"), column(columns, data, f"{cmg}.h"),
                          envelope_array(summary["parameters"], cmg, summary["fmus"][cmg]),
-                         column(columns, data, f"{cmg}.failed"))
+                         column(columns, data, f"{cmg}.failed"), extent)
     if len(sw.segments) > segments:
         raise ValueError(f"the request has {len(sw.segments)} constant segments, more than the {segments} drawn")
     out = {k: None for k in (*CONSTANT_GOAL_COLUMNS, *switch_score_names(segments))}

@@ -35,12 +35,28 @@ def envelope_array(applied: dict, cmg: str, model: str = "CmgArray"):
     return geometry.array(hw, None if skew is None else math.degrees(float(skew)))
 
 
-def score_run(columns: list[str], data: np.ndarray, applied: dict, models: dict):
+def envelope_distance(fmu):
+    """The envelope's distance along a ray for the scores of a run of the CmgArray FMU at ``fmu``
+    (cmgphysics.envelope.radial_extent), compiled where that FMU ships cmgsim's kernels (kernels.c's
+    envelope_ray, through orchestrator.fmi.shipped_kernels: the same t); None: fmu is None."""
+    import functools
+
+    from cmgphysics.envelope import radial_extent
+    from fmus.kernels import EnvelopeKernels
+
+    from .fmi import shipped_kernels
+    lib = None if fmu is None else shipped_kernels(fmu)
+    return radial_extent if lib is None else functools.partial(radial_extent, compiled=EnvelopeKernels(lib))
+
+
+def score_run(columns: list[str], data: np.ndarray, applied: dict, models: dict, extent=None):
     """cmgphysics.scoring.score of a result (None without a CmgArray and a SteeringLaw, or no rows).
 
     Requested torque: the steering law's torque_cmd; delivered: the CmgArray's torque; the geometry
-    and the failed masks are the CmgArray's.
+    and the failed masks are the CmgArray's.  ``extent``: the envelope's distance along a ray
+    (envelope_distance), None: cmgphysics.envelope.radial_extent.
     """
+    from cmgphysics.envelope import radial_extent
     from cmgphysics.scoring import score
 
     from .reference import roles
@@ -51,7 +67,7 @@ def score_run(columns: list[str], data: np.ndarray, applied: dict, models: dict)
     return score(data[:, 0], column(columns, data, f"{cmg}.gimbal_angle"),
                  column(columns, data, f"{r['steering']}.torque_cmd"), column(columns, data, f"{cmg}.torque"),
                  column(columns, data, f"{cmg}.h"), envelope_array(applied, cmg, models[cmg]),
-                 column(columns, data, f"{cmg}.failed"))
+                 column(columns, data, f"{cmg}.failed"), extent or radial_extent)
 
 
 def inertia(applied: dict, craft: str) -> np.ndarray:

@@ -14,7 +14,7 @@ import numpy as np
 from .build import FMUS, ensure_fmus, missing_and_stale
 from .master import CoSimulation, SimulationError, communication_points
 from .recorder import Recorder
-from .results import column, momentum_balance, saturation, score_run
+from .results import column, envelope_distance, momentum_balance, saturation, score_run
 from .scenario import ScenarioError, prepare_scenario
 from .wiring import builtin_models
 
@@ -29,6 +29,7 @@ class RunResult:
     data: np.ndarray
     out_dir: Path
     score: object = None        #: cmgphysics.scoring.Score of the run (None without a CmgArray and SteeringLaw)
+    extent: object = None       #: the envelope's distance along a ray its scores took (results.envelope_distance)
     replaced: bool = False      #: whether out_dir held an earlier finished run, which this one replaced
 
 
@@ -330,10 +331,11 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
         raise failure
     wall = time.perf_counter() - t_wall
     data = np.array(numbers) if numbers else np.empty((0, len(rec.columns)))
-    summary, score = summarize(sim, rec.columns, data, wall)
+    extent = run_extent(sim)
+    summary, score = summarize(sim, rec.columns, data, wall, extent)
     summary["failed"] = str(failure) if failure else None
     # the figures are drawn in work and named where they will be
-    result = RunResult(summary, rec.columns, data, work, score)
+    result = RunResult(summary, rec.columns, data, work, score, extent)
     missing = "the comparison with the monolithic reference and the figure"
     # a KeyboardInterrupt from here on: the summary of the whole run, without what was not done yet
     progress("finishing", 0, 1)
@@ -419,8 +421,17 @@ def score_summary(sc, t: np.ndarray) -> dict:
             "t_reach_95": sc.t_reach, "goal_met": None if sc.reach is None else sc.goal_met}
 
 
-def summarize(sim: CoSimulation, cols: list[str], data: np.ndarray, wall: float) -> tuple[dict, object]:
-    """(summary.json's contents, the run's Score or None) from the rows ``data`` (columns ``cols``)."""
+def run_extent(sim):
+    """The envelope's distance along a ray for the scores of ``sim``'s run (a CoSimulation or Wiring):
+    compiled where its CmgArray FMU ships cmgsim's kernels (results.envelope_distance)."""
+    from .reference import roles
+    cmg = roles(sim.models).get("cmg")
+    return envelope_distance(None if cmg is None else sim.instances[cmg].path)
+
+
+def summarize(sim: CoSimulation, cols: list[str], data: np.ndarray, wall: float, extent=None) -> tuple[dict, object]:
+    """(summary.json's contents, the run's Score or None) from the rows ``data`` (columns ``cols``);
+    ``extent``: as for results.score_run."""
     from .reference import roles
     r = roles(sim.models)
     t = data[:, 0] if len(data) else np.array([])
@@ -432,7 +443,7 @@ def summarize(sim: CoSimulation, cols: list[str], data: np.ndarray, wall: float)
     h = column(cols, data, f"{r['cmg']}.h") if "cmg" in r and len(t) else None
     if m is not None:
         s["min_m"] = float(np.min(m))           # the steering law's m, (N.m.s)^3: not scale-free
-    scored = score_run(cols, data, sim.applied, sim.models)
+    scored = score_run(cols, data, sim.applied, sim.models, extent)
     if scored is not None:
         s.update(score_summary(scored, t))
         k = scored.first_singular_index

@@ -1664,18 +1664,6 @@ int reference_closed_loop(RefCtx *c)
     return OK;
 }
 
-/* ------------------------------------------------------------------ the library's layout */
-
-/* the sizes of the structures fmus/kernels.py declares, in its order (_LAYOUT): a library whose sizes
- * differ from the declarations is not used */
-void cmgsim_kernels_layout(long *sizes, long count)
-{
-    const long mine[] = {(long)sizeof(ArrayCtx), (long)sizeof(SpacecraftCtx), (long)sizeof(Law),
-                         (long)sizeof(SteerCtx), (long)sizeof(RefCtx)};
-    for (long i = 0; i < count; i++)
-        sizes[i] = i < (long)(sizeof(mine) / sizeof(mine[0])) ? mine[i] : -1;
-}
-
 /* ================================================================== result.csv's numbers (orchestrator)
  *
  * Not a slave's kernel: the text of result.csv's rows, which the orchestrator's recorder formats with
@@ -2049,4 +2037,719 @@ long cmgsim_format_rows(const double *rows, long nrows, long ncols, const long *
         }
     }
     return k;
+}
+
+/* ================================================================== the envelope along a ray (orchestrator)
+ *
+ * Not a slave's kernel: cmgphysics.envelope's search for the envelope's distance t along a ray (its
+ * _ray_point: the saturation surface and the faces first, every sign pattern where neither reaches the
+ * convex hull's distance, which singularity.hull_radial_extent finds with scipy's Nelder-Mead), which the
+ * orchestrator's scores ask for once per run and direction when the run's CmgArray FMU ships these
+ * (fmus.kernels.EnvelopeKernels).  The operations are the Python's, row by row where it works on all the
+ * starts at once (each row of its vectorized Newton depends on that row alone), in the same order; so are
+ * numpy's np.unique (rows sorted by their key, the first of equal keys kept), np.sum (pairwise from eight
+ * terms), np.remainder and scipy's Nelder-Mead step for step.  The start points, the axes of the polar
+ * charts and both normal bases come from the Python (their numbers are its own).  Gives t, the singular
+ * direction u there and whether it is a face; the gimbal angles stay the Python's (ray_point).
+ */
+
+#define ENV_ROOT_TOL 1e-11              /* envelope.ROOT_TOL */
+#define ENV_CONVERGED 1e-14             /* envelope.CONVERGED */
+#define ENV_COARSE_ITERATIONS 8         /* envelope.COARSE_ITERATIONS */
+#define ENV_FINE_ITERATIONS 25          /* envelope.FINE_ITERATIONS */
+#define ENV_CANDIDATE_TOL 0.05          /* envelope.CANDIDATE_TOL */
+#define ENV_DEDUPLICATE 1e-5            /* envelope.DEDUPLICATE */
+#define ENV_HULL_RTOL 1e-9              /* envelope.HULL_RTOL */
+#define ENV_PARALLEL_TOL 1e-9           /* envelope.PARALLEL_TOL */
+#define ENV_TWO_PI 6.283185307179586     /* 2 * math.pi */
+#define ENV_MAX_UNITS 12                /* more units: 2^11 patterns of starts and more, left to the Python */
+#define ENV_KEY (3 + ENV_MAX_UNITS)
+
+typedef struct {
+    long n;                         /* the working units */
+    const double *w;                /* n: their wheels' momenta */
+    const double *G;                /* n x 3: their gimbal axes */
+    double d[3];                    /* the ray's unit direction (ray_point's d) */
+    double offset[3];               /* the failed units' momentum (ray_point's shift) */
+    double E[6];                    /* e_1, e_2 normal to d (_normal_basis) */
+    long nsphere;
+    const double *sphere;           /* nsphere x 3: the sphere's starts (_hemisphere) */
+    long naxes;
+    const double *axes;             /* naxes x 3: the polar charts' axes (_Polar.axes) */
+    long npolar;
+    const double *polar;            /* npolar x 3: their starts (r, a, index of the axis; _Polar.starts) */
+    double hull_d[3], hull_e[6];    /* hull_radial_extent's d, e_1 and e_2 */
+    double t;                       /* out: the distance along d */
+    double u[3];                    /* out: the singular direction there */
+    long face;                      /* out: u lies along a gimbal axis */
+} RayCtx;
+
+/* a . b over three components, as envelope._dot */
+static double dot3(const double *a, const double *b)
+{
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
+
+static double norm3(const double *a)
+{
+    return sqrt(dot3(a, a));
+}
+
+/* numpy's cross */
+static void cross3(const double *a, const double *b, double *out)
+{
+    double c0 = a[1] * b[2] - a[2] * b[1], c1 = a[2] * b[0] - a[0] * b[2], c2 = a[0] * b[1] - a[1] * b[0];
+    out[0] = c0;
+    out[1] = c1;
+    out[2] = c2;
+}
+
+/* x ** 2 as Python writes it (libm's pow; the compiler would make a literal pow(x, 2.0) x * x) */
+static volatile double two = 2.0;
+static double py_square(double x)
+{
+    return pow(x, two);
+}
+
+/* np.sum of n doubles (contiguous): in order below eight, else numpy's pairwise sum of one block */
+static double np_sum(const double *a, long n)
+{
+    if (n < 8) {
+        double s = -0.0;
+        for (long i = 0; i < n; i++)
+            s += a[i];
+        return s;
+    }
+    double r[8];
+    long i;
+    for (i = 0; i < 8; i++)
+        r[i] = a[i];
+    for (i = 8; i < n - (n % 8); i += 8)
+        for (long j = 0; j < 8; j++)
+            r[j] += a[i + j];
+    double s = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+    for (; i < n; i++)
+        s += a[i];
+    return s;
+}
+
+/* np.maximum and np.minimum of two doubles (a NaN wins) */
+static double np_maximum(double a, double b)
+{
+    return isnan(a) ? a : isnan(b) ? b : (a >= b ? a : b);
+}
+
+static double np_minimum(double a, double b)
+{
+    return isnan(a) ? a : isnan(b) ? b : (a <= b ? a : b);
+}
+
+/* np.remainder(a, b), b > 0 */
+static double np_remainder(double a, double b)
+{
+    double mod = fmod(a, b);
+    if (mod != 0.0) {
+        if ((b < 0) != (mod < 0))
+            mod += b;
+    } else {
+        mod = copysign(0.0, b);
+    }
+    return mod;
+}
+
+/* dp_i/du . v (envelope._dp) for unit i: (qv - p_i (p_i . qv)) / |q_i|, qv = v - (g_i . v) g_i */
+static void env_dp(const double *p, double qn, const double *g, const double *v, double *out)
+{
+    double vg = v[0] * g[0] + v[1] * g[1] + v[2] * g[2], qv[3];
+    for (int c = 0; c < 3; c++)
+        qv[c] = v[c] - vg * g[c];
+    double pq = dot3(p, qv);
+    for (int c = 0; c < 3; c++)
+        out[c] = (qv[c] - p[c] * pq) / qn;
+}
+
+/* offset + sum_i C_i x_i (envelope._wsum, then the offset added), x: n x 3 */
+static void env_wsum(const RayCtx *c, const double *C, const double *x, const double *offset, double *out)
+{
+    double s[3];
+    for (int k = 0; k < 3; k++)
+        s[k] = C[0] * x[k];
+    for (long i = 1; i < c->n; i++)
+        for (int k = 0; k < 3; k++)
+            s[k] = s[k] + C[i] * x[3 * i + k];
+    for (int k = 0; k < 3; k++)
+        out[k] = offset ? offset[k] + s[k] : s[k];
+}
+
+/* one row of a chart: H(x), and with jac its derivatives along the chart's two coordinates (dH, 2 x 3)
+ * and the sphere's tangents (T, 2 x 3); p (n x 3), qn (n) and U as the charts' evaluate returns them */
+typedef struct {
+    double H[3], dH[6], T[6], U[3], p[3 * ENV_MAX_UNITS], qn[ENV_MAX_UNITS];
+} ChartPoint;
+
+/* _Sphere.evaluate of one row */
+static void sphere_evaluate(const RayCtx *c, const double *X, const double *C, int jac, ChartPoint *o)
+{
+    long n = c->n;
+    double nx = norm3(X);
+    for (int k = 0; k < 3; k++)
+        o->U[k] = X[k] / nx;
+    const double *U = o->U;
+    for (long i = 0; i < n; i++) {
+        const double *g = c->G + 3 * i;
+        double ug = U[0] * g[0] + U[1] * g[1] + U[2] * g[2], q[3];
+        for (int k = 0; k < 3; k++)
+            q[k] = U[k] - ug * g[k];
+        o->qn[i] = norm3(q);
+        for (int k = 0; k < 3; k++)
+            o->p[3 * i + k] = q[k] / o->qn[i];
+    }
+    env_wsum(c, C, o->p, c->offset, o->H);
+    if (!jac)
+        return;
+    const double *sel = fabs(dot3(U, c->E)) < 0.9 ? c->E : c->E + 3;
+    double *t1 = o->T, *t2 = o->T + 3;
+    cross3(U, sel, t1);
+    double n1 = norm3(t1);
+    for (int k = 0; k < 3; k++)
+        t1[k] = t1[k] / n1;
+    cross3(U, t1, t2);
+    double dp[3 * ENV_MAX_UNITS] = {0.0};
+    for (int j = 0; j < 2; j++) {
+        for (long i = 0; i < n; i++)
+            env_dp(o->p + 3 * i, o->qn[i], c->G + 3 * i, o->T + 3 * j, dp + 3 * i);
+        env_wsum(c, C, dp, NULL, o->dH + 3 * j);
+    }
+}
+
+/* _Polar.evaluate of one row (r, a, index of the axis) */
+static void polar_evaluate(const RayCtx *c, const double *X, const double *C, int jac, ChartPoint *o)
+{
+    long n = c->n;
+    double r = X[0], a = X[1];
+    const double *g = c->axes + 3 * (long)X[2];
+    static const double ex[3] = {1.0, 0.0, 0.0}, ey[3] = {0.0, 1.0, 0.0};
+    double e1[3], e2[3], m[3];
+    cross3(g, fabs(g[0]) < 0.9 ? ex : ey, e1);
+    double n1 = norm3(e1);
+    for (int k = 0; k < 3; k++)
+        e1[k] = e1[k] / n1;
+    cross3(g, e1, e2);
+    double ca = cos(a), sa = sin(a), cr = cos(r), sr = sin(r);
+    for (int k = 0; k < 3; k++)
+        m[k] = ca * e1[k] + sa * e2[k];
+    for (int k = 0; k < 3; k++)
+        o->U[k] = cr * g[k] + sr * m[k];
+    const double *U = o->U;
+    int grp[ENV_MAX_UNITS];
+    for (long i = 0; i < n; i++) {
+        const double *gi = c->G + 3 * i;
+        double x[3];
+        cross3(g, gi, x);
+        grp[i] = norm3(x) < ENV_PARALLEL_TOL;
+        double ug = U[0] * gi[0] + U[1] * gi[1] + U[2] * gi[2], q[3];
+        for (int k = 0; k < 3; k++)
+            q[k] = U[k] - ug * gi[k];
+        o->qn[i] = grp[i] ? 1.0 : norm3(q);
+        for (int k = 0; k < 3; k++)
+            o->p[3 * i + k] = grp[i] ? m[k] : q[k] / o->qn[i];
+    }
+    env_wsum(c, C, o->p, c->offset, o->H);
+    if (!jac)
+        return;
+    double dm[3], vr[3], va[3], Cg[ENV_MAX_UNITS], dp[3 * ENV_MAX_UNITS] = {0.0};
+    for (int k = 0; k < 3; k++)
+        dm[k] = -sa * e1[k] + ca * e2[k];
+    for (long i = 0; i < n; i++)
+        Cg[i] = grp[i] ? 0.0 : C[i];
+    for (int k = 0; k < 3; k++) {
+        vr[k] = -sr * g[k] + cr * m[k];
+        va[k] = sr * dm[k];
+    }
+    for (long i = 0; i < n; i++)
+        env_dp(o->p + 3 * i, o->qn[i], c->G + 3 * i, vr, dp + 3 * i);
+    env_wsum(c, Cg, dp, NULL, o->dH);
+    for (long i = 0; i < n; i++)
+        env_dp(o->p + 3 * i, o->qn[i], c->G + 3 * i, va, dp + 3 * i);
+    env_wsum(c, Cg, dp, NULL, o->dH + 3);
+    double rest = C[0] - Cg[0];
+    for (long i = 1; i < n; i++)
+        rest = rest + (C[i] - Cg[i]);
+    for (int k = 0; k < 3; k++)
+        o->dH[3 + k] = o->dH[3 + k] + rest * dm[k];
+}
+
+typedef void (*ChartEvaluate)(const RayCtx *, const double *, const double *, int, ChartPoint *);
+
+/* envelope._newton for one row: E . H(x) = 0, until the residual's components are both below tol */
+static void env_newton(const RayCtx *c, ChartEvaluate evaluate, int sphere, double *X, const double *C,
+                       int iterations, double tol)
+{
+    ChartPoint o;
+    const double *e1 = c->E, *e2 = c->E + 3;
+    for (int it = 0; it < iterations; it++) {
+        evaluate(c, X, C, 1, &o);
+        double F0 = dot3(o.H, e1), F1 = dot3(o.H, e2);
+        if (!(fabs(F0) >= tol || fabs(F1) >= tol))
+            break;
+        double a = dot3(o.dH, e1), cc = dot3(o.dH, e2), b = dot3(o.dH + 3, e1), d = dot3(o.dH + 3, e2);
+        double det = a * d - b * cc;
+        if (fabs(det) < 1e-300)
+            det = 1e-300;
+        double dx0 = -(d * F0 - b * F1) / det, dx1 = -(-cc * F0 + a * F1) / det;
+        double s = np_minimum(1.0, 0.3 / np_maximum(hypot(dx0, dx1), 1e-300));
+        dx0 = dx0 * s;
+        dx1 = dx1 * s;
+        if (sphere) {
+            for (int k = 0; k < 3; k++)
+                X[k] = X[k] + dx0 * o.T[k] + dx1 * o.T[3 + k];
+            double nx = norm3(X);
+            for (int k = 0; k < 3; k++)
+                X[k] = X[k] / nx;
+        } else {
+            X[0] = X[0] + dx0;
+            X[1] = X[1] + dx1;
+            X[2] = X[2] + 0.0;
+        }
+    }
+}
+
+/* the rows of a search, their keys (np.unique's) and their order */
+typedef struct {
+    double *X, *C, *key;
+    long *order;
+    long width;         /* the key's length: 3 + n */
+} Rows;
+
+/* rows compared as np.unique sorts them: key by key (a stable sort keeps equal keys in order) */
+static int compare_rows(const Rows *R, long ia, long ib)
+{
+    const double *ka = R->key + ia * R->width, *kb = R->key + ib * R->width;
+    for (long j = 0; j < R->width; j++) {
+        if (ka[j] < kb[j])
+            return -1;
+        if (ka[j] > kb[j])
+            return 1;
+    }
+    return 0;
+}
+
+/* R->order[0:count] sorted stably by key (a merge sort through tmp, count places) */
+static void sort_rows(const Rows *R, long count, long *tmp)
+{
+    long *from = R->order, *to = tmp;
+    for (long width = 1; width < count; width *= 2) {
+        for (long lo = 0; lo < count; lo += 2 * width) {
+            long mid = lo + width < count ? lo + width : count, hi = lo + 2 * width < count ? lo + 2 * width : count;
+            long i = lo, j = mid, k = lo;
+            while (i < mid && j < hi)
+                to[k++] = compare_rows(R, from[j], from[i]) < 0 ? from[j++] : from[i++];
+            while (i < mid)
+                to[k++] = from[i++];
+            while (j < hi)
+                to[k++] = from[j++];
+        }
+        long *x = from;
+        from = to;
+        to = x;
+    }
+    if (from != R->order)
+        memcpy(R->order, from, sizeof(long) * (size_t)count);
+}
+
+/* the best crossing of the ray with the surfaces of the patterns (npat x n, w applied) in one chart
+ * (envelope._surface_crossings' loop body); updates *best (t, u) when it finds a larger t.  Returns
+ * DECLINED if memory runs out. */
+static int chart_crossings(const RayCtx *c, int sphere, const double *pats, long npat, int symmetric, double scale,
+                           int *found, double *best_t, double *best_u)
+{
+    long n = c->n, ns = sphere ? c->nsphere : c->npolar;
+    const double *starts = sphere ? c->sphere : c->polar;
+    ChartEvaluate evaluate = sphere ? sphere_evaluate : polar_evaluate;
+    long rows = npat * ns, width = 3 + n;
+    Rows R = {malloc(sizeof(double) * 3 * rows), NULL, malloc(sizeof(double) * width * rows),
+              malloc(sizeof(long) * rows), width};
+    long *tmp = malloc(sizeof(long) * rows);
+    if (!R.X || !R.key || !R.order || !tmp) {
+        free(R.X);
+        free(R.key);
+        free(R.order);
+        free(tmp);
+        return DECLINED;
+    }
+    ChartPoint o;
+    long kept = 0;
+    for (long j = 0; j < npat; j++) {
+        const double *C = pats + j * n;
+        for (long s = 0; s < ns; s++) {
+            long row = j * ns + s;
+            double *X = R.X + 3 * row;
+            for (int k = 0; k < 3; k++)
+                X[k] = starts[3 * s + k];
+            env_newton(c, evaluate, sphere, X, C, ENV_COARSE_ITERATIONS, 0.0);
+            evaluate(c, X, C, 0, &o);
+            double F0 = dot3(o.H, c->E), F1 = dot3(o.H, c->E + 3);
+            if (!(sqrt(F0 * F0 + F1 * F1) < ENV_CANDIDATE_TOL * scale))
+                continue;
+            double *key = R.key + row * width;
+            if (sphere) {
+                for (int k = 0; k < 3; k++)
+                    key[k] = nearbyint(X[k] / ENV_DEDUPLICATE);
+            } else {
+                key[0] = nearbyint(X[0] / ENV_DEDUPLICATE);
+                key[1] = nearbyint(np_remainder(X[1], ENV_TWO_PI) / ENV_DEDUPLICATE);
+                key[2] = X[2];
+            }
+            for (long i = 0; i < n; i++)
+                key[3 + i] = C[i];
+            R.order[kept++] = row;
+        }
+    }
+    sort_rows(&R, kept, tmp);
+    free(tmp);
+    long best_k = -1;
+    double bt = 0.0, bu[3] = {0.0, 0.0, 0.0};
+    for (long k = 0; k < kept; k++) {
+        long row = R.order[k];
+        if (k > 0) {            /* the first of equal keys only */
+            const double *ka = R.key + R.order[k - 1] * width, *kb = R.key + row * width;
+            long j = 0;
+            while (j < width && ka[j] == kb[j])
+                j++;
+            if (j == width)
+                continue;
+        }
+        double *X = R.X + 3 * row;
+        const double *C = pats + (row / ns) * n;
+        env_newton(c, evaluate, sphere, X, C, ENV_FINE_ITERATIONS, ENV_CONVERGED * scale);
+        evaluate(c, X, C, 0, &o);
+        double F0 = dot3(o.H, c->E), F1 = dot3(o.H, c->E + 3);
+        int ok = sqrt(F0 * F0 + F1 * F1) < ENV_ROOT_TOL * scale;
+        for (long i = 0; i < n; i++)
+            ok = ok && o.qn[i] > 1e-12;
+        if (!ok)
+            continue;
+        double t = dot3(o.H, c->d);
+        double sign = symmetric && t < 0 ? -1.0 : 1.0;
+        t = t * sign;
+        if (best_k < 0 || t > bt) {     /* np.argmax: the first largest */
+            best_k = k;
+            bt = t;
+            for (int j = 0; j < 3; j++)
+                bu[j] = sign * o.U[j];
+        }
+    }
+    free(R.X);
+    free(R.key);
+    free(R.order);
+    if (best_k >= 0 && (!*found || bt > *best_t)) {
+        *found = 1;
+        *best_t = bt;
+        for (int j = 0; j < 3; j++)
+            best_u[j] = bu[j];
+    }
+    return OK;
+}
+
+/* the sign patterns times w, rows of n: the one of ones alone (saturation), else those of
+ * itertools.product((1.0, -1.0), repeat=n - lead), after a column of ones when lead */
+static double *sign_patterns(const RayCtx *c, int saturation, int lead, long *count)
+{
+    long n = c->n, k = n - lead, rows = saturation ? 1 : 1L << k;
+    double *pats = malloc(sizeof(double) * rows * n);
+    if (!pats)
+        return NULL;
+    for (long r = 0; r < rows; r++)
+        for (long i = 0; i < n; i++) {
+            double s = saturation || i < lead ? 1.0 : ((r >> (k - 1 - (i - lead))) & 1 ? -1.0 : 1.0);
+            pats[r * n + i] = s * c->w[i];
+        }
+    *count = rows;
+    return pats;
+}
+
+/* envelope._surface_crossings */
+static int surface_crossings(const RayCtx *c, double scale, int saturation_only, int *found, double *t, double *u)
+{
+    long count;
+    int symmetric = !(c->offset[0] != 0.0 || c->offset[1] != 0.0 || c->offset[2] != 0.0);
+    double *pats = sign_patterns(c, saturation_only, symmetric, &count);
+    if (!pats)
+        return DECLINED;
+    int status = chart_crossings(c, 1, pats, count, symmetric, scale, found, t, u);
+    if (status == OK && !saturation_only)
+        status = chart_crossings(c, 0, pats, count, symmetric, scale, found, t, u);
+    free(pats);
+    return status;
+}
+
+/* envelope._face_crossings, its t and u */
+static void face_crossings(const RayCtx *c, double scale, int *found, double *best_t, double *best_u)
+{
+    long n = c->n;
+    int done[ENV_MAX_UNITS] = {0};
+    for (long k = 0; k < n; k++) {
+        if (done[k])
+            continue;
+        const double *g = c->G + 3 * k;
+        long free_[ENV_MAX_UNITS], fixed[ENV_MAX_UNITS], nf = 0, nx = 0;
+        for (long j = 0; j < n; j++) {
+            double x[3];
+            cross3(g, c->G + 3 * j, x);
+            if (norm3(x) < ENV_PARALLEL_TOL) {
+                done[j] = 1;
+                free_[nf++] = j;
+            } else {
+                fixed[nx++] = j;
+            }
+        }
+        double wf[ENV_MAX_UNITS], wmax = c->w[free_[0]];
+        for (long j = 0; j < nf; j++) {
+            wf[j] = c->w[free_[j]];
+            if (wf[j] > wmax)
+                wmax = wf[j];
+        }
+        double r_max = np_sum(wf, nf), r_min = 2.0 * wmax - r_max;
+        if (!(r_min > 0.0))
+            r_min = 0.0;
+        double P[3 * ENV_MAX_UNITS];
+        for (long j = 0; j < nx; j++) {
+            const double *gj = c->G + 3 * fixed[j];
+            double gg = gj[0] * g[0] + gj[1] * g[1] + gj[2] * g[2], q[3];
+            for (int m = 0; m < 3; m++)
+                q[m] = g[m] - gg * gj[m];
+            double qn = norm3(q);
+            for (int m = 0; m < 3; m++)
+                P[3 * j + m] = q[m] / qn;
+        }
+        double gd = dot3(g, c->d);
+        for (long r = 0; r < (1L << nx); r++) {
+            double A[3];
+            if (nx) {
+                double Cj[ENV_MAX_UNITS];
+                for (long j = 0; j < nx; j++)
+                    Cj[j] = ((r >> (nx - 1 - j)) & 1 ? -1.0 : 1.0) * c->w[fixed[j]];
+                double s[3];
+                for (int m = 0; m < 3; m++)
+                    s[m] = Cj[0] * P[m];
+                for (long j = 1; j < nx; j++)
+                    for (int m = 0; m < 3; m++)
+                        s[m] = s[m] + Cj[j] * P[3 * j + m];
+                for (int m = 0; m < 3; m++)
+                    A[m] = c->offset[m] + s[m];
+            } else {
+                for (int m = 0; m < 3; m++)
+                    A[m] = c->offset[m] + 0.0;
+            }
+            double gA = A[0] * g[0] + A[1] * g[1] + A[2] * g[2], t;
+            if (fabs(gd) > 1e-12) {
+                t = gA / gd;
+            } else {            /* the ray lies in the faces' plane: only where that plane holds it */
+                double ad = dot3(A, c->d), lateral[3];
+                for (int m = 0; m < 3; m++)
+                    lateral[m] = A[m] - ad * c->d[m];
+                double disc = py_square(r_max) - dot3(lateral, lateral);
+                if (!(fabs(gA) < ENV_ROOT_TOL * scale && disc >= 0))
+                    continue;
+                t = ad + sqrt(disc);
+            }
+            double f[3];
+            for (int m = 0; m < 3; m++)
+                f[m] = t * c->d[m] - A[m];
+            double fn = norm3(f);
+            if (r_min - ENV_ROOT_TOL * scale <= fn && fn <= r_max + ENV_ROOT_TOL * scale && (!*found || t > *best_t)) {
+                *found = 1;
+                *best_t = t;
+                for (int m = 0; m < 3; m++)
+                    best_u[m] = g[m];
+            }
+        }
+    }
+}
+
+/* hull_radial_extent's ratio: (shift . u + envelope_extent(u)) / (u . d) at u = d + x0 e_1 + x1 e_2 */
+static double hull_ratio_at(const RayCtx *c, const double *x)
+{
+    double u[3], sq[3];
+    for (int k = 0; k < 3; k++)
+        u[k] = c->hull_d[k] + x[0] * c->hull_e[k] + x[1] * c->hull_e[3 + k];
+    for (int k = 0; k < 3; k++)
+        sq[k] = u[k] * u[k];
+    double norm = sqrt(py_sum(sq, 3));
+    for (int k = 0; k < 3; k++)
+        u[k] = u[k] / norm;
+    /* singularity.envelope_extent: u normalized again, then sum_i w_i |g_i x u| */
+    double v = sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]), un[3], terms[ENV_MAX_UNITS];
+    for (int k = 0; k < 3; k++)
+        un[k] = u[k] / v;
+    for (long i = 0; i < c->n; i++) {
+        const double *g = c->G + 3 * i;
+        terms[i] = c->w[i] * sqrt(py_square(g[1] * un[2] - g[2] * un[1]) + py_square(g[2] * un[0] - g[0] * un[2])
+                                  + py_square(g[0] * un[1] - g[1] * un[0]));
+    }
+    double ext = py_sum(terms, c->n);
+    double so[3] = {c->offset[0] * u[0], c->offset[1] * u[1], c->offset[2] * u[2]};
+    double ud[3] = {u[0] * c->hull_d[0], u[1] * c->hull_d[1], u[2] * c->hull_d[2]};
+    return (py_sum(so, 3) + ext) / py_sum(ud, 3);
+}
+
+/* sort the simplex by its values as np.argsort does for three (stably) */
+static void sort_simplex(double sim[3][2], double *fsim)
+{
+    for (int i = 1; i < 3; i++)
+        for (int j = i; j > 0 && fsim[j] < fsim[j - 1]; j--) {
+            double f = fsim[j], x0 = sim[j][0], x1 = sim[j][1];
+            fsim[j] = fsim[j - 1];
+            sim[j][0] = sim[j - 1][0];
+            sim[j][1] = sim[j - 1][1];
+            fsim[j - 1] = f;
+            sim[j - 1][0] = x0;
+            sim[j - 1][1] = x1;
+        }
+}
+
+/* singularity.hull_radial_extent: scipy's Nelder-Mead (xatol 1e-10, fatol 1e-12, its initial simplex,
+ * 400 calls and iterations at most) on the ratio, and the smaller of its minimum and the ratio at d */
+static double hull_distance(const RayCtx *c)
+{
+    const double xatol = 1e-10, fatol = 1e-12;
+    const long maxfun = 400, maxiter = 400;
+    double sim[3][2] = {{0.0, 0.0}, {0.2, 0.0}, {0.0, 0.2}}, fsim[3];
+    long calls = 0, iterations = 1;
+    for (int k = 0; k < 3; k++) {
+        fsim[k] = hull_ratio_at(c, sim[k]);
+        calls++;
+    }
+    double f_at_d = fsim[0];
+    sort_simplex(sim, fsim);
+#define CALL(x, f)                      \
+    do {                                \
+        if (calls >= maxfun)            \
+            goto limit;                 \
+        calls++;                        \
+        f = hull_ratio_at(c, x);        \
+    } while (0)
+    while (calls < maxfun && iterations < maxiter) {
+        double dmax = 0.0, fmax = 0.0;
+        for (int j = 1; j < 3; j++)
+            for (int k = 0; k < 2; k++)
+                dmax = np_maximum(dmax, fabs(sim[j][k] - sim[0][k]));
+        for (int j = 1; j < 3; j++)
+            fmax = np_maximum(fmax, fabs(fsim[0] - fsim[j]));
+        if (dmax <= xatol && fmax <= fatol)
+            break;
+        double xbar[2], xr[2], fxr;
+        for (int k = 0; k < 2; k++)
+            xbar[k] = (sim[0][k] + sim[1][k]) / 2;
+        for (int k = 0; k < 2; k++)
+            xr[k] = 2 * xbar[k] - 1 * sim[2][k];
+        CALL(xr, fxr);
+        int doshrink = 0;
+        if (fxr < fsim[0]) {
+            double xe[2], fxe;
+            for (int k = 0; k < 2; k++)
+                xe[k] = 3 * xbar[k] - 2 * sim[2][k];
+            CALL(xe, fxe);
+            if (fxe < fxr) {
+                sim[2][0] = xe[0], sim[2][1] = xe[1], fsim[2] = fxe;
+            } else {
+                sim[2][0] = xr[0], sim[2][1] = xr[1], fsim[2] = fxr;
+            }
+        } else if (fxr < fsim[1]) {
+            sim[2][0] = xr[0], sim[2][1] = xr[1], fsim[2] = fxr;
+        } else {
+            if (fxr < fsim[2]) {
+                double xc[2], fxc;
+                for (int k = 0; k < 2; k++)
+                    xc[k] = 1.5 * xbar[k] - 0.5 * sim[2][k];
+                CALL(xc, fxc);
+                if (fxc <= fxr) {
+                    sim[2][0] = xc[0], sim[2][1] = xc[1], fsim[2] = fxc;
+                } else {
+                    doshrink = 1;
+                }
+            } else {
+                double xcc[2], fxcc;
+                for (int k = 0; k < 2; k++)
+                    xcc[k] = (1 - 0.5) * xbar[k] + 0.5 * sim[2][k];
+                CALL(xcc, fxcc);
+                if (fxcc < fsim[2]) {
+                    sim[2][0] = xcc[0], sim[2][1] = xcc[1], fsim[2] = fxcc;
+                } else {
+                    doshrink = 1;
+                }
+            }
+            if (doshrink)
+                for (int j = 1; j < 3; j++) {
+                    for (int k = 0; k < 2; k++)
+                        sim[j][k] = sim[0][k] + 0.5 * (sim[j][k] - sim[0][k]);
+                    CALL(sim[j], fsim[j]);
+                }
+        }
+        iterations++;
+    limit:
+        sort_simplex(sim, fsim);
+    }
+#undef CALL
+    double fval = fsim[0];
+    for (int j = 1; j < 3; j++)
+        fval = np_minimum(fval, fsim[j]);
+    return f_at_d < fval ? f_at_d : fval;
+}
+
+/* envelope._ray_point's t (and u, face): OK, or DECLINED where the ray meets nothing (the Python then
+ * says so), memory runs out or the array has more units than ENV_MAX_UNITS */
+int envelope_ray(RayCtx *c)
+{
+    long n = c->n;
+    if (n < 1 || n > ENV_MAX_UNITS)
+        return DECLINED;
+    double scale = np_sum(c->w, n), t_sat = 0.0, t_face = 0.0, u_sat[3], u_face[3];
+    int sat = 0, face = 0;
+    if (surface_crossings(c, scale, 1, &sat, &t_sat, u_sat) != OK)
+        return DECLINED;
+    face_crossings(c, scale, &face, &t_face, u_face);
+    /* max over [saturation, face, every pattern]: the first of the largest */
+    int any = sat || face;
+    double t = 0.0, u[3] = {0.0, 0.0, 0.0};
+    long is_face = 0;
+    if (sat) {
+        t = t_sat;
+        memcpy(u, u_sat, sizeof u);
+    }
+    if (face && (!sat || t_face > t)) {
+        t = t_face;
+        memcpy(u, u_face, sizeof u);
+        is_face = 1;
+    }
+    if (!any || t < (1.0 - ENV_HULL_RTOL) * hull_distance(c)) {
+        int all = 0;
+        double t_all = 0.0, u_all[3];
+        if (surface_crossings(c, scale, 0, &all, &t_all, u_all) != OK)
+            return DECLINED;
+        if (all && (!any || t_all > t)) {
+            t = t_all;
+            memcpy(u, u_all, sizeof u);
+            is_face = 0;
+            any = 1;
+        }
+    }
+    if (!any)
+        return DECLINED;
+    c->t = t;
+    memcpy(c->u, u, sizeof u);
+    c->face = is_face;
+    return OK;
+}
+
+/* ------------------------------------------------------------------ the library's layout (after every structure) */
+
+/* the sizes of the structures fmus/kernels.py declares, in its order (_LAYOUT): a library whose sizes
+ * differ from the declarations is not used */
+void cmgsim_kernels_layout(long *sizes, long count)
+{
+    const long mine[] = {(long)sizeof(ArrayCtx), (long)sizeof(SpacecraftCtx), (long)sizeof(Law),
+                         (long)sizeof(SteerCtx), (long)sizeof(RefCtx), (long)sizeof(RayCtx)};
+    for (long i = 0; i < count; i++)
+        sizes[i] = i < (long)(sizeof(mine) / sizeof(mine[0])) ? mine[i] : -1;
 }

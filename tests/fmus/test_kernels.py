@@ -177,14 +177,19 @@ def test_the_compiled_laws_constants_are_the_pythons():
     """kernels.c repeats some constants of the Python kernels as #defines; they must be the same numbers."""
     import re
 
-    from cmgphysics import dsea, linalg, steering
+    import math
+
+    from cmgphysics import dsea, envelope, linalg, steering
     from orchestrator.build import KERNELS_SOURCE
     defined = dict(re.findall(r"^#define (\w+) (\S+)", KERNELS_SOURCE.read_text(encoding="utf-8"), re.M))
     python = {"JACOBI_TOL": linalg.JACOBI_TOL, "JACOBI_SWEEPS": linalg.JACOBI_SWEEPS,
               "OPTIMALITY_STEP": steering.OPTIMALITY_STEP, "JE_COND_MAX": steering.JE_COND_MAX,
               "INVERSE_FLOOR": dsea.INVERSE_FLOOR, "ANTI_SATURATION_REL": dsea.ANTI_SATURATION_REL,
               "PREDICTION_STEPS_MAX": steering.PREDICTION_STEPS_MAX,
-              "PREDICTION_COMMITS_MAX": steering.PREDICTION_COMMITS_MAX}
+              "PREDICTION_COMMITS_MAX": steering.PREDICTION_COMMITS_MAX, "ENV_TWO_PI": 2 * math.pi,
+              **{f"ENV_{name}": getattr(envelope, name) for name in (
+                  "ROOT_TOL", "CONVERGED", "COARSE_ITERATIONS", "FINE_ITERATIONS", "CANDIDATE_TOL", "DEDUPLICATE",
+                  "HULL_RTOL", "PARALLEL_TOL")}}
     assert {name: float(defined[name]) for name in python} == python
 
 
@@ -245,3 +250,70 @@ def test_compiled_and_python_sda_dsea_and_predictive_agree_in_process(law, key, 
     assert repr(compiled) == repr(python)           # repr: exact, and NaN (det_Je of six gimbals) equal to NaN
     if law == 8:        # the memory was used: secondary rates on some steps, and some signs kept
         assert any(row[-2] is not None for row in compiled) and any(row[-1] is None for row in compiled)
+
+
+def _envelope_kernels(fmu_paths, monkeypatch):
+    """kernels.c's envelope search as the CmgArray FMU ships it (orchestrator.results.envelope_distance)."""
+    from fmus.kernels import EnvelopeKernels
+    from orchestrator.fmi import shipped_kernels
+    monkeypatch.delenv(SWITCH, raising=False)
+    lib = shipped_kernels(fmu_paths["CmgArray"])
+    assert lib is not None and hasattr(lib, "envelope_ray")
+    return EnvelopeKernels(lib)
+
+
+def test_compiled_and_python_envelope_searches_agree(fmu_paths, monkeypatch):
+    """The envelope's distance along a ray, compiled (kernels.c's envelope_ray) and in Python
+    (cmgphysics.envelope.ray_point): the same t (to 1e-12 of sum h_i: both follow the same operations,
+    bit for bit where numpy's cos and sin are libm's), the same singular direction and the same kind, for
+    every geometry of the registry, with equal and unequal wheels, with and without failed gimbals'
+    momentum (an offset breaks the sign symmetry of the patterns), in dimples (where every pattern is
+    searched), on faces and elsewhere; and it is what radial_extent gives with the compiled kernels."""
+    import numpy as np
+
+    from cmgphysics import envelope
+    from cmgphysics.kinematics import GEOMETRIES
+    from cmgphysics.singularity import hull_basis
+    K = _envelope_kernels(fmu_paths, monkeypatch)
+    rng = np.random.default_rng(2812)
+    kinds = {"face": 0, "dimple": 0}
+    for key in sorted(GEOMETRIES):
+        n = GEOMETRIES[key].n
+        for wheels in (np.ones(n), np.linspace(0.7, 1.6, n)):
+            arr = GEOMETRIES[key].array(wheels)
+            scale = float(np.sum(arr.w))
+            directions = [rng.normal(size=3) for _ in range(12)] + [arr.axes[:, 0], arr.axes[:, 0] + 0.01]
+            for j, d in enumerate(directions):
+                offset = rng.normal(size=3) * 0.2 * scale if j % 3 == 2 else None
+                envelope._CACHE.clear()
+                try:
+                    p = envelope.ray_point(arr, d, offset)
+                except ValueError:          # the ray meets nothing: the compiled search declines
+                    p = None
+                dd, shift, _ = envelope._ray(arr, d, offset)
+                got = K.ray(arr.w, arr.axes.T, dd, shift, np.stack(envelope._normal_basis(dd)),
+                            envelope._hemisphere(), *envelope._polar_starts(arr, shift), *hull_basis(dd))
+                if p is None:
+                    assert got is None, (key, j)
+                    continue
+                t, u, face = got
+                assert abs(t - p.t) <= 1e-12 * scale, (key, j, t, p.t)
+                assert np.allclose(u, p.u, atol=1e-9) and face == p.face, (key, j, u, p.u)
+                envelope._COMPILED.clear()
+                assert envelope.radial_extent(arr, d, offset, compiled=K) == t
+                kinds["face"] += face
+                kinds["dimple"] += t < (1 - 1e-6) * envelope.hull_radial_extent(arr, d, shift)
+    assert kinds["face"] > 0 and kinds["dimple"] > 0, kinds       # both of the searches' other paths ran
+
+
+def test_the_compiled_envelope_search_declines_where_the_python_says_why(fmu_paths, monkeypatch):
+    """A ray that meets no momentum of the set: the compiled search declines and radial_extent raises the
+    Python's error (tests/physics/test_envelope.py's ray)."""
+    import numpy as np
+
+    from cmgphysics.envelope import radial_extent
+    from cmgphysics.kinematics import GEOMETRIES
+    K = _envelope_kernels(fmu_paths, monkeypatch)
+    arr = GEOMETRIES["pyramid3"].array(np.linspace(0.7, 1.6, 3))
+    with pytest.raises(ValueError, match="meets no momentum"):
+        radial_extent(arr, [0.63038313, 0.50834894, -0.58668429], compiled=K)

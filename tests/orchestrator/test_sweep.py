@@ -1256,3 +1256,24 @@ def test_a_reset_instance_runs_as_a_fresh_one_rows_checkpoints_and_dsea_memory(f
     same = lambda s: {k: v for k, v in s.items() if k not in ("wall_time_s", "figures")}   # noqa: E731
     assert same(reused.summary) == same(fresh.summary)
     assert not np.array_equal(run("dirty_fresh", other, False).data, fresh.data)   # the dirtying run differs
+
+
+def test_a_sweeps_scores_take_the_compiled_envelope_search_with_the_pythons_numbers(small, fmu_dir, monkeypatch):
+    """A sweep's run scores the envelope's distance along its rays (envelope_reached, max_h_frac) with the
+    search the CmgArray FMU ships compiled (orchestrator.results.envelope_distance): it is taken, and the
+    rows are those of CMGSIM_KERNELS=python, where every kernel and that search run in Python."""
+    from cmgphysics import envelope
+    specs, files = sweep_runs(load_sweep(small, fmu_dir), fmu_dir)
+    rows = {}
+    for choice in ("compiled", "python"):
+        if choice == "python":
+            monkeypatch.setenv("CMGSIM_KERNELS", "python")
+        else:
+            monkeypatch.delenv("CMGSIM_KERNELS", raising=False)
+        envelope._CACHE.clear()
+        envelope._COMPILED.clear()
+        rows[choice] = {s["run_id"]: {k: "" if v is None else str(v) for k, v in run_one(s, files).items()}
+                        for s in specs}
+        assert bool(envelope._COMPILED) == (choice == "compiled") and bool(envelope._CACHE) == (choice == "python")
+    assert not any(r["outcome"].startswith("failed") for r in rows["python"].values()), rows["python"]
+    same_rows(rows["compiled"], rows["python"], LINALG_RTOL)
