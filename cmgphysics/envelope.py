@@ -36,7 +36,9 @@ That no crossing is missed rests on the starts.  tests/physics/test_envelope.py 
 to a far denser set of starts, to SLSQP from many random starts, to dense sampling of sigma and,
 where R is convex along d, to the hull's distance.
 
-Results are cached per (array, direction, offset): scoring asks once per run and direction.
+Results are cached per (array, direction, offset): scoring asks once per run and direction.  The
+orchestrator's scores take the same search compiled (``radial_extent``'s ``compiled``: kernels.c's
+envelope_ray, the operations of this module in their order, so the same t).
 """
 from __future__ import annotations
 

@@ -272,8 +272,8 @@ class EnvelopeKernels:
         self.lib = lib
 
     def ray(self, w, G, d, offset, E, sphere, axes, polar, hull_d, hull_e):
-        """(t, u, face) along the unit d from the search's inputs (envelope._compiled_ray), or None where
-        the kernel declined (the Python search then runs)."""
+        """(t, u, face) along the unit d from the search's inputs (as cmgphysics.envelope.radial_extent
+        hands them over), or None where the kernel declined (the Python search then runs)."""
         w, G, sphere, axes, polar = (floats(x) for x in (w, G, sphere, axes, polar))
         vec = lambda x, k: (ctypes.c_double * k)(*np.ravel(x).tolist())          # noqa: E731
         ctx = RayCtx(n=w.size, w=pointer(w), G=pointer(G), d=vec(d, 3), offset=vec(offset, 3), E=vec(E, 6),
