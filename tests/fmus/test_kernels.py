@@ -235,14 +235,15 @@ def _steering_run(monkeypatch, choice: str, law: int, key: str, seed: int, steps
 
 @pytest.mark.parametrize("law, key", [(law, key) for law in (6, 8) for key in ("pyramid4", "roof6", "pyramid6")]
                          + [(9, "pyramid4")])
-def test_compiled_and_python_sda_dsea_and_predictive_agree_in_process(law, key, fmu_paths, tmp_path, monkeypatch):
+def test_compiled_and_python_sda_dsea_and_predictive_agree_in_process(law, key, fmu_paths, monkeypatch):
     """SDA, DSEA and the predictive law, compiled and in Python, step for step in one process: the same outputs
     to the bit and the same memory (DSEA's signs and secondary rates, committed and pending), across a decline
     to the Python kernels (a failed gimbal) and a restored FMU state.  The predictive law (pyramid only: it
     refuses more null directions) runs fewer steps: each Python evaluation predicts 1000 steps."""
-    library = tmp_path / LIBRARY_NAME
-    with zipfile.ZipFile(fmu_paths["SteeringLaw"]) as z:
-        library.write_bytes(z.read(next(x for x in z.namelist() if x.endswith("/" + LIBRARY_NAME))))
+    from pathlib import Path
+
+    from orchestrator.fmi import unzipped
+    library = next(Path(unzipped(fmu_paths["SteeringLaw"]), "resources").rglob(LIBRARY_NAME))
     steps = 100 if law == 9 else 400
     compiled, bound = _steering_run(monkeypatch, str(library), law, key, seed=law, steps=steps)
     python, unbound = _steering_run(monkeypatch, "python", law, key, seed=law, steps=steps)
