@@ -50,7 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .kinematics import RotorArray
-from .singularity import hull_basis, hull_radial_extent
+from .singularity import hull_radial_extent
 
 #: a surface crossing is kept when |the momentum's component normal to d| < ROOT_TOL x sum_i h_i
 ROOT_TOL = 1e-11
@@ -128,7 +128,6 @@ def _normal_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.cross(d, e1)
 
 
-@functools.cache
 def _hemisphere() -> np.ndarray:
     """Start directions (k, 3): a Fibonacci lattice on the hemisphere z >= 0."""
     k = np.arange(HEMISPHERE_STARTS) + 0.5
@@ -151,7 +150,7 @@ class _Sphere:
         self.G, self.offset, self.E = G, offset, E
 
     def starts(self) -> np.ndarray:
-        return _hemisphere().copy()
+        return _hemisphere()
 
     def evaluate(self, X, C, jacobian=True):
         U = X / _norm(X)[:, None]
@@ -455,18 +454,22 @@ def radial_extent(array: RotorArray, direction, offset=None, compiled=None) -> f
         return _CACHE[key].t
     t = _COMPILED.get(key)
     if t is None:
-        ray = compiled.ray(array.w, array.axes.T, d, shift, np.stack(_normal_basis(d)), _hemisphere(),
-                           *_polar_starts(array, shift), *hull_basis(d))
+        ray = compiled.ray(d, shift, *_search_inputs(array.w.tobytes(), array.axes.tobytes(), array.n))
         if ray is None:                 # declined: more units than it takes, or no crossing (ray_point says)
             return ray_point(array, direction, offset).t
         t = _kept(_COMPILED, key, ray[0])
     return t
 
 
-def _polar_starts(array: RotorArray, shift) -> tuple[np.ndarray, np.ndarray]:
-    """The polar charts' axes and their starts (rows r, a, index of the axis), as :class:`_Polar` has them."""
-    polar = _Polar(array.axes.T, shift, None)
-    return polar.axes, polar.starts()
+@functools.lru_cache(maxsize=64)
+def _search_inputs(w: bytes, axes: bytes, n: int) -> tuple[np.ndarray, ...]:
+    """What the compiled search takes of an array (its wheels w and gimbal axes, as bytes, and n units):
+    w, the axes as rows, the sphere's starts, the polar charts' axes and their starts (rows r, a, index of
+    the axis), as :class:`_Sphere` and :class:`_Polar` have them; float64 and contiguous, each."""
+    G = np.frombuffer(axes).reshape(3, n).T
+    polar = _Polar(G, np.zeros(3), None)
+    return tuple(np.ascontiguousarray(x, dtype=float) for x in
+                 (np.frombuffer(w), G, _hemisphere(), polar.axes, polar.starts()))
 
 
 def hull_ratio(array: RotorArray, direction, offset=None) -> float:

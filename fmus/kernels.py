@@ -82,9 +82,9 @@ class RefCtx(ctypes.Structure):
 
 class RayCtx(ctypes.Structure):
     _fields_ = [("n", ctypes.c_long), ("w", _D), ("G", _D), ("d", ctypes.c_double * 3),
-                ("offset", ctypes.c_double * 3), ("E", ctypes.c_double * 6), ("nsphere", ctypes.c_long), ("sphere", _D),
+                ("offset", ctypes.c_double * 3), ("nsphere", ctypes.c_long), ("sphere", _D),
                 ("naxes", ctypes.c_long), ("axes", _D), ("npolar", ctypes.c_long), ("polar", _D),
-                ("hull_d", ctypes.c_double * 3), ("hull_e", ctypes.c_double * 6),
+                ("E", ctypes.c_double * 6), ("hull_d", ctypes.c_double * 3), ("hull_e", ctypes.c_double * 6),
                 ("t", ctypes.c_double), ("u", ctypes.c_double * 3), ("face", ctypes.c_long)]
 
 
@@ -271,14 +271,13 @@ class EnvelopeKernels:
     def __init__(self, lib):
         self.lib = lib
 
-    def ray(self, w, G, d, offset, E, sphere, axes, polar, hull_d, hull_e):
-        """(t, u, face) along the unit d from the search's inputs (as cmgphysics.envelope.radial_extent
-        hands them over), or None where the kernel declined (the Python search then runs)."""
-        w, G, sphere, axes, polar = (floats(x) for x in (w, G, sphere, axes, polar))
-        vec = lambda x, k: (ctypes.c_double * k)(*np.ravel(x).tolist())          # noqa: E731
-        ctx = RayCtx(n=w.size, w=pointer(w), G=pointer(G), d=vec(d, 3), offset=vec(offset, 3), E=vec(E, 6),
-                     nsphere=len(sphere), sphere=pointer(sphere), naxes=len(axes), axes=pointer(axes),
-                     npolar=len(polar), polar=pointer(polar), hull_d=vec(hull_d, 3), hull_e=vec(hull_e, 6))
+    def ray(self, d, offset, w, G, sphere, axes, polar):
+        """(t, u, face) along the unit d, offset by ``offset``, of the units of momenta w about the axes G
+        (rows), from the search's starts (as cmgphysics.envelope.radial_extent hands them over: each array
+        float64 and contiguous), or None where the kernel declined (the Python search then runs)."""
+        ctx = RayCtx(n=w.size, w=pointer(w), G=pointer(G), d=(ctypes.c_double * 3)(*d.tolist()),
+                     offset=(ctypes.c_double * 3)(*offset.tolist()), nsphere=len(sphere), sphere=pointer(sphere),
+                     naxes=len(axes), axes=pointer(axes), npolar=len(polar), polar=pointer(polar))
         if self.lib.envelope_ray(ctypes.byref(ctx)) != OK:
             return None
         return ctx.t, list(ctx.u), bool(ctx.face)

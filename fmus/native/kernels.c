@@ -2071,14 +2071,14 @@ typedef struct {
     const double *G;                /* n x 3: their gimbal axes */
     double d[3];                    /* the ray's unit direction (ray_point's d) */
     double offset[3];               /* the failed units' momentum (ray_point's shift) */
-    double E[6];                    /* e_1, e_2 normal to d (_normal_basis) */
     long nsphere;
     const double *sphere;           /* nsphere x 3: the sphere's starts (_hemisphere) */
     long naxes;
     const double *axes;             /* naxes x 3: the polar charts' axes (_Polar.axes) */
     long npolar;
     const double *polar;            /* npolar x 3: their starts (r, a, index of the axis; _Polar.starts) */
-    double hull_d[3], hull_e[6];    /* hull_radial_extent's d, e_1 and e_2 */
+    double E[6];                    /* set from d: e_1, e_2 normal to it (_normal_basis) */
+    double hull_d[3], hull_e[6];    /* set from d: hull_radial_extent's d, e_1 and e_2 (hull_basis) */
     double t;                       /* out: the distance along d */
     double u[3];                    /* out: the singular direction there */
     long face;                      /* out: u lies along a gimbal axis */
@@ -2697,6 +2697,18 @@ static double hull_distance(const RayCtx *c)
     return f_at_d < fval ? f_at_d : fval;
 }
 
+/* e_1 = d x x (or y, where d is near x) over its norm, e_2 = d x e_1 (envelope._normal_basis, and
+ * singularity.hull_basis after d over its norm) */
+static void normal_basis(const double *d, double *E)
+{
+    static const double ex[3] = {1.0, 0.0, 0.0}, ey[3] = {0.0, 1.0, 0.0};
+    cross3(d, fabs(d[0]) < 0.9 ? ex : ey, E);
+    double n1 = norm3(E);
+    for (int k = 0; k < 3; k++)
+        E[k] = E[k] / n1;
+    cross3(d, E, E + 3);
+}
+
 /* envelope._ray_point's t (and u, face): OK, or DECLINED where the ray meets nothing (the Python then
  * says so), memory runs out or the array has more units than ENV_MAX_UNITS */
 int envelope_ray(RayCtx *c)
@@ -2704,6 +2716,11 @@ int envelope_ray(RayCtx *c)
     long n = c->n;
     if (n < 1 || n > ENV_MAX_UNITS)
         return DECLINED;
+    normal_basis(c->d, c->E);
+    double dn = norm3(c->d);
+    for (int k = 0; k < 3; k++)
+        c->hull_d[k] = c->d[k] / dn;
+    normal_basis(c->hull_d, c->hull_e);
     double scale = np_sum(c->w, n), t_sat = 0.0, t_face = 0.0, u_sat[3], u_face[3];
     int sat = 0, face = 0;
     if (surface_crossings(c, scale, 1, &sat, &t_sat, u_sat) != OK)

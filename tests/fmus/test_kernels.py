@@ -274,7 +274,6 @@ def test_compiled_and_python_envelope_searches_agree(fmu_paths, monkeypatch):
 
     from cmgphysics import envelope
     from cmgphysics.kinematics import GEOMETRIES
-    from cmgphysics.singularity import hull_basis
     K = _envelope_kernels(fmu_paths, monkeypatch)
     rng = np.random.default_rng(2812)
     kinds = {"face": 0, "dimple": 0}
@@ -292,8 +291,7 @@ def test_compiled_and_python_envelope_searches_agree(fmu_paths, monkeypatch):
                 except ValueError:          # the ray meets nothing: the compiled search declines
                     p = None
                 dd, shift, _ = envelope._ray(arr, d, offset)
-                got = K.ray(arr.w, arr.axes.T, dd, shift, np.stack(envelope._normal_basis(dd)),
-                            envelope._hemisphere(), *envelope._polar_starts(arr, shift), *hull_basis(dd))
+                got = K.ray(dd, shift, *envelope._search_inputs(arr.w.tobytes(), arr.axes.tobytes(), n))
                 if p is None:
                     assert got is None, (key, j)
                     continue
