@@ -318,6 +318,71 @@ def _reason(exc: Exception) -> str:
     return f"{exc}" if model else f"internal error {type(exc).__name__}: {exc}"
 
 
+#: the numpy type of each FMI type's buffer (CmgSlave._buffer)
+_DTYPES = {"Real": float, "Integer": np.int64, "Boolean": bool}
+_SCALAR = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
+
+
+def _no_accessor(*_):
+    """pythonfmu's per-variable getter and setter, which a CmgSlave never calls: its get_*/set_* read and
+    write the buffers (pythonfmu's own would have called a getattr of the element's name)."""
+    raise TypeError("a cmgsim slave's values are read and written through get_* and set_* (CmgSlave._get, _set)")
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """What every instance of a slave class registers and lays out the same way, made once per class
+    (:func:`_layout`): each instance has its own buffers, copies of ``starts``, and shares the rest."""
+
+    interface: tuple                #: the class's INTERFACE it was made from
+    variables: dict                 #: pythonfmu's {value reference: ScalarVariable}, in INTERFACE order
+    vars_by_name: dict              #: {base name: Var}
+    starts: dict                    #: {kind: the start values of its buffer}
+    views: tuple                    #: (base name, kind, first, end, shape): its values' place in the buffer
+    index: dict                     #: {kind: {value reference: position in the buffer}}
+    output_vrs: frozenset
+    fixed_vrs: frozenset
+    tunable_vrs: frozenset
+
+
+_LAYOUTS: dict[type, _Layout] = {}
+
+
+def _layout(cls) -> _Layout:
+    """The _Layout of a slave class, made on its first instance (a sweep resets an instance, which makes a
+    new one, at every run)."""
+    layout = _LAYOUTS.get(cls)
+    if layout is not None and layout.interface is cls.INTERFACE:
+        return layout
+    variables, index = {}, {kind: {} for kind in _DTYPES}
+    outputs, fixed, tunable = set(), set(), set()
+    starts, views = {kind: [] for kind in _DTYPES}, []
+    for var in cls.INTERFACE:
+        used = len(starts[var.kind])
+        start = np.array(var.start, dtype=_DTYPES[var.kind]).reshape(var.shape)
+        starts[var.kind].extend(start.ravel().tolist())
+        views.append((var.name, var.kind, used, len(starts[var.kind]), var.shape))
+        variability = ((Fmi2Variability.tunable if var.tunable else Fmi2Variability.fixed)
+                       if var.causality == "parameter" else
+                       Fmi2Variability.continuous if var.kind == "Real" else Fmi2Variability.discrete)
+        for name, idx in var.elements():
+            vr = len(variables)
+            sv = _SCALAR[var.kind](name, causality=CAUSALITY[var.causality], variability=variability,
+                                   description=var.full_description, getter=_no_accessor, setter=_no_accessor)
+            sv.value_reference = vr
+            variables[vr] = sv
+            index[var.kind][vr] = used + (int(np.ravel_multi_index(idx, var.shape)) if var.shape else 0)
+            if var.causality == "output":
+                outputs.add(vr)
+            elif var.causality == "parameter":
+                (tunable if var.tunable else fixed).add(vr)
+    layout = _LAYOUTS[cls] = _Layout(
+        cls.INTERFACE, variables, {var.name: var for var in cls.INTERFACE},
+        {kind: np.array(values, dtype=_DTYPES[kind]) for kind, values in starts.items()}, tuple(views), index,
+        frozenset(outputs), frozenset(fixed), frozenset(tunable))
+    return layout
+
+
 class CmgSlave(Fmi2Slave):
     """Base of the cmgsim slaves; see the module docstring."""
 
@@ -332,8 +397,11 @@ class CmgSlave(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.v: dict[str, np.ndarray] = {}
-        self._vars_by_name: dict[str, Var] = {}
+        layout = _layout(type(self))
+        # pythonfmu's variables, made once per class (_layout) and registered here as register_variable would
+        # (value reference = position in self.vars)
+        self.vars.update(layout.variables)
+        self._vars_by_name: dict[str, Var] = layout.vars_by_name
         self._time = 0.0
         self._initialized = False
         self._stale_params = True
@@ -345,52 +413,20 @@ class CmgSlave(Fmi2Slave):
         self._kernel_step = self._kernel_outputs = self._kernel_io = None
         # every variable's values in one flat buffer per type, the arrays of self.v views of it: get/set
         # index the buffer (:meth:`_get`, :meth:`_set`) and the compiled kernels point into it (fmus.kernels)
-        dtypes = {"Real": float, "Integer": np.int64, "Boolean": bool}
-        sizes = dict.fromkeys(dtypes, 0)
-        for var in self.INTERFACE:
-            sizes[var.kind] += int(np.prod(var.shape, dtype=int))
-        self._buffer = {kind: np.zeros(size, dtype=dtypes[kind]) for kind, size in sizes.items()}
-        self._index: dict[str, dict[int, int]] = {kind: {} for kind in dtypes}   # vr -> position in the buffer
+        self._buffer = {kind: start.copy() for kind, start in layout.starts.items()}
+        self.v: dict[str, np.ndarray] = {name: self._buffer[kind][a:b].reshape(shape)
+                                         for name, kind, a, b, shape in layout.views}
+        self._index: dict[str, dict[int, int]] = layout.index   # vr -> position in the buffer of its type
         # the memoryviews get/set index, and what they made of each list of references they were given:
         # {"get"/"set": {kind: {vrs: (positions, reads an output, sets a parameter, reader)}}} (_call)
         self._views = {kind: memoryview(buffer) for kind, buffer in self._buffer.items()}
-        self._calls = {what: {kind: {} for kind in dtypes} for what in ("get", "set")}
-        self._output_vrs: set[int] = set()
-        self._fixed_vrs: set[int] = set()
-        self._tunable_vrs: set[int] = set()
-        used = dict.fromkeys(dtypes, 0)
-        for var in self.INTERFACE:
-            size = int(np.prod(var.shape, dtype=int))
-            view = self._buffer[var.kind][used[var.kind]:used[var.kind] + size].reshape(var.shape)
-            view[...] = np.array(var.start, dtype=dtypes[var.kind]).reshape(var.shape)
-            self.v[var.name] = view
-            self._vars_by_name[var.name] = var
-            for name, idx in var.elements():
-                offset = int(np.ravel_multi_index(idx, var.shape)) if var.shape else 0
-                self._register(var, name, used[var.kind] + offset)
-            used[var.kind] += size
+        self._calls = {what: {kind: {} for kind in _DTYPES} for what in ("get", "set")}
+        self._output_vrs, self._fixed_vrs, self._tunable_vrs = layout.output_vrs, layout.fixed_vrs, layout.tunable_vrs
 
     @classmethod
     def documentation_tables(cls) -> tuple:
         """Tables of the FMU's documentation beyond its variables: (title, text, column names, rows) each."""
         return ()
-
-    # ------------------------------------------------------------------ registration
-    def _register(self, var: Var, name: str, position: int):
-        cls = {"Real": Real, "Integer": Integer, "Boolean": Boolean}[var.kind]
-        variability = ((Fmi2Variability.tunable if var.tunable else Fmi2Variability.fixed)
-                       if var.causality == "parameter" else
-                       Fmi2Variability.continuous if var.kind == "Real" else Fmi2Variability.discrete)
-        sv = cls(name, causality=CAUSALITY[var.causality], variability=variability, description=var.full_description)
-        self.register_variable(sv)
-        # no getter or setter of pythonfmu's kind: get_*/set_* below (which to_xml uses for the start
-        # values too) read and write the element's position in the buffer of its type
-        vr = sv.value_reference
-        self._index[var.kind][vr] = position
-        if var.causality == "output":
-            self._output_vrs.add(vr)
-        if var.causality == "parameter":
-            (self._tunable_vrs if var.tunable else self._fixed_vrs).add(vr)
 
     # ------------------------------------------------------------------ hooks
     def configure(self):
