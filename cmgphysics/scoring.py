@@ -101,7 +101,8 @@ def relative_manipulability(array: RotorArray, sigma, failed=None) -> np.ndarray
     sigma = np.atleast_2d(np.asarray(sigma, dtype=float))
     masks = _masks(sigma, failed)
     out = np.empty(len(sigma))
-    for pattern in np.unique(masks, axis=0):
+    # no gimbal failed (most runs): one pattern, without np.unique's sort of the rows (a third of a ms)
+    for pattern in (np.unique(masks, axis=0) if masks.any() else masks[:1]):
         rows = np.all(masks == pattern, axis=1)
         sub = array.subset(~pattern)
         s = sigma[rows][:, ~pattern][:, None, :]                        # (k, 1, n_work)
