@@ -5,6 +5,7 @@ import contextlib
 import json
 import os
 import shutil
+import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -212,40 +213,52 @@ class _Rows:
 
     Rows are passed to the file in batches of ROWS_PER_WRITE, one write call each (their text made in one
     call, recorder.RowText), and at every checkpoint and at the end, so a kill loses at most the rows of
-    one batch.  Every row is kept as numbers (``numbers``), and, for a checkpointed run, in ``binary``
-    (CHECKPOINT_ROWS).
+    one batch.  Every row is kept as its doubles' bytes, little-endian (``data`` makes the array of them:
+    a struct's pack per row and one buffer cost a third of numpy's conversion of the rows' tuples), and,
+    for a checkpointed run, written as those bytes to ``binary`` (CHECKPOINT_ROWS).
     """
 
     ROWS_PER_WRITE = 50
 
-    def __init__(self, fh, numbers: list, text, binary=None):
-        self.fh, self.text, self.pending = fh, text, []
-        self.numbers = numbers          # each row also as numbers, appended as it is added
-        self.binary, self.pending_binary = binary, []
+    def __init__(self, fh, width: int, text, binary=None):
+        self.fh, self.width, self.text, self.pending = fh, width, text, []
+        self._pack = struct.Struct(f"<{width}d").pack
+        self.packed = []                # every row's bytes, appended as it is added
+        self.last = None                # the last row added, as numbers
+        self.binary, self.in_binary = binary, 0      # how many of the rows binary holds
         self.written = True             # whether the last row added is in result.csv
 
     def add(self, numbers, write: bool = True):
         """One row, as numbers; ``write``: whether result.csv holds it."""
-        self.numbers.append(numbers)
-        if self.binary is not None:
-            self.pending_binary.append(numbers)
+        self.packed.append(self._pack(*numbers))
+        self.last = numbers
         self.written = write
         if write:
             self.pending.append(numbers)
-        if len(self.pending_binary) >= self.ROWS_PER_WRITE or len(self.pending) >= self.ROWS_PER_WRITE:
+        if len(self.pending) >= self.ROWS_PER_WRITE or \
+                (self.binary is not None and len(self.packed) - self.in_binary >= self.ROWS_PER_WRITE):
             self.flush()
+
+    def extend(self, rows):
+        """Rows computed before (a resumed run's), which result.csv and binary hold already."""
+        self.packed.extend(self._pack(*row) for row in rows)
+        self.in_binary = len(self.packed)
 
     def flush(self):
         if self.pending:
             self.fh.write(self.text.lines(self.pending))
             self.pending = []
-        if self.pending_binary:
-            self.binary.write(np.asarray(self.pending_binary, dtype="<f8").tobytes())
-            self.pending_binary = []
+        if self.binary is not None and self.in_binary < len(self.packed):
+            self.binary.write(b"".join(self.packed[self.in_binary:]))
+            self.in_binary = len(self.packed)
 
     def tell(self) -> int:
         self.flush()
         return self.fh.tell()
+
+    def data(self) -> np.ndarray:
+        """The rows as an array (rows x width, float64)."""
+        return np.frombuffer(bytearray().join(self.packed), dtype="<f8").reshape(len(self.packed), self.width)
 
 
 def _write_checkpoint(out: Path, plan: dict, sim: CoSimulation, k: int, csv_bytes: int, wall: float):
@@ -270,7 +283,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
     stop = stop or (lambda: None)
     failure = None
     t_wall = time.perf_counter() - (resume["wall_time_s"] if resume else 0.0)
-    numbers = []         # the rows of the result as numbers (what summarize and the figures read)
+    rows = None          # the rows of the result (_Rows: what summarize and the figures read)
     set_up = False
     rec = Recorder(sim)
     if not plan.get("rows_in_file", True):
@@ -288,7 +301,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
         last = len(points) - 1
         with open(work / "result.csv", "r+b", buffering=0) as fh, \
                 _binary_rows(work, every, resume, len(rec.columns)) as (binary, before):
-            rows = _Rows(fh, numbers, rec.text, binary)
+            rows = _Rows(fh, len(rec.columns), rec.text, binary)
             try:
                 if resume is None:
                     fh.seek(0, os.SEEK_END)
@@ -300,7 +313,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
                     fh.truncate(resume["csv_bytes"])
                     fh.seek(0, os.SEEK_END)
                     # the rows before the checkpoint
-                    numbers.extend(_read_rows(work / "result.csv") if before is None else before)
+                    rows.extend(_read_rows(work / "result.csv") if before is None else before)
                 next_ck = (points[k0] + every) if every else None
                 for k in range(k0 + 1, len(points)):
                     why = stop()
@@ -312,7 +325,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
                         sim.step(points[k] - points[k - 1])
                     except SimulationError:
                         if not rows.written:        # result.csv ends with the last point computed
-                            rows.pending.append(numbers[-1])
+                            rows.pending.append(rows.last)
                         raise
                     sim.t = points[k]
                     rows.add(rec.row(), rec.writes(k, last))
@@ -329,7 +342,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
     if not set_up:
         raise failure
     wall = time.perf_counter() - t_wall
-    data = np.array(numbers) if numbers else np.empty((0, len(rec.columns)))
+    data = rows.data() if rows is not None and rows.packed else np.empty((0, len(rec.columns)))
     summary, score = summarize(sim, rec.columns, data, wall)
     summary["failed"] = str(failure) if failure else None
     # the figures are drawn in work and named where they will be
