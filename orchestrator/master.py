@@ -211,13 +211,16 @@ class CoSimulation(Wiring):
         raise ScenarioError(text)
 
     def _applied_parameters(self) -> dict[str, object]:
+        """{instance.parameter: its value in the FMU}, in modelDescription order; one get per instance and type."""
         out = {}
         for inst in self.instances.values():
-            for n in inst.names("parameter"):
-                typ = inst.variables[n].type
-                getter = {"Real": inst.fmu.getReal, "Integer": inst.fmu.getInteger,
-                          "Boolean": inst.fmu.getBoolean}[typ]
-                out[f"{inst.name}.{n}"] = getter([inst.vr(n)])[0]
+            names = inst.names("parameter")
+            values = {}
+            for typ in TYPES:
+                mine = [n for n in names if inst.variables[n].type == typ]
+                if mine:
+                    values.update(zip(mine, getattr(inst.fmu, f"get{typ}")([inst.vr(n) for n in mine])))
+            out.update((f"{inst.name}.{n}", values[n]) for n in names)
         return out
 
     def _stepping(self):
