@@ -14,6 +14,7 @@ from __future__ import annotations
 import atexit
 import functools
 import itertools
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -80,10 +81,10 @@ _described: dict[tuple, tuple] = {}
 
 
 def _file_key(path: Path | str) -> tuple:
-    """A file's identity for the per-process caches below: its resolved path and version."""
-    p = Path(path).resolve()
-    st = p.stat()
-    return str(p), st.st_ino, st.st_mtime_ns, st.st_ctime_ns, st.st_size
+    """A file's identity for the per-process caches below: the file (its device and inode, whatever path
+    names it) and its version.  One stat: resolving the path as well cost a sweep's run 0.25 ms."""
+    st = os.stat(path)
+    return st.st_dev, st.st_ino, st.st_mtime_ns, st.st_ctime_ns, st.st_size
 
 
 def described(path: Path | str) -> tuple:
@@ -92,8 +93,8 @@ def described(path: Path | str) -> tuple:
     times.  Raises what reading a broken file raises."""
     key = _file_key(path)
     if key not in _described:
-        _described[key] = (read_model_description(key[0]), recorded_guid(key[0]), recorded_optional_inputs(key[0]),
-                           recorded_geometry(key[0]))
+        _described[key] = (read_model_description(str(path)), recorded_guid(path), recorded_optional_inputs(path),
+                           recorded_geometry(path))
     return _described[key]
 
 
@@ -105,7 +106,7 @@ def unzipped(path: Path | str) -> str:
     """
     key = _file_key(path)
     if key not in _unzipped:
-        _unzipped[key] = extract(key[0])
+        _unzipped[key] = extract(str(path))
     return _unzipped[key]
 
 
@@ -121,8 +122,6 @@ def shipped_kernels(fmu: Path | str):
     fmus.kernels.library); None where the Python forms run: CMGSIM_KERNELS=python, not linux64, an FMU
     without them (another tool's, or built without a C compiler) or with kernels laid out otherwise.
     The monolithic reference's loops and result.csv's text (orchestrator.recorder) come from here."""
-    import os
-
     from fmus import kernels
     if os.environ.get(kernels.SWITCH, "").strip():     # python, or a library
         return kernels.library()
@@ -136,7 +135,6 @@ def shipped_kernels(fmu: Path | str):
 def _kernels_in(fmu: str, size: int, mtime: int):
     """The kernels library inside an FMU (resources/<package>/cmgsim_kernels_linux64.so), loaded once per
     version of the file (a library may be unlinked once loaded)."""
-    import os
     import tempfile
     import zipfile
 
