@@ -322,12 +322,21 @@ class Geometry:
         return skew
 
     def units(self, skew_deg: float | None = None) -> tuple[Unit, ...]:
-        """The table at this skew angle (deg), checked (:func:`checked_units`)."""
-        return checked_units(self.layout(self.skew(skew_deg)), self.name)
+        """The table at this skew angle (deg), checked (:func:`checked_units`); made once per angle (a
+        sweep's run builds its array four times: the two FMUs, its summary and its row)."""
+        skew = self.skew(skew_deg)
+        return _units(self, skew, math.copysign(1.0, skew))
 
     def array(self, h_wheel=1.0, skew_deg: float | None = None) -> RotorArray:
         """The array with these wheel momenta (N.m.s, one or one per unit) and skew angle (deg)."""
         return array_from_units(self.units(skew_deg), h_wheel, self.name)
+
+
+@functools.lru_cache(maxsize=1024)
+def _units(geometry: Geometry, skew_deg: float, sign: float) -> tuple[Unit, ...]:
+    """Geometry.units, kept (the units are frozen); ``sign``, of the angle, keeps -0.0 and 0.0 apart, which
+    are one key but need not make the same table."""
+    return checked_units(geometry.layout(skew_deg), geometry.name)
 
 
 def _euler_units(phi_deg, skew_deg: float) -> tuple[Unit, ...]:
