@@ -109,8 +109,12 @@ class Recorder:
         sim = self.sim
         _, consts, varying, held = self._plan
         t = float(sim.t)
-        values = [t, *sim.latest, *consts, *[float(sig.at(t)) for sig in varying],
-                  *[float(inst.sent[i]) for inst, i in held], *sim.stepped_with]
+        values = [t, *sim.latest, *consts]
+        if varying:         # (an empty comprehension costs a call at every step)
+            values += [float(sig.at(t)) for sig in varying]
+        if held:
+            values += [float(inst.sent[i]) for inst, i in held]
+        values += sim.stepped_with
         return self._pick(values)
 
 

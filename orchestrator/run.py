@@ -299,6 +299,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
         if resume is None:
             start_folder(out).joinpath("result.csv").write_bytes(_line(rec.header))
         last = len(points) - 1
+        row, writes = rec.row, rec.writes
         with open(work / "result.csv", "r+b", buffering=0) as fh, \
                 _binary_rows(work, every, resume, len(rec.columns)) as (binary, before):
             rows = _Rows(fh, len(rec.columns), rec.text, binary)
@@ -315,7 +316,8 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
                     # the rows before the checkpoint
                     rows.extend(_read_rows(work / "result.csv") if before is None else before)
                 next_ck = (points[k0] + every) if every else None
-                for k in range(k0 + 1, len(points)):
+                add = rows.add
+                for k in range(k0 + 1, last + 1):
                     why = stop()
                     if why:
                         if every:
@@ -328,8 +330,8 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
                             rows.pending.append(rows.last)
                         raise
                     sim.t = points[k]
-                    rows.add(rec.row(), rec.writes(k, last))
-                    progress("steps", k, len(points) - 1)
+                    add(row(), writes(k, last))
+                    progress("steps", k, last)
                     if every and points[k] >= next_ck - 1e-9 * scen.step:
                         _write_checkpoint(work, plan, sim, k, rows.tell(), time.perf_counter() - t_wall)
                         next_ck += every
