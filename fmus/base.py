@@ -171,14 +171,11 @@ class Var:
         hi = "inf)" if self.high is None else _number(self.high) + (")" if self.strict else "]")
         return f"{lo}, {hi}"
 
-    def outside(self, value: np.ndarray) -> np.ndarray:
-        """Elementwise: value breaks the bounds."""
-        bad = np.zeros(np.shape(value), dtype=bool)
-        if self.low is not None:
-            bad |= value <= self.low if self.strict else value < self.low
-        if self.high is not None:
-            bad |= value >= self.high if self.strict else value > self.high
-        return bad
+    def breaks(self, x) -> bool:
+        """Whether the value x (one element) breaks the bounds."""
+        if self.low is not None and (x <= self.low if self.strict else x < self.low):
+            return True
+        return self.high is not None and (x >= self.high if self.strict else x > self.high)
 
     def elements(self):
         """(structured name, numpy index) of each scalar element, row-major."""
@@ -469,9 +466,11 @@ class CmgSlave(Fmi2Slave):
     def finite(self, name: str) -> np.ndarray:
         """The value of variable ``name``; ModelError naming the first non-finite element."""
         arr = self.v[name]
-        if not np.all(np.isfinite(arr)):
+        # element by element in Python: numpy's reductions cost more on these few values (a configure checks
+        # some thirty parameters, at every run of a sweep)
+        if not all(map(math.isfinite, arr.ravel().tolist())):
             for elem, idx in self._vars_by_name[name].elements():
-                if not np.isfinite(arr[idx]):
+                if not math.isfinite(arr[idx]):
                     raise ModelError(f"{elem} = {float(arr[idx])!r} is not finite")
         return arr
 
@@ -480,10 +479,9 @@ class CmgSlave(Fmi2Slave):
         bounds of its row (``why``: appended to the message)."""
         arr = self.finite(name)
         var = self._vars_by_name[name]
-        bad = var.outside(arr)
-        if np.any(bad):
+        if any(map(var.breaks, arr.ravel().tolist())):
             for elem, idx in var.elements():
-                if bad[idx]:
+                if var.breaks(arr[idx].item()):
                     raise ModelError(f"{elem} = {float(arr[idx])!r} must be {var.rule}{why}")
         return arr
 
