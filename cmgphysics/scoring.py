@@ -232,7 +232,10 @@ def envelope_reach(array: RotorArray, sigma, h, requested, failed=None, extent=r
     if masks[idx].any():
         shift = np.array([working(array, sigma[k], masks[k])[2] for k in idx]).reshape(len(idx), -1)
         key = np.hstack([key, masks[idx], np.round(shift, 12) + 0.0])
-    _, first, group = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    if len(key) and (key == key[0]).all():      # one direction (a constant request): no need of np.unique's sort
+        first, group = np.zeros(1, dtype=int), np.zeros(len(key), dtype=int)
+    else:
+        _, first, group = np.unique(key, axis=0, return_index=True, return_inverse=True)
     if len(first) > MAX_REACH_DIRECTIONS:
         return None
     reach = np.full(len(h), np.nan)

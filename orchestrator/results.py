@@ -12,7 +12,8 @@ def column(columns: list[str], data: np.ndarray, name: str) -> np.ndarray | None
     """One column of the result by name, or a stacked vector for a base name (``cmg.h``)."""
     if name in columns:
         return data[:, columns.index(name)]
-    idx = [i for i, c in enumerate(columns) if c.startswith(name + "[")]
+    prefix = name + "["
+    idx = [i for i, c in enumerate(columns) if c.startswith(prefix)]
     return data[:, idx] if idx else None
 
 
