@@ -47,6 +47,7 @@ Every mistake found here raises :class:`ScenarioError` with the file and line.
 """
 from __future__ import annotations
 
+import functools
 import math
 import re
 import tomllib
@@ -193,9 +194,24 @@ def read_toml(path: Path, error_cls: type[Exception], kind: str) -> tuple[str, d
         raise error_cls(f"{path}: no such {kind} file")
     text = path.read_text(encoding="utf-8")
     try:
-        return text, tomllib.loads(text)
+        return text, _fresh(_parsed(text))
     except tomllib.TOMLDecodeError as exc:
         raise error_cls(f"{path}: not valid TOML: {exc}") from None
+
+
+@functools.lru_cache(maxsize=64)
+def _parsed(text: str) -> dict:
+    """tomllib's parse of a text, once per text (a sweep's worker reads its scenario at every run)."""
+    return tomllib.loads(text)
+
+
+def _fresh(data):
+    """A copy of parsed TOML that shares no table or array with it (the values in them are immutable)."""
+    if isinstance(data, dict):
+        return {k: _fresh(v) for k, v in data.items()}
+    if isinstance(data, list):
+        return [_fresh(v) for v in data]
+    return data
 
 
 #: the keys of a scenario's [experiment] table
