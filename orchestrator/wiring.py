@@ -15,6 +15,7 @@ chain of direct dependencies behind it.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from graphlib import CycleError, TopologicalSorter
 from pathlib import Path
@@ -59,7 +60,13 @@ class Instance:
         """Scalar names of ``base`` (a scalar, an element, or a whole vector/matrix)."""
         if base in self.variables:
             return [base]
-        return [n for n in self.variables if n.split("[")[0] == base and "[" in n]
+        elements = self.__dict__.get("_elements")
+        if elements is None:        # {vector base name: its elements in modelDescription order}, made once
+            elements = self._elements = {}
+            for n in self.variables:
+                if "[" in n:
+                    elements.setdefault(n.split("[")[0], []).append(n)
+        return list(elements.get(base, ()))
 
 
 def fmu_path(scen: Scenario, model: str, fmu_dir: Path) -> Path:
@@ -112,6 +119,8 @@ def builtin_models(scen: Scenario, overrides=()) -> list[str]:
 
 def _differences(a: dict, b: dict) -> str:
     """What differs between two geometry records (orchestrator.fmi.recorded_geometry), in words."""
+    if a == b:              # (most often: both FMUs built for one geometry)
+        return ""
     if a["n"] != b["n"]:
         return f"{a['n']} gimbals against {b['n']}"
     if a["parametric"] != b["parametric"]:
@@ -288,7 +297,7 @@ class Wiring:
                 raise self.scen.error(f"{where}: {n} needs a number, got {x!r}", needle)
             if typ == "Integer" and float(x) != int(x):
                 raise self.scen.error(f"{where}: {n} is an Integer, got {x!r}", needle)
-            if not np.isfinite(float(x)):
+            if not math.isfinite(float(x)):
                 raise self.scen.error(f"{where}: {n} = {x!r} must be finite", needle)
             degrees = _looks_like_degrees(inst.variables[n], float(x))
             if degrees:
