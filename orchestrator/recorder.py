@@ -56,9 +56,10 @@ def chosen_columns(sim: CoSimulation, columns: list[str]) -> list[int]:
 
 
 class Recorder:
-    """Rows of a CoSimulation: ``columns`` (every one) and, at each communication point, ``row()``;
-    result.csv's ``header`` (the chosen columns), the points it holds (``writes``) and their text
-    (``text``, a RowText)."""
+    """Rows of a CoSimulation: ``columns`` (every one) and, at each communication point, ``values()``, the
+    row's distinct values, which ``row_of`` puts in the order of the columns (``distinct``: each column's
+    position among them); result.csv's ``header`` (the chosen columns), the points it holds (``writes``)
+    and their text (``text``, a RowText)."""
 
     def __init__(self, sim: CoSimulation):
         self.sim = sim
@@ -69,8 +70,10 @@ class Recorder:
         self.header = [self.columns[k] for k in self.recorded]
         self.every = rows_every(sim.scen)           #: communication steps from one row of result.csv to the next
         self._plan = self._row_plan()
-        self._pick = operator.itemgetter(*self._plan[0])     # a row's numbers from its distinct values
-        self.text = RowText(self.recorded, len(self.columns), self._plan[0], _row_kernels(sim))
+        self.distinct = self._plan[0]       #: each column's position among a row's values
+        self.width = 1 + len(sim.latest) + sum(map(len, self._plan[1:])) + len(sim.stepped_with)  #: values a row has
+        self._pick = operator.itemgetter(*self.distinct)     # a row's numbers from its distinct values
+        self.text = RowText(self.recorded, len(self.columns), self.distinct, _row_kernels(sim))
 
     def writes(self, k: int, last: int) -> bool:
         """Whether communication point k of 0..last is a row of result.csv: the first, the last and every
@@ -104,8 +107,8 @@ class Recorder:
         offset["applied"] = offset["held"] + len(held)
         return [0] + [offset[kind] + i for kind, i in cols], consts, varying, held
 
-    def row(self) -> tuple[float, ...]:
-        """Now as a row: its numbers, in the order of ``columns`` (``text`` makes result.csv's lines)."""
+    def values(self) -> list[float]:
+        """Now as a row's distinct values (``row_of`` gives the row; a run keeps these, which cost less)."""
         sim = self.sim
         _, consts, varying, held = self._plan
         t = float(sim.t)
@@ -115,6 +118,10 @@ class Recorder:
         if held:
             values += [float(inst.sent[i]) for inst, i in held]
         values += sim.stepped_with
+        return values
+
+    def row_of(self, values) -> tuple[float, ...]:
+        """The row of a row's values: its numbers, in the order of ``columns`` (``text`` makes result.csv's lines)."""
         return self._pick(values)
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import operator
 import os
 import shutil
 import struct
@@ -213,35 +214,47 @@ class _Rows:
 
     Rows are passed to the file in batches of ROWS_PER_WRITE, one write call each (their text made in one
     call, recorder.RowText), and at every checkpoint and at the end, so a kill loses at most the rows of
-    one batch.  Every row is kept as its doubles' bytes, little-endian (``data`` makes the array of them:
-    a struct's pack per row and one buffer cost a third of numpy's conversion of the rows' tuples), and,
-    for a checkpointed run, written as those bytes to ``binary`` (CHECKPOINT_ROWS).
+    one batch.  Every row is kept as its values' doubles (Recorder.values, packed by a struct: a
+    third of what numpy's conversion of the rows' tuples cost, and no tuple of the columns made for the
+    rows result.csv does not hold); ``data`` makes the array of the columns, and a checkpointed run
+    appends the rows' columns to ``binary`` (CHECKPOINT_ROWS, little-endian float64).
     """
 
     ROWS_PER_WRITE = 50
 
-    def __init__(self, fh, width: int, text, binary=None):
-        self.fh, self.width, self.text, self.pending = fh, width, text, []
-        self._pack = struct.Struct(f"<{width}d").pack
-        self.packed = []                # every row's bytes, appended as it is added
-        self.last = None                # the last row added, as numbers
+    def __init__(self, fh, rec: Recorder, binary=None):
+        self.fh, self.text, self.row_of, self.distinct, self.width = fh, rec.text, rec.row_of, rec.distinct, rec.width
+        self._pack = struct.Struct(f"<{rec.width}d").pack
+        self.packed = []                # every row's values, as bytes, appended as it is added
+        self.pending = []               # the rows (their columns) result.csv is still to get
+        self.last = None                # the last row added, its values
         self.binary, self.in_binary = binary, 0      # how many of the rows binary holds
         self.written = True             # whether the last row added is in result.csv
 
-    def add(self, numbers, write: bool = True):
-        """One row, as numbers; ``write``: whether result.csv holds it."""
-        self.packed.append(self._pack(*numbers))
-        self.last = numbers
-        self.written = write
+    def add(self, values, write: bool = True):
+        """One row, its values (Recorder.values); ``write``: whether result.csv holds it."""
+        self.packed.append(self._pack(*values))
+        self.last, self.written = values, write
         if write:
-            self.pending.append(numbers)
-        if len(self.pending) >= self.ROWS_PER_WRITE or \
-                (self.binary is not None and len(self.packed) - self.in_binary >= self.ROWS_PER_WRITE):
+            self.pending.append(self.row_of(values))
+            if len(self.pending) >= self.ROWS_PER_WRITE:
+                self.flush()
+        if self.binary is not None and len(self.packed) - self.in_binary >= self.ROWS_PER_WRITE:
             self.flush()
 
+    def write_last(self):
+        """result.csv is to end with the last row added (a run that failed)."""
+        if not self.written:
+            self.pending.append(self.row_of(self.last))
+            self.written = True
+
     def extend(self, rows):
-        """Rows computed before (a resumed run's), which result.csv and binary hold already."""
-        self.packed.extend(self._pack(*row) for row in rows)
+        """Rows computed before, as their columns (a resumed run's), which result.csv and binary hold already."""
+        holder = {}                     # a column of each value
+        for column, k in enumerate(self.distinct):
+            holder.setdefault(k, column)
+        pick = operator.itemgetter(*(holder[k] for k in range(self.width)))
+        self.packed.extend(self._pack(*pick(row)) for row in rows)
         self.in_binary = len(self.packed)
 
     def flush(self):
@@ -249,16 +262,20 @@ class _Rows:
             self.fh.write(self.text.lines(self.pending))
             self.pending = []
         if self.binary is not None and self.in_binary < len(self.packed):
-            self.binary.write(b"".join(self.packed[self.in_binary:]))
+            self.binary.write(self._columns(self.packed[self.in_binary:]).astype("<f8", copy=False).tobytes())
             self.in_binary = len(self.packed)
 
     def tell(self) -> int:
         self.flush()
         return self.fh.tell()
 
+    def _columns(self, packed: list) -> np.ndarray:
+        values = np.frombuffer(b"".join(packed), dtype="<f8").reshape(len(packed), self.width)
+        return values[:, self.distinct]
+
     def data(self) -> np.ndarray:
-        """The rows as an array (rows x width, float64)."""
-        return np.frombuffer(bytearray().join(self.packed), dtype="<f8").reshape(len(self.packed), self.width)
+        """Every row, its columns (rows x Recorder.columns, float64)."""
+        return self._columns(self.packed)
 
 
 def _write_checkpoint(out: Path, plan: dict, sim: CoSimulation, k: int, csv_bytes: int, wall: float):
@@ -299,14 +316,14 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
         if resume is None:
             start_folder(out).joinpath("result.csv").write_bytes(_line(rec.header))
         last = len(points) - 1
-        row, writes = rec.row, rec.writes
+        values, writes = rec.values, rec.writes
         with open(work / "result.csv", "r+b", buffering=0) as fh, \
                 _binary_rows(work, every, resume, len(rec.columns)) as (binary, before):
-            rows = _Rows(fh, len(rec.columns), rec.text, binary)
+            rows = _Rows(fh, rec, binary)
             try:
                 if resume is None:
                     fh.seek(0, os.SEEK_END)
-                    rows.add(rec.row())
+                    rows.add(values())
                     k0 = 0
                 else:
                     sim.set_state(resume["master_state"])
@@ -326,11 +343,10 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
                     try:
                         sim.step(points[k] - points[k - 1])
                     except SimulationError:
-                        if not rows.written:        # result.csv ends with the last point computed
-                            rows.pending.append(rows.last)
+                        rows.write_last()        # result.csv ends with the last point computed
                         raise
                     sim.t = points[k]
-                    add(row(), writes(k, last))
+                    add(values(), writes(k, last))
                     progress("steps", k, last)
                     if every and points[k] >= next_ck - 1e-9 * scen.step:
                         _write_checkpoint(work, plan, sim, k, rows.tell(), time.perf_counter() - t_wall)
