@@ -17,6 +17,7 @@ chooses (``writes``): the first, every interval after it and the last.
 """
 from __future__ import annotations
 
+import functools
 import operator
 from fnmatch import fnmatchcase
 
@@ -44,7 +45,7 @@ def chosen_columns(sim: CoSimulation, columns: list[str]) -> list[int]:
     scen = sim.scen
     chosen = set()
     for pattern in scen.variables:
-        hit = {k for k, c in enumerate(columns) if k and matches(c, pattern)}
+        hit = _matching(pattern, tuple(columns))
         if not hit:
             bases = ", ".join(dict.fromkeys(c.removeprefix("applied:").split("[")[0] for c in columns[1:]))
             why = f"{pattern!r} matches no input or output; the variables are {bases}"
@@ -53,6 +54,13 @@ def chosen_columns(sim: CoSimulation, columns: list[str]) -> list[int]:
             raise scen.error(f"[output] variables: {why}", pattern)
         chosen |= hit
     return [0] + sorted(chosen)
+
+
+@functools.lru_cache(maxsize=256)
+def _matching(pattern: str, columns: tuple[str, ...]) -> frozenset[int]:
+    """The positions of the columns but time that a pattern chooses, worked out once per pattern and columns
+    (a sweep's runs have the same)."""
+    return frozenset(k for k, c in enumerate(columns) if k and matches(c, pattern))
 
 
 class Recorder:
