@@ -73,7 +73,7 @@ from __future__ import annotations
 import json
 import math
 import operator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 from xml.etree.ElementTree import Element, SubElement
 
@@ -340,6 +340,9 @@ class _Layout:
     output_vrs: frozenset
     fixed_vrs: frozenset
     tunable_vrs: frozenset
+    #: what CmgSlave._call made of each list of references, {"get"/"set": {kind: {vrs: ...}}}: the same for
+    #: every instance, so kept from one to the next (a host passes the same lists to each)
+    calls: dict = field(default_factory=lambda: {what: {kind: {} for kind in _DTYPES} for what in ("get", "set")})
 
 
 _LAYOUTS: dict[type, _Layout] = {}
@@ -417,7 +420,7 @@ class CmgSlave(Fmi2Slave):
         # the memoryviews get/set index, and what they made of each list of references they were given:
         # {"get"/"set": {kind: {vrs: (positions, reads an output, sets a parameter, reader)}}} (_call)
         self._views = {kind: memoryview(buffer) for kind, buffer in self._buffer.items()}
-        self._calls = {what: {kind: {} for kind in _DTYPES} for what in ("get", "set")}
+        self._calls = layout.calls
         self._output_vrs, self._fixed_vrs, self._tunable_vrs = layout.output_vrs, layout.fixed_vrs, layout.tunable_vrs
 
     @classmethod
