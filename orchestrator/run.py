@@ -3,8 +3,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import operator
 import os
 import shutil
+import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -213,40 +215,68 @@ class _Rows:
 
     Rows are passed to the file in batches of ROWS_PER_WRITE, one write call each (their text made in one
     call, recorder.RowText), and at every checkpoint and at the end, so a kill loses at most the rows of
-    one batch.  Every row is kept as numbers (``numbers``), and, for a checkpointed run, in ``binary``
-    (CHECKPOINT_ROWS).
+    one batch.  Every row is kept as its values' doubles (Recorder.values, packed by a struct: a
+    third of what numpy's conversion of the rows' tuples cost, and no tuple of the columns made for the
+    rows result.csv does not hold); ``data`` makes the array of the columns, and a checkpointed run
+    appends the rows' columns to ``binary`` (CHECKPOINT_ROWS, little-endian float64).
     """
 
     ROWS_PER_WRITE = 50
 
-    def __init__(self, fh, numbers: list, text, binary=None):
-        self.fh, self.text, self.pending = fh, text, []
-        self.numbers = numbers          # each row also as numbers, appended as it is added
-        self.binary, self.pending_binary = binary, []
+    def __init__(self, fh, rec: Recorder, binary=None):
+        self.fh, self.text, self.row_of, self.distinct, self.width = fh, rec.text, rec.row_of, rec.distinct, rec.width
+        self._pack = struct.Struct(f"<{rec.width}d").pack
+        self.packed = []                # every row's values, as bytes, appended as it is added
+        self.pending = []               # the rows (their columns) result.csv is still to get
+        self.last = None                # the last row added, its values
+        self.binary, self.in_binary = binary, 0      # how many of the rows binary holds
         self.written = True             # whether the last row added is in result.csv
 
-    def add(self, numbers, write: bool = True):
-        """One row, as numbers; ``write``: whether result.csv holds it."""
-        self.numbers.append(numbers)
-        if self.binary is not None:
-            self.pending_binary.append(numbers)
-        self.written = write
+    def add(self, values, write: bool = True):
+        """One row, its values (Recorder.values); ``write``: whether result.csv holds it."""
+        self.packed.append(self._pack(*values))
+        self.last, self.written = values, write
         if write:
-            self.pending.append(numbers)
-        if len(self.pending_binary) >= self.ROWS_PER_WRITE or len(self.pending) >= self.ROWS_PER_WRITE:
+            self.pending.append(self.row_of(values))
+            if len(self.pending) >= self.ROWS_PER_WRITE:
+                self.flush()
+        if self.binary is not None and len(self.packed) - self.in_binary >= self.ROWS_PER_WRITE:
             self.flush()
+
+    def write_last(self):
+        """result.csv is to end with the last row added (a run that failed)."""
+        if not self.written:
+            self.pending.append(self.row_of(self.last))
+            self.written = True
+
+    def extend(self, rows):
+        """Rows computed before, as their columns (a resumed run's), which result.csv and binary hold already."""
+        holder = {}                     # a column of each value
+        for column, k in enumerate(self.distinct):
+            holder.setdefault(k, column)
+        pick = operator.itemgetter(*(holder[k] for k in range(self.width)))
+        self.packed.extend(self._pack(*pick(row)) for row in rows)
+        self.in_binary = len(self.packed)
 
     def flush(self):
         if self.pending:
             self.fh.write(self.text.lines(self.pending))
             self.pending = []
-        if self.pending_binary:
-            self.binary.write(np.asarray(self.pending_binary, dtype="<f8").tobytes())
-            self.pending_binary = []
+        if self.binary is not None and self.in_binary < len(self.packed):
+            self.binary.write(self._columns(self.packed[self.in_binary:]).astype("<f8", copy=False).tobytes())
+            self.in_binary = len(self.packed)
 
     def tell(self) -> int:
         self.flush()
         return self.fh.tell()
+
+    def _columns(self, packed: list) -> np.ndarray:
+        values = np.frombuffer(b"".join(packed), dtype="<f8").reshape(len(packed), self.width)
+        return values[:, self.distinct]
+
+    def data(self) -> np.ndarray:
+        """Every row, its columns (rows x Recorder.columns, float64)."""
+        return self._columns(self.packed)
 
 
 def _write_checkpoint(out: Path, plan: dict, sim: CoSimulation, k: int, csv_bytes: int, wall: float):
@@ -271,7 +301,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
     stop = stop or (lambda: None)
     failure = None
     t_wall = time.perf_counter() - (resume["wall_time_s"] if resume else 0.0)
-    numbers = []         # the rows of the result as numbers (what summarize and the figures read)
+    rows = None          # the rows of the result (_Rows: what summarize and the figures read)
     set_up = False
     rec = Recorder(sim)
     if not plan.get("rows_in_file", True):
@@ -287,13 +317,14 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
         if resume is None:
             start_folder(out).joinpath("result.csv").write_bytes(_line(rec.header))
         last = len(points) - 1
+        values, writes = rec.values, rec.writes
         with open(work / "result.csv", "r+b", buffering=0) as fh, \
                 _binary_rows(work, every, resume, len(rec.columns)) as (binary, before):
-            rows = _Rows(fh, numbers, rec.text, binary)
+            rows = _Rows(fh, rec, binary)
             try:
                 if resume is None:
                     fh.seek(0, os.SEEK_END)
-                    rows.add(rec.row())
+                    rows.add(values())
                     k0 = 0
                 else:
                     sim.set_state(resume["master_state"])
@@ -301,9 +332,10 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
                     fh.truncate(resume["csv_bytes"])
                     fh.seek(0, os.SEEK_END)
                     # the rows before the checkpoint
-                    numbers.extend(_read_rows(work / "result.csv") if before is None else before)
+                    rows.extend(_read_rows(work / "result.csv") if before is None else before)
                 next_ck = (points[k0] + every) if every else None
-                for k in range(k0 + 1, len(points)):
+                add = rows.add
+                for k in range(k0 + 1, last + 1):
                     why = stop()
                     if why:
                         if every:
@@ -312,12 +344,11 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
                     try:
                         sim.step(points[k] - points[k - 1])
                     except SimulationError:
-                        if not rows.written:        # result.csv ends with the last point computed
-                            rows.pending.append(numbers[-1])
+                        rows.write_last()        # result.csv ends with the last point computed
                         raise
                     sim.t = points[k]
-                    rows.add(rec.row(), rec.writes(k, last))
-                    progress("steps", k, len(points) - 1)
+                    add(values(), writes(k, last))
+                    progress("steps", k, last)
                     if every and points[k] >= next_ck - 1e-9 * scen.step:
                         _write_checkpoint(work, plan, sim, k, rows.tell(), time.perf_counter() - t_wall)
                         next_ck += every
@@ -330,7 +361,7 @@ def _execute(sim: CoSimulation, out: Path | None, plan: dict, progress, stop, wa
     if not set_up:
         raise failure
     wall = time.perf_counter() - t_wall
-    data = np.array(numbers) if numbers else np.empty((0, len(rec.columns)))
+    data = rows.data() if rows is not None and rows.packed else np.empty((0, len(rec.columns)))
     extent = run_extent(sim)
     summary, score = summarize(sim, rec.columns, data, wall, extent)
     summary["failed"] = str(failure) if failure else None
