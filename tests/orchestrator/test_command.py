@@ -49,7 +49,7 @@ def imported_by_run(tmp_path, *options) -> dict:
 
 def test_a_run_without_reference_and_figure_neither_computes_them_nor_imports_matplotlib(tmp_path, fmu_dir):
     assert imported_by_run(tmp_path / "a", "--fmus", str(fmu_dir), "--no-reference", "--no-figure") == \
-        {"matplotlib": False, "scipy.optimize": True}         # scipy: the envelope along the request, in the score
+        {"matplotlib": False, "scipy.optimize": False}        # the score's envelope search: the FMU's compiled one
     s = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert "reference" not in s and "figures" not in s
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["result.csv", "summary.json"]
