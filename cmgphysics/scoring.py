@@ -72,7 +72,7 @@ from .thresholds import (GOAL_REACH, GOAL_T_ERR, GOAL_T_REACH, INTERNAL_FRACTION
                          SETTLE_DEG, SINGULAR_M_REL, TORQUE_LOST)
 
 #: above this many distinct request directions (a continuously varying request) reach is not computed
-#: (each costs one radial_extent: 0.02 s of CPU on average for the 4-CMG pyramid, 3 ms compiled, docs/theory.md)
+#: (each costs one radial_extent: 0.02 s of CPU on average for the 4-CMG pyramid, 2 ms compiled, docs/theory.md)
 MAX_REACH_DIRECTIONS = 20
 #: Q's eigenvalues within this fraction of the largest one count as zero (degenerate)
 DEGENERATE_RTOL = 1e-6
