@@ -206,16 +206,6 @@ def null_motion_kind(ev: np.ndarray, rtol: float, atol: float = 0.0) -> str:
     return "elliptic" if np.all(ev > 0) or np.all(ev < 0) else "hyperbolic"
 
 
-def hull_basis(direction) -> tuple[np.ndarray, np.ndarray]:
-    """(d, (e_1, e_2)): the unit ``direction`` and a basis of the plane normal to it, in which
-    :func:`hull_radial_extent` searches u = d + x_1 e_1 + x_2 e_2."""
-    d = np.asarray(direction, dtype=float)
-    d = d / np.linalg.norm(d)
-    e1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    return d, np.stack([e1, np.cross(d, e1)])
-
-
 def hull_radial_extent(array: RotorArray, direction, offset=None) -> float:
     """Distance from the origin to the boundary of the momentum set's convex hull along ``direction``.
 
@@ -229,9 +219,14 @@ def hull_radial_extent(array: RotorArray, direction, offset=None) -> float:
     """
     from scipy.optimize import minimize
 
+    d = np.asarray(direction, dtype=float)
+    d = d / np.linalg.norm(d)
     shift = np.zeros(array.dim) if offset is None else np.asarray(offset, dtype=float)
-    d, E = hull_basis(direction)
-    dl, e1l, e2l, sl = d.tolist(), E[0].tolist(), E[1].tolist(), shift.tolist()
+
+    e1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d, e1)
+    dl, e1l, e2l, sl = d.tolist(), e1.tolist(), e2.tolist(), shift.tolist()
 
     def ratio(x):       # in floats: Nelder-Mead calls it about 150 times
         a, b = float(x[0]), float(x[1])
