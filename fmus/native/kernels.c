@@ -2078,7 +2078,7 @@ typedef struct {
     long npolar;
     const double *polar;            /* npolar x 3: their starts (r, a, index of the axis; _Polar.starts) */
     double E[6];                    /* set from d: e_1, e_2 normal to it (_normal_basis) */
-    double hull_d[3], hull_e[6];    /* set from d: hull_radial_extent's d, e_1 and e_2 (hull_basis) */
+    double hull_d[3], hull_e[6];    /* set from d: hull_radial_extent's d, e_1 and e_2 */
     double t;                       /* out: the distance along d */
     double u[3];                    /* out: the singular direction there */
     long face;                      /* out: u lies along a gimbal axis */
@@ -2698,7 +2698,7 @@ static double hull_distance(const RayCtx *c)
 }
 
 /* e_1 = d x x (or y, where d is near x) over its norm, e_2 = d x e_1 (envelope._normal_basis, and
- * singularity.hull_basis after d over its norm) */
+ * singularity.hull_radial_extent's, after d over its norm) */
 static void normal_basis(const double *d, double *E)
 {
     static const double ex[3] = {1.0, 0.0, 0.0}, ey[3] = {0.0, 1.0, 0.0};
