@@ -2168,13 +2168,13 @@ static void env_dp(const double *p, double qn, const double *g, const double *v,
         out[c] = (qv[c] - p[c] * pq) / qn;
 }
 
-/* offset + sum_i C_i x_i (envelope._wsum, then the offset added), x: n x 3 */
-static void env_wsum(const RayCtx *c, const double *C, const double *x, const double *offset, double *out)
+/* offset + sum_i C_i x_i over n >= 1 terms (envelope._wsum, then the offset added), x: n x 3 */
+static void env_wsum(long n, const double *C, const double *x, const double *offset, double *out)
 {
     double s[3];
     for (int k = 0; k < 3; k++)
         s[k] = C[0] * x[k];
-    for (long i = 1; i < c->n; i++)
+    for (long i = 1; i < n; i++)
         for (int k = 0; k < 3; k++)
             s[k] = s[k] + C[i] * x[3 * i + k];
     for (int k = 0; k < 3; k++)
@@ -2204,7 +2204,7 @@ static void sphere_evaluate(const RayCtx *c, const double *X, const double *C, i
         for (int k = 0; k < 3; k++)
             o->p[3 * i + k] = q[k] / o->qn[i];
     }
-    env_wsum(c, C, o->p, c->offset, o->H);
+    env_wsum(n, C, o->p, c->offset, o->H);
     if (!jac)
         return;
     const double *sel = fabs(dot3(U, c->E)) < 0.9 ? c->E : c->E + 3;
@@ -2218,7 +2218,7 @@ static void sphere_evaluate(const RayCtx *c, const double *X, const double *C, i
     for (int j = 0; j < 2; j++) {
         for (long i = 0; i < n; i++)
             env_dp(o->p + 3 * i, o->qn[i], c->G + 3 * i, o->T + 3 * j, dp + 3 * i);
-        env_wsum(c, C, dp, NULL, o->dH + 3 * j);
+        env_wsum(n, C, dp, NULL, o->dH + 3 * j);
     }
 }
 
@@ -2254,7 +2254,7 @@ static void polar_evaluate(const RayCtx *c, const double *X, const double *C, in
         for (int k = 0; k < 3; k++)
             o->p[3 * i + k] = grp[i] ? m[k] : q[k] / o->qn[i];
     }
-    env_wsum(c, C, o->p, c->offset, o->H);
+    env_wsum(n, C, o->p, c->offset, o->H);
     if (!jac)
         return;
     double dm[3], vr[3], va[3], Cg[ENV_MAX_UNITS], dp[3 * ENV_MAX_UNITS] = {0.0};
@@ -2268,10 +2268,10 @@ static void polar_evaluate(const RayCtx *c, const double *X, const double *C, in
     }
     for (long i = 0; i < n; i++)
         env_dp(o->p + 3 * i, o->qn[i], c->G + 3 * i, vr, dp + 3 * i);
-    env_wsum(c, Cg, dp, NULL, o->dH);
+    env_wsum(n, Cg, dp, NULL, o->dH);
     for (long i = 0; i < n; i++)
         env_dp(o->p + 3 * i, o->qn[i], c->G + 3 * i, va, dp + 3 * i);
-    env_wsum(c, Cg, dp, NULL, o->dH + 3);
+    env_wsum(n, Cg, dp, NULL, o->dH + 3);
     double rest = C[0] - Cg[0];
     for (long i = 1; i < n; i++)
         rest = rest + (C[i] - Cg[i]);
@@ -2529,14 +2529,7 @@ static void face_crossings(const RayCtx *c, double scale, int *found, double *be
                 double Cj[ENV_MAX_UNITS];
                 for (long j = 0; j < nx; j++)
                     Cj[j] = ((r >> (nx - 1 - j)) & 1 ? -1.0 : 1.0) * c->w[fixed[j]];
-                double s[3];
-                for (int m = 0; m < 3; m++)
-                    s[m] = Cj[0] * P[m];
-                for (long j = 1; j < nx; j++)
-                    for (int m = 0; m < 3; m++)
-                        s[m] = s[m] + Cj[j] * P[3 * j + m];
-                for (int m = 0; m < 3; m++)
-                    A[m] = c->offset[m] + s[m];
+                env_wsum(nx, Cj, P, c->offset, A);
             } else {
                 for (int m = 0; m < 3; m++)
                     A[m] = c->offset[m] + 0.0;
